@@ -1,0 +1,275 @@
+"""The pool as the overhead camera sees it, and the robots drawn into it.
+
+A `Scene` holds everything that stays fixed over one video (or one still image): camera, the static
+background (floor tiles, grey wall band, blue floor under uneven light, dark divider, debris), the
+caustic noise fields that animate, glare, the robots' colours, sensor noise, blur and JPEG quality.
+`render(scene, t, geom)` draws frame t: moving caustic glints, the robots in z-order with shading,
+eye spot, translucent fins and highlights, the timestamp, noise and blur; it also returns the
+per-pixel robot index needed for exact labels (who is on top where).
+
+Everything is numpy + OpenCV and sized for >= 50 frames/s on two cores (see tests/test_render.py).
+All randomness comes from the `np.random.Generator` given to `make_scene`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from fishjax.render.camera import IMAGE_H, IMAGE_W, Camera, random_camera
+
+WALL_BAND_M = 0.11  # width of the inclined pool wall seen through the water, as in the real frames
+_PAD = 48  # caustic fields are larger than the frame so they can drift
+
+# Base robot colours (BGR): red, orange, yellow, as on the platform.
+ROBOT_COLOURS = np.array([[45, 45, 225], [35, 115, 240], [45, 190, 235]], np.float32)
+
+
+@dataclass
+class Scene:
+    camera: Camera
+    background: np.ndarray  # (H, W, 3) uint8, static part of the frame
+    light: np.ndarray  # (H, W) float32 illumination gain (also applied to the robots)
+    haze: np.ndarray  # (H, W) float32 0..1 milky glare over everything (robots too)
+    haze_colour: np.ndarray  # (3,) BGR
+    caustic_a: np.ndarray  # (H + 2 PAD, W + 2 PAD) float32 zero-mean noise
+    caustic_b: np.ndarray
+    caustic_vel: np.ndarray  # (2, 2) px per frame drift of fields a and b
+    glint_mask: np.ndarray  # (H, W) float32 where glints gather, 0..1 (0 outside the water)
+    glint_colour: np.ndarray  # (3,) BGR
+    glint_sharpness: float
+    noise: np.ndarray  # (H + 2 PAD, W + 2 PAD, 3) int16 sensor-noise bank, cropped at random offsets
+    blur_sigma: float
+    jpeg_quality: int
+    timestamp: str
+    robot_colours: np.ndarray  # (R, 3) BGR per robot
+    z_order: np.ndarray  # (R,) drawing order, later = on top
+    seed: int
+
+
+def _smooth_noise(rng, h, w, cell):
+    """Zero-mean, unit-std noise with features of ~`cell` pixels: (h, w) float32."""
+    small = rng.standard_normal((h // cell + 3, w // cell + 3), dtype=np.float32)
+    big = cv2.resize(small, ((w // cell + 3) * cell, (h // cell + 3) * cell), interpolation=cv2.INTER_CUBIC)
+    big = big[cell:cell + h, cell:cell + w]
+    return (big - big.mean()) / (big.std() + 1e-6)
+
+
+def _pool_masks(camera: Camera, step: int = 1):
+    """Per pixel: signed distance to the pool rim (m, > 0 on the water) and pool coordinates x, y (m)."""
+    w_m, h_m = camera.pool_wh_m
+    a = camera.matrix()
+    inv = cv2.invertAffineTransform(a.astype(np.float64))
+    # Centres of step x step pixel blocks, in full-resolution pixel coordinates.
+    ys, xs = (np.mgrid[0:IMAGE_H // step, 0:IMAGE_W // step].astype(np.float32) * step + (step - 1) / 2)
+    inv = inv.astype(np.float32)
+    xm = inv[0, 0] * xs + inv[0, 1] * ys + inv[0, 2]
+    ym = inv[1, 0] * xs + inv[1, 1] * ys + inv[1, 2]
+    edge = np.minimum(np.minimum(xm, np.float32(w_m) - xm), np.minimum(ym, np.float32(h_m) - ym))
+    return edge, xm, ym  # metres to the pool rim (negative outside), pool coordinates
+
+
+def make_scene(rng: np.random.Generator, n_robots: int, camera: Camera | None = None) -> Scene:
+    """Draw a random scene: camera, lighting, textures and colours all from `rng`."""
+    cam = camera or random_camera(rng)
+    # The static background is smooth at the camera's blur, so it is built at half resolution and
+    # upsampled: 4x less work per scene, which matters for image sets (one scene per world).
+    px = cam.px_per_m / 2  # pixels per metre on the half-resolution grid
+    edge_m, xm, ym = _pool_masks(cam, step=2)
+    H, W = IMAGE_H // 2, IMAGE_W // 2
+
+    # Uneven illumination: a broad tilt plus a few soft bright and dark patches, and vignetting.
+    tilt = rng.uniform(-0.25, 0.25, 2)
+    tilt = tilt.astype(np.float32)
+    light = 1.0 + tilt[0] * (xm / 3.0 - 0.5) + tilt[1] * (ym / 2.0 - 0.5)
+    light += 0.12 * _smooth_noise(rng, H, W, 80)
+    r2 = ((xm - 1.5) / 1.8) ** 2 + ((ym - 1.0) / 1.4) ** 2
+    light *= 1.0 - rng.uniform(0.05, 0.2) * r2
+    light = np.clip(light * rng.uniform(0.9, 1.1), 0.55, 1.35).astype(np.float32)
+
+    # Floor: deep blue with mottling; the real floor is BGR ~ (190-230, 90-130, 55-75).
+    floor_col = np.array([rng.uniform(175, 235), rng.uniform(70, 125), rng.uniform(35, 80)], np.float32)
+    mottle = _smooth_noise(rng, H, W, 12) * rng.uniform(6, 14) + _smooth_noise(rng, H, W, 3) * rng.uniform(2, 6)
+    img = floor_col + mottle[..., None] * np.array([1.0, 0.7, 0.5], np.float32)
+
+    # Wall band: grey-green, brighter towards the rim, a dark seam where it meets the floor.
+    wall_col = np.array([rng.uniform(135, 175), rng.uniform(140, 170), rng.uniform(120, 150)], np.float32)
+    band = np.clip(1 - edge_m / WALL_BAND_M, 0, 1)[..., None]
+    wall = wall_col * (0.85 + 0.3 * band) + 6 * _smooth_noise(rng, H, W, 6)[..., None]
+    in_band = ((edge_m >= 0) & (edge_m < WALL_BAND_M))[..., None]
+    img = np.where(in_band, wall, img)
+    seam = np.exp(-((edge_m - WALL_BAND_M) * px / 1.6) ** 2)[..., None]
+    img = img * (1 - 0.45 * seam)
+
+    # Outside the water: cream rim and floor tiles with dark grout lines.
+    rim_col = np.array([rng.uniform(150, 200), rng.uniform(175, 215), rng.uniform(185, 225)], np.float32)
+    tile = rng.uniform(0.28, 0.4)
+    grout = ((np.abs(((xm + 0.05) / tile) % 1 - 0.5) > 0.485) | (np.abs(((ym + 0.05) / tile) % 1 - 0.5) > 0.485))
+    outside = rim_col * (0.9 + 0.05 * _smooth_noise(rng, H, W, 15)[..., None])
+    outside = np.where(grout[..., None], outside * 0.55, outside)
+    rim_line = (edge_m < 0) & (edge_m > -0.03)
+    outside = np.where(rim_line[..., None], outside * 0.8, outside)
+    img = np.where((edge_m < 0)[..., None], outside, img)
+
+    # Divider down the middle of the floor: a dark bar with lighter edges.
+    div_x = 1.5 + rng.uniform(-0.02, 0.02)
+    d = np.abs(xm - div_x) * px
+    on_floor = edge_m > WALL_BAND_M
+    div_dark = np.exp(-(d / 1.0) ** 4)[..., None] * on_floor[..., None]
+    div_edge = np.exp(-((d - 2.0) / 0.8) ** 2)[..., None] * on_floor[..., None]
+    img = img * (1 - 0.35 * div_dark) + 25 * div_edge
+
+    img = img * light[..., None]
+    # Haze: the bright milky glare of the ceiling lights on the surface, in a few broad patches.
+    haze = np.clip(_smooth_noise(rng, H, W, 70) * 0.5 + rng.uniform(-0.6, 0.2), 0, 1) * rng.uniform(0.2, 0.5)
+    haze = haze.astype(np.float32)
+    haze_col = np.array([rng.uniform(215, 245), rng.uniform(205, 235), rng.uniform(150, 200)], np.float32)
+    img = img * (1 - haze[..., None]) + haze[..., None] * haze_col
+    full = (IMAGE_W, IMAGE_H)
+    background = cv2.resize(np.clip(img, 0, 255).astype(np.uint8), full, interpolation=cv2.INTER_LINEAR)
+    light = cv2.resize(light, full, interpolation=cv2.INTER_LINEAR)
+    haze = cv2.resize(haze, full, interpolation=cv2.INTER_LINEAR)
+    edge_m = cv2.resize(edge_m, full, interpolation=cv2.INTER_LINEAR)
+    H, W = IMAGE_H, IMAGE_W
+
+    # Debris and bubbles on the floor: small pale specks, drawn at full resolution.
+    speck_col = (235, 225, 200)
+    specks = background.copy()
+    for _ in range(int(rng.integers(40, 160))):
+        c = (int(rng.integers(0, W)), int(rng.integers(0, H)))
+        if edge_m[c[1], c[0]] > 0.02:
+            cv2.ellipse(specks, c, (int(rng.integers(1, 4)), int(rng.integers(1, 3))), float(rng.uniform(0, 180)),
+                        0, 360, speck_col, -1, cv2.LINE_AA)
+    background = cv2.addWeighted(specks, 0.55, background, 0.45, 0.0)
+
+    # Caustic glints: zero crossings of a sum of two drifting noise fields make bright filaments;
+    # a low-frequency mask gathers them in patches like the real reflections of the ceiling lights.
+    ch, cw = H + 2 * _PAD, W + 2 * _PAD
+    cell = int(rng.integers(9, 16))
+    ca = _smooth_noise(rng, ch, cw, cell) + 0.5 * _smooth_noise(rng, ch, cw, max(cell // 2, 3))
+    cb = _smooth_noise(rng, ch, cw, cell + 3)
+    mask = _smooth_noise(rng, H, W, 110)
+    density = rng.uniform(-0.3, 0.9)
+    glint_mask = np.clip((mask + density) * 0.8, 0, 1) * np.clip(edge_m / 0.05, 0, 1)
+    glint_mask = (glint_mask * rng.uniform(0.5, 1.0)).astype(np.float32)
+    vel = rng.uniform(-0.6, 0.6, (2, 2)).astype(np.float32)
+    glint_colour = np.array([255, rng.uniform(225, 255), rng.uniform(150, 215)], np.float32)
+
+    noise = np.empty((ch, cw, 3), np.int16)
+    cv2.setRNGSeed(int(rng.integers(1 << 31)))  # cv2's generator: 10x faster than numpy's here
+    cv2.randn(noise, 0.0, float(rng.uniform(2.0, 5.0)))
+
+    palette = rng.integers(0, 3, n_robots)
+    colours = ROBOT_COLOURS[palette] + rng.uniform(-18, 18, (n_robots, 3)).astype(np.float32)
+    return Scene(
+        camera=cam, background=background, light=light, haze=haze, haze_colour=haze_col, caustic_a=ca.astype(np.float32), caustic_b=cb.astype(np.float32),
+        caustic_vel=vel, glint_mask=glint_mask, glint_colour=glint_colour,
+        glint_sharpness=float(rng.uniform(2.5, 4.5)), noise=noise, blur_sigma=float(rng.uniform(0.5, 1.1)),
+        jpeg_quality=int(rng.integers(72, 93)), timestamp=f"{int(rng.choice([40, 60, 80]))} ms",
+        robot_colours=np.clip(colours, 0, 255), z_order=rng.permutation(n_robots), seed=int(rng.integers(1 << 31)),
+    )
+
+
+def _crop(field, offset):
+    """Crop an (H, W) window from a padded field at a (dx, dy) offset that wraps inside the pad."""
+    dx = int(np.floor(offset[0])) % (2 * _PAD)
+    dy = int(np.floor(offset[1])) % (2 * _PAD)
+    return field[dy:dy + IMAGE_H, dx:dx + IMAGE_W]
+
+
+def water(scene: Scene, t: int) -> np.ndarray:
+    """Background with the caustic glints of frame t: (H, W, 3) uint8."""
+    a = _crop(scene.caustic_a, scene.caustic_vel[0] * t + _PAD)
+    b = _crop(scene.caustic_b, scene.caustic_vel[1] * t + _PAD)
+    f = cv2.addWeighted(a, 1.0, b, 0.8, 0.0)
+    g = np.maximum(1.0 - np.abs(f) * scene.glint_sharpness, 0.0)
+    # Break the filaments into blotches with the fine part of the other field, as in the real pool.
+    breaker = np.clip(b * 1.5 + 0.3, 0.0, 1.0)
+    g = cv2.multiply(cv2.multiply(cv2.multiply(g, g), breaker), scene.glint_mask)
+    glints = cv2.merge([g * scene.glint_colour[0], g * scene.glint_colour[1], g * scene.glint_colour[2]])
+    out = cv2.add(scene.background.astype(np.float32) * (1 - g[..., None] * 0.85), glints * 0.9)
+    return np.clip(out, 0, 255).astype(np.uint8)
+
+
+@dataclass
+class RobotGeometry:
+    """Pixel geometry of the robots in one frame (from `fishjax.render.geometry`); R robots."""
+
+    body: np.ndarray  # (R, P, 2) outline polygon, px
+    core: np.ndarray  # (R, P, 2) thinner outline for the lit centre of the hull
+    fin: np.ndarray  # (R, 7, 2) caudal fin
+    pectoral: np.ndarray  # (R, 2, 3, 2) the two pectoral fins
+    highlight: np.ndarray  # (R, K, 2) specular stripe along the back
+    eye: np.ndarray  # (R, 3, 2) dark spot on the head and the two eyes
+    keypoints: np.ndarray  # (R, 3, 2) head, body, tail, px
+    alive: np.ndarray  # (R,) bool
+
+
+_SHIFT = 4  # sub-pixel bits for cv2 drawing
+_S = float(1 << _SHIFT)
+
+
+def _ipts(p):
+    return np.round((np.asarray(p) + 0.0) * _S).astype(np.int32)
+
+
+def draw_robots(img: np.ndarray, scene: Scene, geom: RobotGeometry):
+    """Draw robots in the scene's z-order onto img (in place).
+
+    Returns ids (H, W) uint8: 0 = water, k + 1 = robot k on top at that pixel.  The id map covers the
+    hull and caudal fin (the pectoral fins are thin and see-through, as in the real frames).
+    """
+    ids = np.zeros(img.shape[:2], np.uint8)
+    H, W = img.shape[:2]
+    for k in scene.z_order:
+        if not geom.alive[k]:
+            continue
+        pts = np.concatenate([geom.body[k], geom.fin[k]], axis=0)
+        x0, y0 = np.floor(pts.min(0)).astype(int) - 3
+        x1, y1 = np.ceil(pts.max(0)).astype(int) + 4
+        x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
+        if x1 <= x0 or y1 <= y0:
+            continue
+        roi = img[y0:y1, x0:x1]
+        o = np.array([x0, y0], np.float32)
+        base = scene.robot_colours[k]
+        cy = int(np.clip(geom.keypoints[k, 1, 1], 0, H - 1))
+        cx = int(np.clip(geom.keypoints[k, 1, 0], 0, W - 1))
+        gain = float(np.clip(scene.light[cy, cx], 0.8, 1.2))
+        haze = float(scene.haze[cy, cx]) * 0.7
+        col = np.clip(base * gain, 0, 255) * (1 - haze) + haze * scene.haze_colour
+        edge = col * 0.8
+        lit = np.clip(col * 1.04 + 10, 0, 255)
+        shine = np.clip(col + 0.35 * (255 - col), 0, 255)
+
+        # Translucent fins first (the hull covers their roots).
+        over = roi.copy()
+        cv2.fillPoly(over, [_ipts(geom.fin[k] - o)], col.tolist(), cv2.LINE_AA, _SHIFT)
+        for side in range(2):
+            cv2.fillPoly(over, [_ipts(geom.pectoral[k, side] - o)], col.tolist(), cv2.LINE_AA, _SHIFT)
+        cv2.addWeighted(over, 0.6, roi, 0.4, 0.0, dst=roi)
+        # Hull: darker rim, lit core, a specular stripe on the back, the dark spot and eyes.
+        cv2.fillPoly(roi, [_ipts(geom.body[k] - o)], edge.tolist(), cv2.LINE_AA, _SHIFT)
+        cv2.fillPoly(roi, [_ipts(geom.core[k] - o)], lit.tolist(), cv2.LINE_AA, _SHIFT)
+        cv2.polylines(roi, [_ipts(geom.highlight[k] - o)], False, shine.tolist(), 1, cv2.LINE_AA, _SHIFT)
+        # The electronics' dark spot on the head and two faint eyes.
+        cv2.circle(roi, tuple(_ipts(geom.eye[k, 0] - o)), int(1.6 * _S), (col * 0.45).tolist(), -1, cv2.LINE_AA, _SHIFT)
+        for e in (1, 2):
+            cv2.circle(roi, tuple(_ipts(geom.eye[k, e] - o)), int(0.9 * _S), (col * 0.6).tolist(), -1, cv2.LINE_AA,
+                       _SHIFT)
+        # Label map: this robot now owns its hull and fin pixels.
+        id_roi = ids[y0:y1, x0:x1]
+        cv2.fillPoly(id_roi, [_ipts(geom.body[k] - o), _ipts(geom.fin[k] - o)], int(k) + 1, cv2.LINE_8, _SHIFT)
+    return ids
+
+
+def finish(img: np.ndarray, scene: Scene, t: int) -> np.ndarray:
+    """Timestamp, optics blur and sensor noise: (H, W, 3) uint8 -> (H, W, 3) uint8."""
+    cv2.putText(img, scene.timestamp, (6, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (40, 40, 215), 1, cv2.LINE_AA)
+    img = cv2.GaussianBlur(img, (0, 0), scene.blur_sigma)
+    rng = np.random.default_rng([scene.seed, t])
+    dx, dy = rng.integers(0, 2 * _PAD, 2)
+    n = scene.noise[dy:dy + IMAGE_H, dx:dx + IMAGE_W]
+    return np.clip(img.astype(np.int16) + n, 0, 255).astype(np.uint8)

@@ -1,0 +1,1 @@
+"""Vectorised fish-robot simulator: kinematics, pool world, scripted behaviour (pure JAX)."""
