@@ -45,8 +45,8 @@ _FIN_POLY = np.array([[0.345, -0.009], [0.395, -0.026], [ROBOT_LENGTH_M, -0.040]
 # Collision discs along the midline: arc length (m) and radius (m).  The radii are ~75 % of the
 # half-width, so outlines touch and overlap a little in a collision, as in the real frames, while
 # the midlines never cross.
-COLLIDE_S = np.array([0.03, 0.08, 0.13, 0.18, 0.23, 0.28, 0.33, 0.39])
-COLLIDE_R = np.array([0.020, 0.027, 0.028, 0.026, 0.021, 0.016, 0.011, 0.011])
+COLLIDE_S = np.array([0.035, 0.10, 0.165, 0.23, 0.30, 0.38])
+COLLIDE_R = np.array([0.022, 0.028, 0.027, 0.021, 0.014, 0.012])
 # Discs that must stay inside the pool: the true half-width, so the whole outline stays in.
 WALL_S = np.array([0.0, 0.03, 0.08, 0.13, 0.18, 0.23, 0.28, 0.33, 0.39, ROBOT_LENGTH_M])
 WALL_R = np.array([0.0, 0.029, 0.037, 0.037, 0.033, 0.027, 0.019, 0.012, 0.026, 0.040])

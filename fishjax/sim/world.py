@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from fishjax.sim import kinematics as kin
@@ -46,7 +47,7 @@ class EnvParams:
     noise_speed_mps: float = 0.02
     noise_turn_radps: float = 0.08
     # Contacts: iterations of the disc-overlap projection per step.
-    collide_iters: int = struct.field(pytree_node=False, default=3)
+    collide_iters: int = struct.field(pytree_node=False, default=2)
 
 
 @struct.dataclass
@@ -127,24 +128,27 @@ def reset(key, params: EnvParams, n_robots=MAX_ROBOTS, n_alive=None) -> EnvState
 def _collide(pos, heading, q, alive, params: EnvParams):
     """Push overlapping robots apart: discs along each midline must not overlap.
 
-    pos (R,2), heading (R,), q (R,3), alive (R,) -> corrected pos (R,2).  Each robot moves by half
-    the worst penetration against each other robot, so contacts press and slide but never cross.
+    pos (R,2), heading (R,), q (R,3), alive (R,) -> corrected pos (R,2).  Each overlapping disc
+    pair pushes both robots by half its depth; a robot's push is the mean over its overlapping
+    pairs (Jacobi projection), so contacts press and slide but midlines never cross.  Written
+    structure-of-arrays over all R*K discs: on XLA:CPU that is 2-3x faster than (..., 2) tensors.
     """
-    r = jnp.asarray(kin.COLLIDE_R)
+    n_robots, n_discs = pos.shape[0], len(kin.COLLIDE_S)
+    r = jnp.tile(jnp.asarray(kin.COLLIDE_R), n_robots)  # (R*K,)
+    owner = np.repeat(np.arange(n_robots), n_discs)
+    live = jnp.repeat(alive, n_discs)
+    pair = (owner[:, None] != owner[None, :]) & live[:, None] & live[None, :]  # (R*K, R*K)
 
     def one_iter(_, pos):
-        c = kin.midline_points(pos, heading, q, kin.COLLIDE_S)  # (R, K, 2)
-        d = c[:, None, :, None, :] - c[None, :, None, :, :]  # (R, R, K, K, 2) from j's disc to i's
-        dist = jnp.linalg.norm(d, axis=-1) + 1e-9
-        pen = (r[:, None] + r[None, :]) - dist  # (R, R, K, K) > 0 where discs overlap
-        n_robots = pos.shape[0]
-        pair = alive[:, None] & alive[None, :] & ~jnp.eye(n_robots, dtype=bool)
-        pen = jnp.where(pair[:, :, None, None], jnp.maximum(pen, 0.0), 0.0)
-        push = jnp.sum(0.5 * pen[..., None] * d / dist[..., None], axis=(2, 3))  # (R, R, 2)
-        # Normalise by the number of overlapping disc pairs so a long contact does not over-push.
-        n_contacts = jnp.maximum(jnp.sum(pen > 0, axis=(2, 3)), 1)[..., None]
-        push = push / n_contacts * jnp.minimum(n_contacts, 2)
-        return pos + jnp.sum(push, axis=1)
+        c = kin.midline_points(pos, heading, q, kin.COLLIDE_S).reshape(-1, 2)
+        dx = c[:, 0][:, None] - c[:, 0][None, :]
+        dy = c[:, 1][:, None] - c[:, 1][None, :]
+        dist = jnp.sqrt(dx * dx + dy * dy + 1e-12)
+        pen = jnp.where(pair, jnp.maximum(r[:, None] + r[None, :] - dist, 0.0), 0.0)
+        w = 0.5 * pen / dist
+        push = jnp.stack([(w * dx).sum(1), (w * dy).sum(1)], -1).reshape(n_robots, n_discs, 2).sum(1)
+        n_over = (pen > 0).sum(1).reshape(n_robots, n_discs).sum(1)
+        return pos + push / jnp.maximum(n_over, 1)[:, None]
 
     return jax.lax.fori_loop(0, params.collide_iters, one_iter, pos)
 

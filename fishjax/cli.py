@@ -1,0 +1,69 @@
+"""fishjax: pose estimation, tracking and formation control of fish-like robots.
+
+Each subcommand parses its arguments and calls one function that tests call directly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+
+def _synth(args) -> int:
+    from fishjax.data.synth import SynthConfig, write_dataset
+
+    cfg = SynthConfig(train_images=args.train_images, test_images=args.test_images,
+                      train_frames=args.train_frames, test_frames=args.test_frames, robots=args.robots,
+                      workers=args.workers)
+    t0 = time.perf_counter()
+    written = write_dataset(args.out, args.seed, cfg, progress=not args.quiet)
+    dt = time.perf_counter() - t0
+    n = sum(cfg.count(name) for name in written)
+    for name, path in written.items():
+        print(f"{name:12s} {cfg.count(name):5d} frames -> {path}")
+    print(f"wrote {n} frames to {args.out} in {dt:.1f} s ({n / max(dt, 1e-9):.0f} frames/s)")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="fishjax", description=__doc__.splitlines()[0].rstrip(":") + ".")
+    from fishjax import __version__
+
+    parser.add_argument("--version", action="version", version=f"fishjax {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser("synth", help="write a synthetic dataset in the real dataset's layout",
+                       description="Render synthetic frames of the pool with exact COCO keypoint labels, in the "
+                                   "Robotic-Fish-Pose-Dataset layout (training/, testing/). A count of 0 skips a split.")
+    p.add_argument("--out", required=True, help="output folder (created)")
+    p.add_argument("--seed", type=int, default=0, help="random seed; the same seed gives the same files")
+    p.add_argument("--train-images", type=int, default=800, help="training/trainImages stills (default 800)")
+    p.add_argument("--test-images", type=int, default=300, help="testing/testImages stills (default 300)")
+    p.add_argument("--train-frames", type=int, default=300, help="training/trainVideos frames (default 300)")
+    p.add_argument("--test-frames", type=int, default=200, help="testing/testVideos frames (default 200)")
+    p.add_argument("--robots", type=int, default=5, help="robots in the videos (default 5)")
+    p.add_argument("--workers", type=int, default=0, help="render threads (default: one per core)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_synth)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 0
+    from fishjax.runtime import enable_compilation_cache
+
+    enable_compilation_cache()
+    try:
+        return args.func(args)
+    except (ValueError, FileNotFoundError) as e:  # bad input: a clear message, not a traceback
+        print(f"fishjax {args.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
