@@ -1,7 +1,8 @@
 """Pool metres -> image pixels for the overhead camera.
 
-Calibrated on ../shared/real/sample*.jpg: the pool's 3 m water surface spans about 700 of the 752
-pixels, so ~232 px/m, and a robot's head->tail keypoint polyline (0.408 m) is ~95 px, its width ~20 px.
+Calibrated on ../shared/real/sample*.jpg and DESIGN.md: the pool's 3 m water surface spans about
+700-715 of the 752 pixels and a robot's head->tail keypoint polyline (0.408 m straight) is 95-100 px,
+so 238 px/m (97 px straight, ~95 px swimming); its hull is ~20 px wide.
 Pixel convention: integer = pixel centre (OpenCV / COCO).
 """
 
@@ -12,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 IMAGE_W, IMAGE_H = 752, 480
-PX_PER_M = 232.0
+PX_PER_M = 238.0
 
 
 @dataclass(frozen=True)

@@ -34,11 +34,11 @@ class Scene:
     light: np.ndarray  # (H, W) float32 illumination gain (also applied to the robots)
     haze: np.ndarray  # (H, W) float32 0..1 milky glare over everything (robots too)
     haze_colour: np.ndarray  # (3,) BGR
-    caustic_a: np.ndarray  # (H + 2 PAD, W + 2 PAD) float32 zero-mean noise
+    caustic_a: np.ndarray  # (H/2 + 2 PAD, W/2 + 2 PAD) float32 zero-mean noise, half resolution
     caustic_b: np.ndarray
-    caustic_vel: np.ndarray  # (2, 2) px per frame drift of fields a and b
-    glint_mask: np.ndarray  # (H, W) float32 where glints gather, 0..1 (0 outside the water)
-    glint_colour: np.ndarray  # (3,) BGR
+    caustic_vel: np.ndarray  # (2, 2) half-res px per frame drift of fields a and b
+    glint_mask: np.ndarray  # (H/2, W/2) float32 where glints gather, 0..1 (0 outside the water)
+    glint_colour: np.ndarray  # (H, W, 3) uint8, constant colour of the glints
     glint_sharpness: float
     noise: np.ndarray  # (H + 2 PAD, W + 2 PAD, 3) int16 sensor-noise bank, cropped at random offsets
     blur_sigma: float
@@ -146,18 +146,24 @@ def make_scene(rng: np.random.Generator, n_robots: int, camera: Camera | None = 
 
     # Caustic glints: zero crossings of a sum of two drifting noise fields make bright filaments;
     # a low-frequency mask gathers them in patches like the real reflections of the ceiling lights.
-    ch, cw = H + 2 * _PAD, W + 2 * _PAD
-    cell = int(rng.integers(9, 16))
-    ca = _smooth_noise(rng, ch, cw, cell) + 0.5 * _smooth_noise(rng, ch, cw, max(cell // 2, 3))
-    cb = _smooth_noise(rng, ch, cw, cell + 3)
-    mask = _smooth_noise(rng, H, W, 110)
+    # They are computed at half resolution (4x cheaper per frame) and upsampled; the optics blur
+    # hides the difference.
+    h2, w2 = H // 2, W // 2
+    ch, cw = h2 + 2 * _PAD, w2 + 2 * _PAD
+    cell = int(rng.integers(5, 9))
+    ca = _smooth_noise(rng, ch, cw, cell) + 0.5 * _smooth_noise(rng, ch, cw, max(cell // 2, 2))
+    cb = _smooth_noise(rng, ch, cw, cell + 2)
+    mask = _smooth_noise(rng, h2, w2, 55)
     density = rng.uniform(-0.3, 0.9)
-    glint_mask = np.clip((mask + density) * 0.8, 0, 1) * np.clip(edge_m / 0.05, 0, 1)
-    glint_mask = (glint_mask * rng.uniform(0.5, 1.0)).astype(np.float32)
-    vel = rng.uniform(-0.6, 0.6, (2, 2)).astype(np.float32)
-    glint_colour = np.array([255, rng.uniform(225, 255), rng.uniform(150, 215)], np.float32)
+    edge_half = cv2.resize(edge_m, (w2, h2), interpolation=cv2.INTER_AREA)
+    glint_mask = np.clip((mask + density) * 0.8, 0, 1) * np.clip(edge_half / 0.05, 0, 1)
+    glint_mask = (glint_mask * rng.uniform(0.45, 0.9)).astype(np.float32)
+    vel = rng.uniform(-0.3, 0.3, (2, 2)).astype(np.float32)
+    glint_rgb = (255, int(rng.uniform(225, 255)), int(rng.uniform(150, 215)))
+    glint_colour = np.empty((H, W, 3), np.uint8)
+    glint_colour[:] = glint_rgb
 
-    noise = np.empty((ch, cw, 3), np.int16)
+    noise = np.empty((H + 2 * _PAD, W + 2 * _PAD, 3), np.int16)
     cv2.setRNGSeed(int(rng.integers(1 << 31)))  # cv2's generator: 10x faster than numpy's here
     cv2.randn(noise, 0.0, float(rng.uniform(2.0, 5.0)))
 
@@ -173,10 +179,11 @@ def make_scene(rng: np.random.Generator, n_robots: int, camera: Camera | None = 
 
 
 def _crop(field, offset):
-    """Crop an (H, W) window from a padded field at a (dx, dy) offset that wraps inside the pad."""
+    """Crop the unpadded-size window from a padded field at a (dx, dy) offset, wrapping in the pad."""
     dx = int(np.floor(offset[0])) % (2 * _PAD)
     dy = int(np.floor(offset[1])) % (2 * _PAD)
-    return field[dy:dy + IMAGE_H, dx:dx + IMAGE_W]
+    h, w = field.shape[0] - 2 * _PAD, field.shape[1] - 2 * _PAD
+    return field[dy:dy + h, dx:dx + w]
 
 
 def water(scene: Scene, t: int) -> np.ndarray:
@@ -188,9 +195,8 @@ def water(scene: Scene, t: int) -> np.ndarray:
     # Break the filaments into blotches with the fine part of the other field, as in the real pool.
     breaker = np.clip(b * 1.5 + 0.3, 0.0, 1.0)
     g = cv2.multiply(cv2.multiply(cv2.multiply(g, g), breaker), scene.glint_mask)
-    glints = cv2.merge([g * scene.glint_colour[0], g * scene.glint_colour[1], g * scene.glint_colour[2]])
-    out = cv2.add(scene.background.astype(np.float32) * (1 - g[..., None] * 0.85), glints * 0.9)
-    return np.clip(out, 0, 255).astype(np.uint8)
+    g = cv2.resize(g, (IMAGE_W, IMAGE_H), interpolation=cv2.INTER_LINEAR) * 0.9
+    return cv2.blendLinear(scene.background, scene.glint_colour, 1.0 - g, g)
 
 
 @dataclass

@@ -73,7 +73,10 @@ def make_scripted_policy(bp: BehaviourParams = BehaviourParams()):
         dur = jax.random.uniform(keys[5], minval=bp.gather_duration_s[0], maxval=bp.gather_duration_s[1])
         gather_point = jnp.where(start, point, b.gather_point)
         gather_left = jnp.where(start, dur, b.gather_left_s - dt)
-        to_point = gather_point - s.pos
+        # Each robot aims at its own spot on a small ring around the point, so they meet and
+        # jostle rather than all ramming one spot.
+        ring = 0.25 * kin.unit(2 * jnp.pi * jnp.arange(n) / n)
+        to_point = gather_point + ring - s.pos
         gather_heading = jnp.arctan2(to_point[:, 1], to_point[:, 0])
         gathering = gather_left > 0
         desired = jnp.where(gathering, gather_heading, wander)

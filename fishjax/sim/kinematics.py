@@ -31,14 +31,14 @@ KEYPOINT_NAMES = ("head", "body", "tail")
 SKELETON = ((1, 2), (2, 3))  # COCO 1-based: head-body, body-tail
 
 # Midline samples for the body outline (snout .. peduncle) and their half-widths (m).  Seen from
-# above the hull is ~8.7 cm wide (10 cm with the pectoral fins), ~20 px, and the silhouette
+# above the hull is 7.5 cm wide (10 cm with the pectoral fins), ~18-20 px, and the silhouette
 # covers ~1200 px^2 in a 752x480 frame, as in the real data (DESIGN.md).
 # The width profile follows the prototype: a rounded snout, widest over the electronics, a long
 # taper to a thin peduncle in front of the fin.
 _BODY_S = np.array([0.0, 0.006, 0.018, 0.035, 0.06, 0.09, 0.12, 0.15, 0.18, 0.21, 0.24, 0.27,
                     0.30, 0.325, 0.35, 0.362])
 _BODY_HW = 0.75 * np.array([0.0, 0.016, 0.028, 0.038, 0.045, 0.049, 0.050, 0.048, 0.044, 0.039,
-                            0.033, 0.027, 0.020, 0.015, 0.011, 0.010])  # 8.7 cm at the widest
+                            0.033, 0.027, 0.020, 0.015, 0.011, 0.010])  # 7.5 cm at the widest
 # Caudal fin polygon in the frame of link 3: (arc length from snout, lateral offset), a forked tail.
 _FIN_POLY = np.array([[0.345, -0.009], [0.395, -0.026], [ROBOT_LENGTH_M, -0.040],
                       [S_TAIL_M, 0.0], [ROBOT_LENGTH_M, 0.040], [0.395, 0.026], [0.345, 0.009]])

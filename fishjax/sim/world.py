@@ -47,7 +47,7 @@ class EnvParams:
     noise_speed_mps: float = 0.02
     noise_turn_radps: float = 0.08
     # Contacts: iterations of the disc-overlap projection per step.
-    collide_iters: int = struct.field(pytree_node=False, default=2)
+    collide_iters: int = struct.field(pytree_node=False, default=6)
 
 
 @struct.dataclass
@@ -128,9 +128,10 @@ def reset(key, params: EnvParams, n_robots=MAX_ROBOTS, n_alive=None) -> EnvState
 def _collide(pos, heading, q, alive, params: EnvParams):
     """Push overlapping robots apart: discs along each midline must not overlap.
 
-    pos (R,2), heading (R,), q (R,3), alive (R,) -> corrected pos (R,2).  Each overlapping disc
-    pair pushes both robots by half its depth; a robot's push is the mean over its overlapping
-    pairs (Jacobi projection), so contacts press and slide but midlines never cross.  Written
+    pos (R,2), heading (R,), q (R,3), alive (R,) -> corrected pos (R,2).  For every pair of
+    robots the deepest overlapping disc pair pushes both robots apart by half its depth (one
+    contact per pair, so a long side-by-side contact does not over-push); a few projection
+    iterations settle piles of robots.  Contacts press and slide; midlines never cross.  Written
     structure-of-arrays over all R*K discs: on XLA:CPU that is 2-3x faster than (..., 2) tensors.
     """
     n_robots, n_discs = pos.shape[0], len(kin.COLLIDE_S)
@@ -139,16 +140,22 @@ def _collide(pos, heading, q, alive, params: EnvParams):
     live = jnp.repeat(alive, n_discs)
     pair = (owner[:, None] != owner[None, :]) & live[:, None] & live[None, :]  # (R*K, R*K)
 
+    def per_robot_pair(x):  # (R*K, R*K) -> (R, R, K*K)
+        return x.reshape(n_robots, n_discs, n_robots, n_discs).transpose(0, 2, 1, 3).reshape(n_robots, n_robots, -1)
+
     def one_iter(_, pos):
         c = kin.midline_points(pos, heading, q, kin.COLLIDE_S).reshape(-1, 2)
         dx = c[:, 0][:, None] - c[:, 0][None, :]
         dy = c[:, 1][:, None] - c[:, 1][None, :]
         dist = jnp.sqrt(dx * dx + dy * dy + 1e-12)
         pen = jnp.where(pair, jnp.maximum(r[:, None] + r[None, :] - dist, 0.0), 0.0)
-        w = 0.5 * pen / dist
-        push = jnp.stack([(w * dx).sum(1), (w * dy).sum(1)], -1).reshape(n_robots, n_discs, 2).sum(1)
-        n_over = (pen > 0).sum(1).reshape(n_robots, n_discs).sum(1)
-        return pos + push / jnp.maximum(n_over, 1)[:, None]
+        pen, w = per_robot_pair(pen), per_robot_pair(1.0 / dist)
+        deepest = jnp.argmax(pen, axis=-1)[..., None]  # (R, R, 1)
+        depth = jnp.take_along_axis(pen, deepest, -1)[..., 0]
+        scale = 0.5 * depth * jnp.take_along_axis(w, deepest, -1)[..., 0]
+        ux = jnp.take_along_axis(per_robot_pair(dx), deepest, -1)[..., 0]
+        uy = jnp.take_along_axis(per_robot_pair(dy), deepest, -1)[..., 0]
+        return pos + jnp.stack([(scale * ux).sum(1), (scale * uy).sum(1)], -1)
 
     return jax.lax.fori_loop(0, params.collide_iters, one_iter, pos)
 
@@ -195,7 +202,11 @@ def step(key, state: EnvState, action, params: EnvParams) -> EnvState:
     pos = _collide(p, a, q, state.alive, params)
     pos = _walls(pos, a, q, params)
     pos = jnp.where(state.alive[:, None], pos, state.pos)  # parked robots stay parked
-    return new.replace(pos=pos)
+    # A contact or the wall takes the surge it opposes: a robot pressing on another slows down
+    # instead of pressing harder every step.
+    blocked = jnp.sum((pos - p) * kin.unit(heading), axis=-1) / dt  # m/s, < 0 when pushed back
+    speed = jnp.maximum(speed + jnp.minimum(blocked, 0.0), 0.0)
+    return new.replace(pos=pos, speed=speed)
 
 
 def command_to_action(speed_mps, turn_radps, params: EnvParams, amp_rad=0.5):

@@ -1,0 +1,90 @@
+"""Label statistics of a dataset in the real layout: the checks a new dataset should pass.
+
+`check_split(coco_set)` measures, from the files alone:
+- image sizes;
+- the share of visible body keypoints that sit on robot-coloured pixels (red/orange/yellow: the
+  labels and the pixels agree);
+- the head-body-tail polyline length in pixels (robot scale, ~95 px on the real platform);
+- for videos with track ids: ids that persist and the largest body-point jump between frames.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fishjax.data.coco import CocoSet, read_image, video_frames
+
+
+def robot_coloured(bgr_pixels: np.ndarray) -> np.ndarray:
+    """Whether pixels look like a robot: red, orange or yellow, saturated and lit.
+
+    bgr_pixels: (..., 3) uint8 -> (...,) bool.  OpenCV hue 0..180: red wraps at 0/180, yellow ~30.
+    """
+    import cv2
+
+    px = np.asarray(bgr_pixels, np.uint8).reshape(-1, 1, 3)
+    hsv = cv2.cvtColor(px, cv2.COLOR_BGR2HSV).reshape(-1, 3).astype(int)
+    h, s, v = hsv[:, 0], hsv[:, 1], hsv[:, 2]
+    ok = ((h <= 35) | (h >= 160)) & (s >= 70) & (v >= 90)
+    return ok.reshape(np.shape(bgr_pixels)[:-1])
+
+
+def polyline_lengths(keypoints: np.ndarray) -> np.ndarray:
+    """Head-body + body-tail length: (n, 3, 3) [x, y, v] -> (n,) pixels."""
+    xy = keypoints[..., :2]
+    return np.linalg.norm(xy[:, 1] - xy[:, 0], axis=-1) + np.linalg.norm(xy[:, 2] - xy[:, 1], axis=-1)
+
+
+def check_split(coco: CocoSet, max_images: int | None = None) -> dict:
+    """Statistics of one split (see module docstring).  Reads the images (up to max_images)."""
+    sizes, on_colour, n_body, lengths = set(), 0, 0, []
+    samples = coco.samples[:max_images] if max_images else coco.samples
+    for s in samples:
+        img = read_image(s)
+        sizes.add((img.shape[1], img.shape[0]))
+        if len(s.keypoints) == 0:
+            continue
+        body = s.keypoints[:, 1]
+        vis = body[:, 2] > 0
+        xy = np.round(body[vis, :2]).astype(int)
+        inside = (xy[:, 0] >= 0) & (xy[:, 0] < img.shape[1]) & (xy[:, 1] >= 0) & (xy[:, 1] < img.shape[0])
+        xy = xy[inside]
+        if len(xy):
+            on_colour += int(robot_coloured(img[xy[:, 1], xy[:, 0]]).sum())
+            n_body += len(xy)
+        all_vis = (s.keypoints[:, :, 2] > 0).all(axis=1)
+        lengths.extend(polyline_lengths(s.keypoints[all_vis]).tolist())
+    report = {
+        "images": len(samples),
+        "robots": int(sum(len(s.keypoints) for s in samples)),
+        "sizes": sorted(sizes),
+        "body_on_robot_colour": on_colour / max(n_body, 1),
+        "visible_body_points": n_body,
+        "median_length_px": float(np.median(lengths)) if lengths else float("nan"),
+    }
+    if any((s.track_ids >= 0).any() for s in samples):
+        report.update(track_report(samples))
+    return report
+
+
+def track_report(samples) -> dict:
+    """Identity statistics over consecutive frames of each video: persistence and body jumps (px)."""
+    frames = video_frames(samples)
+    last, max_jump, n_ids, births = {}, 0.0, set(), 0
+    prev_video, prev_index = None, None
+    for s in frames:
+        if s.video != prev_video:
+            last = {}
+        consecutive = s.video == prev_video and s.frame_index is not None and prev_index is not None \
+            and s.frame_index == prev_index + 1
+        seen = {}
+        for tid, kp in zip(s.track_ids.tolist(), s.keypoints):
+            n_ids.add((s.video, tid))
+            seen[tid] = kp[1, :2]
+            if tid in last and consecutive:
+                max_jump = max(max_jump, float(np.linalg.norm(kp[1, :2] - last[tid])))
+            elif consecutive:
+                births += 1  # an id that was not in the previous frame
+        last = seen
+        prev_video, prev_index = s.video, s.frame_index
+    return {"track_ids": len(n_ids), "track_births_after_first_frame": births, "max_body_jump_px": max_jump}
