@@ -43,7 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--train-frames", type=int, default=300, help="training/trainVideos frames (default 300)")
     p.add_argument("--test-frames", type=int, default=200, help="testing/testVideos frames (default 200)")
     p.add_argument("--robots", type=int, default=5, help="robots in the videos (default 5)")
-    p.add_argument("--workers", type=int, default=0, help="render threads (default: one per core)")
+    p.add_argument("--workers", type=int, default=0, help="render processes (default: one per core; 1 renders in this process)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_synth)
     return parser

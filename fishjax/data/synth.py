@@ -19,7 +19,7 @@ import json
 import math
 import os
 from collections import deque
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,7 +27,10 @@ import cv2
 import numpy as np
 
 from fishjax.render.camera import IMAGE_H, IMAGE_W
-from fishjax.sim.kinematics import KEYPOINT_NAMES, SKELETON
+
+# This module is imported by the render worker processes: it must not import JAX at module level.
+KEYPOINT_NAMES = ("head", "body", "tail")  # == fishjax.sim.kinematics.KEYPOINT_NAMES (tested)
+SKELETON = ((1, 2), (2, 3))
 
 BOX_MARGIN_PX = 4
 SPLITS = (  # (folder, name, kind); the order fixes each split's random stream
@@ -53,7 +56,7 @@ class SynthConfig:
     stills_per_world: int = 8
     still_every_steps: int = 50  # 2 s between stills of one world
     warmup_steps: int = 100  # let robots get going before the first frame
-    workers: int = 0  # render threads; 0 = one per core
+    workers: int = 0  # render processes; 0 = one per core, 1 = render in this process
 
     def count(self, name: str) -> int:
         return {"trainImages": self.train_images, "testImages": self.test_images,
@@ -136,14 +139,14 @@ def silhouette(geom_px, k) -> tuple[int, list[float] | None]:
     o = np.array([x0, y0], np.float32)
     polys = [np.round((p - o) * 16).astype(np.int32) for p in (geom_px.body[k], geom_px.fin[k])]
     cv2.fillPoly(mask, polys, 1, cv2.LINE_8, 4)
-    area = int(mask.sum())
+    area = cv2.countNonZero(mask)
     if area == 0:
         return 0, None
-    ys, xs = np.nonzero(mask)
-    bx0 = max(x0 + xs.min() - BOX_MARGIN_PX, 0)
-    by0 = max(y0 + ys.min() - BOX_MARGIN_PX, 0)
-    bx1 = min(x0 + xs.max() + BOX_MARGIN_PX, IMAGE_W - 1)
-    by1 = min(y0 + ys.max() + BOX_MARGIN_PX, IMAGE_H - 1)
+    bx, by, bw, bh = cv2.boundingRect(mask)
+    bx0 = max(x0 + bx - BOX_MARGIN_PX, 0)
+    by0 = max(y0 + by - BOX_MARGIN_PX, 0)
+    bx1 = min(x0 + bx + bw - 1 + BOX_MARGIN_PX, IMAGE_W - 1)
+    by1 = min(y0 + by + bh - 1 + BOX_MARGIN_PX, IMAGE_H - 1)
     return area, [float(bx0), float(by0), float(bx1 - bx0 + 1), float(by1 - by0 + 1)]
 
 
@@ -178,10 +181,9 @@ def frame_annotations(geom_px, ids: np.ndarray, z_rank: np.ndarray, track_ids) -
 
 def render_labelled(scene, t: int, geom_m: dict, alive, track_ids):
     """Render frame t of a scene: (image (H, W, 3) uint8 BGR, annotations list)."""
-    from fishjax.render import geometry as geo
     from fishjax.render import scene as sc
 
-    g = geo.to_pixels(geom_m, scene.camera, alive)
+    g = sc.to_pixels(geom_m, scene.camera, alive)
     img = sc.water(scene, t)
     ids = sc.draw_robots(img, scene, g)
     img = sc.finish(img, scene, t)
@@ -192,75 +194,127 @@ def render_labelled(scene, t: int, geom_m: dict, alive, track_ids):
 # --------------------------------------------------------------------------------------------
 # Writing a split.
 # --------------------------------------------------------------------------------------------
-def _jobs_images(seed_seq, n_images, cfg: SynthConfig, n_robots: int):
-    """(scene, t, geom, alive, track_ids, video, frame_index) for the still-image split."""
+@dataclass
+class _Task:
+    """Frames that share one scene, rendered by one worker: the unit of parallel work."""
+
+    scene_seed: int  # the worker builds the scene from it (in parallel, and nothing big to send)
+    n_robots: int
+    frames: list  # [(index in split, t, geom, alive, track_ids, video, frame_index)]
+
+
+@functools.lru_cache(maxsize=2)
+def _scene(seed: int, n_robots: int):
     from fishjax.render.scene import make_scene
 
-    rng = np.random.default_rng(seed_seq.spawn(1)[0])
-    n_worlds = math.ceil(n_images / cfg.stills_per_world)
-    lo, hi = cfg.image_robots
-    n_alive = rng.integers(lo, hi + 1, n_worlds)
-    stills = [cfg.warmup_steps + i * cfg.still_every_steps for i in range(cfg.stills_per_world)]
-    sim = simulate(seed_seq.spawn(1)[0], n_alive, stills[-1] + 1, lambda t: t in stills, n_robots)
-    done = 0
-    for w in range(n_worlds):
-        scene = make_scene(rng, n_robots)
-        alive = np.arange(n_robots) < n_alive[w]
-        for t in stills:
-            if done == n_images:
-                return
-            yield scene, t, sim[w][t], alive, np.arange(n_robots), f"world{w:04d}", t
-            done += 1
+    return make_scene(np.random.default_rng(seed), n_robots)
 
 
-def _jobs_video(seed_seq, n_frames, cfg: SynthConfig, name: str, n_robots: int):
-    from fishjax.render.scene import make_scene
-
-    rng = np.random.default_rng(seed_seq.spawn(1)[0])
-    n_steps = cfg.warmup_steps + n_frames
-    keep = lambda t: t >= cfg.warmup_steps  # noqa: E731
-    sim = simulate(seed_seq.spawn(1)[0], np.array([cfg.robots]), n_steps, keep, n_robots)[0]
-    scene = make_scene(rng, n_robots)
-    alive = np.arange(n_robots) < cfg.robots
-    for i in range(n_frames):
-        t = cfg.warmup_steps + i
-        yield scene, t, sim[t], alive, np.arange(n_robots), name, i
-
-
-def write_split(out_dir: Path, folder: str, name: str, jobs, n: int, workers: int, progress=None) -> Path:
-    """Render the jobs in parallel threads (OpenCV releases the GIL), write JPEGs and the json."""
-    img_dir = out_dir / folder / name
-    img_dir.mkdir(parents=True, exist_ok=True)
-
-    def work(item):
-        i, (scene, t, geom, alive, track_ids, video, frame_index) = item
+def _render_task(img_dir: Path, task: _Task) -> list:
+    """Worker: render and write a task's frames; returns [(image record, annotations)]."""
+    scene = _scene(task.scene_seed, task.n_robots)
+    out = []
+    for i, t, geom, alive, track_ids, video, frame_index in task.frames:
         img, anns = render_labelled(scene, t, geom, alive, track_ids)
         file_name = f"{i + 1:06d}.jpg"
         ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, scene.jpeg_quality])
         (img_dir / file_name).write_bytes(buf.tobytes())
-        image = {"id": i + 1, "file_name": file_name, "width": IMAGE_W, "height": IMAGE_H,
-                 "frame_index": int(frame_index), "video": video}
-        return image, anns
+        out.append(({"id": i + 1, "file_name": file_name, "width": IMAGE_W, "height": IMAGE_H,
+                     "frame_index": int(frame_index), "video": video}, anns))
+    return out
 
+
+def _tasks_images(seed_seq, n_images, cfg: SynthConfig, n_robots: int):
+    """One task per world: its scene and its stills, 2 s apart."""
+    rng = np.random.default_rng(seed_seq.spawn(1)[0])
+    n_worlds = math.ceil(n_images / cfg.stills_per_world)
+    lo, hi = cfg.image_robots
+    n_alive = rng.integers(lo, hi + 1, n_worlds)
+    scene_seeds = rng.integers(0, 2**63 - 1, n_worlds)
+    stills = [cfg.warmup_steps + i * cfg.still_every_steps for i in range(cfg.stills_per_world)]
+    sim = simulate(seed_seq.spawn(1)[0], n_alive, stills[-1] + 1, lambda t: t in stills, n_robots)
+    index = 0
+    for w in range(n_worlds):
+        alive = np.arange(n_robots) < n_alive[w]
+        frames = []
+        for t in stills[:n_images - index]:
+            frames.append((index, t, sim[w][t], alive, np.arange(n_robots), f"world{w:04d}", t))
+            index += 1
+        yield _Task(int(scene_seeds[w]), n_robots, frames)
+
+
+def _tasks_video(seed_seq, n_frames, cfg: SynthConfig, name: str, n_robots: int, chunk: int = 25):
+    """One world filmed for n_frames; tasks are chunks of consecutive frames sharing the scene."""
+    rng = np.random.default_rng(seed_seq.spawn(1)[0])
+    n_steps = cfg.warmup_steps + n_frames
+    keep = lambda t: t >= cfg.warmup_steps  # noqa: E731
+    sim = simulate(seed_seq.spawn(1)[0], np.array([cfg.robots]), n_steps, keep, n_robots)[0]
+    scene_seed = int(rng.integers(0, 2**63 - 1))
+    alive = np.arange(n_robots) < cfg.robots
+    for i0 in range(0, n_frames, chunk):
+        frames = [(i, cfg.warmup_steps + i, sim[cfg.warmup_steps + i], alive, np.arange(n_robots), name, i)
+                  for i in range(i0, min(i0 + chunk, n_frames))]
+        yield _Task(scene_seed, n_robots, frames)
+
+
+class _Inline:
+    """A stand-in for an executor that runs tasks in the calling thread (workers=1)."""
+
+    def submit(self, fn, *args):
+        from concurrent.futures import Future
+
+        f = Future()
+        f.set_result(fn(*args))
+        return f
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+def render_pool(workers: int):
+    """Render workers: processes, since drawing is part Python and threads would share one GIL.
+
+    Spawned (not forked): the parent runs JAX, whose threads make fork unsafe.  A worker imports
+    numpy and OpenCV only.
+    """
+    if workers <= 1:
+        return _Inline()
+    import multiprocessing
+
+    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_worker_init)
+
+
+def _worker_init():
+    # One OpenCV thread per worker: the workers already fill the cores, more threads only contend.
+    cv2.setNumThreads(1)
+
+
+def write_split(out_dir: Path, folder: str, name: str, tasks, pool, in_flight: int, progress=None) -> Path:
+    """Render tasks on the pool, in order, and write the split's json."""
+    img_dir = out_dir / folder / name
+    img_dir.mkdir(parents=True, exist_ok=True)
     images, annotations = [], []
 
     def collect(future):
-        image, anns = future.result()
-        images.append(image)
-        for a in anns:
-            annotations.append({"id": len(annotations) + 1, "image_id": image["id"], **a})
-        if progress is not None:
-            progress.update(1)
+        for image, anns in future.result():
+            images.append(image)
+            for a in anns:
+                annotations.append({"id": len(annotations) + 1, "image_id": image["id"], **a})
+            if progress is not None:
+                progress.update(1)
 
-    # A bounded queue of frames in flight: results in order, and only a few scenes alive at once.
-    with ThreadPoolExecutor(max_workers=workers) as pool:
-        pending = deque()
-        for item in enumerate(jobs):
-            pending.append(pool.submit(work, item))
-            if len(pending) >= 4 * workers:
-                collect(pending.popleft())
-        while pending:
+    # A bounded queue of tasks in flight: results come back in order.
+    pending = deque()
+    for task in tasks:
+        pending.append(pool.submit(_render_task, img_dir, task))
+        if len(pending) >= in_flight:
             collect(pending.popleft())
+    while pending:
+        collect(pending.popleft())
     coco = {"info": {"description": f"fishjax synthetic {name}", "version": "1"},
             "images": images, "annotations": annotations, "categories": [CATEGORY]}
     json_path = out_dir / folder / f"{name}.json"
@@ -283,15 +337,14 @@ def write_dataset(out_dir, seed: int, cfg: SynthConfig = SynthConfig(), progress
     written = {}
     root = np.random.SeedSequence(seed)
     streams = root.spawn(len(SPLITS))
-    with tqdm(total=total, unit="frame", desc="synth", disable=not progress) as bar:
+    with tqdm(total=total, unit="frame", desc="synth", disable=not progress) as bar, render_pool(workers) as pool:
         for (folder, name, kind), ss in zip(SPLITS, streams):
             n = cfg.count(name)
             if n <= 0:
                 continue
             bar.set_postfix_str(name)
-            if kind == "images":
-                jobs = _jobs_images(ss, n, cfg, n_robots)
-            else:
-                jobs = _jobs_video(ss, n, cfg, name, n_robots)
-            written[name] = write_split(out_dir, folder, name, jobs, n, workers, bar)
+            # (Simulating the next split in a thread while this one renders was measured: no gain on
+            # 2 cores, which the render workers already fill.)
+            tasks = _tasks_images(ss, n, cfg, n_robots) if kind == "images" else _tasks_video(ss, n, cfg, name, n_robots)
+            written[name] = write_split(out_dir, folder, name, tasks, pool, 2 * workers, bar)
     return written

@@ -8,15 +8,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from fishjax.render.camera import Camera
-from fishjax.render.scene import RobotGeometry
+from fishjax.render.scene import to_pixels  # noqa: F401  (re-exported: geometry in metres -> pixels)
 from fishjax.sim import kinematics as kin
 
 # Features fixed to the robot as (arc length from the snout, lateral offset), metres.
 _PECTORAL = np.array([[[0.115, 0.027], [0.150, 0.026], [0.175, 0.052]],
                       [[0.115, -0.027], [0.150, -0.026], [0.175, -0.052]]])
 _HIGHLIGHT = np.array([[0.03, 0.006], [0.07, 0.010], [0.12, 0.010], [0.17, 0.008], [0.205, 0.006]])
-_EYES = np.array([[0.085, 0.0], [0.035, 0.016], [0.035, -0.016]])
+_SPOT = np.array([[0.085, 0.0]])  # the electronics' dark spot on the head
 
 
 @partial(jax.jit, static_argnames=())
@@ -32,12 +31,7 @@ def geometry_m(pos, heading, joint_angles):
         body=body, core=core, fin=fin,
         pectoral=pect.reshape(pect.shape[:-2] + (2, 3, 2)),
         highlight=kin.body_points(pos, heading, joint_angles, _HIGHLIGHT),
-        eye=kin.body_points(pos, heading, joint_angles, _EYES),
+        eye=kin.body_points(pos, heading, joint_angles, _SPOT),
         keypoints=kin.keypoints(pos, heading, joint_angles),
     )
 
-
-def to_pixels(geom_m: dict, camera: Camera, alive) -> RobotGeometry:
-    """One frame's geometry (arrays (R, k, 2) in metres) -> RobotGeometry in pixels."""
-    g = {k: camera.to_px(np.asarray(v)) for k, v in geom_m.items()}
-    return RobotGeometry(alive=np.asarray(alive, bool), **g)

@@ -20,11 +20,12 @@ import numpy as np
 
 from fishjax.render.camera import IMAGE_H, IMAGE_W, Camera, random_camera
 
-WALL_BAND_M = 0.11  # width of the inclined pool wall seen through the water, as in the real frames
+WALL_BAND_M = 0.085  # width of the inclined pool wall seen through the water, as in the real frames
 _PAD = 48  # caustic fields are larger than the frame so they can drift
 
 # Base robot colours (BGR): red, orange, yellow, as on the platform.
-ROBOT_COLOURS = np.array([[45, 45, 225], [35, 115, 240], [45, 190, 235]], np.float32)
+# Measured on ../shared/real: red robots are a pinkish red, BGR median (128, 127, 240).
+ROBOT_COLOURS = np.array([[100, 90, 240], [60, 135, 245], [80, 200, 240]], np.float32)
 
 
 @dataclass
@@ -38,9 +39,10 @@ class Scene:
     caustic_b: np.ndarray
     caustic_vel: np.ndarray  # (2, 2) half-res px per frame drift of fields a and b
     glint_mask: np.ndarray  # (H/2, W/2) float32 where glints gather, 0..1 (0 outside the water)
-    glint_colour: np.ndarray  # (H, W, 3) uint8, constant colour of the glints
+    glint_colour: tuple  # BGR light a full glint adds
+    sparkle: np.ndarray  # (H/2, W/2) float32 0..1 static speckle that breaks glints into sparkles
     glint_sharpness: float
-    noise: np.ndarray  # (H + 2 PAD, W + 2 PAD, 3) int16 sensor-noise bank, cropped at random offsets
+    noise: np.ndarray  # (2, H + 2 PAD, W + 2 PAD, 3) uint8 sensor noise (+, -), cropped at random offsets
     blur_sigma: float
     jpeg_quality: int
     timestamp: str
@@ -91,24 +93,24 @@ def make_scene(rng: np.random.Generator, n_robots: int, camera: Camera | None = 
 
     # Floor: deep blue with mottling; the real floor is BGR ~ (190-230, 90-130, 55-75).
     floor_col = np.array([rng.uniform(175, 235), rng.uniform(70, 125), rng.uniform(35, 80)], np.float32)
-    mottle = _smooth_noise(rng, H, W, 12) * rng.uniform(6, 14) + _smooth_noise(rng, H, W, 3) * rng.uniform(2, 6)
+    mottle = _smooth_noise(rng, H, W, 12) * rng.uniform(3, 8) + _smooth_noise(rng, H, W, 2) * rng.uniform(4, 9)
     img = floor_col + mottle[..., None] * np.array([1.0, 0.7, 0.5], np.float32)
 
     # Wall band: grey-green, brighter towards the rim, a dark seam where it meets the floor.
-    wall_col = np.array([rng.uniform(135, 175), rng.uniform(140, 170), rng.uniform(120, 150)], np.float32)
+    wall_col = np.array([rng.uniform(150, 200), rng.uniform(150, 190), rng.uniform(125, 160)], np.float32)
     band = np.clip(1 - edge_m / WALL_BAND_M, 0, 1)[..., None]
-    wall = wall_col * (0.85 + 0.3 * band) + 6 * _smooth_noise(rng, H, W, 6)[..., None]
+    wall = wall_col * (0.8 + 0.35 * band ** 2) + 8 * _smooth_noise(rng, H, W, 6)[..., None]
     in_band = ((edge_m >= 0) & (edge_m < WALL_BAND_M))[..., None]
     img = np.where(in_band, wall, img)
     seam = np.exp(-((edge_m - WALL_BAND_M) * px / 1.6) ** 2)[..., None]
     img = img * (1 - 0.45 * seam)
 
     # Outside the water: cream rim and floor tiles with dark grout lines.
-    rim_col = np.array([rng.uniform(150, 200), rng.uniform(175, 215), rng.uniform(185, 225)], np.float32)
+    rim_col = np.array([rng.uniform(175, 215), rng.uniform(185, 220), rng.uniform(185, 225)], np.float32)
     tile = rng.uniform(0.28, 0.4)
-    grout = ((np.abs(((xm + 0.05) / tile) % 1 - 0.5) > 0.485) | (np.abs(((ym + 0.05) / tile) % 1 - 0.5) > 0.485))
+    grout = ((np.abs(((xm + 0.05) / tile) % 1 - 0.5) > 0.49) | (np.abs(((ym + 0.05) / tile) % 1 - 0.5) > 0.49))
     outside = rim_col * (0.9 + 0.05 * _smooth_noise(rng, H, W, 15)[..., None])
-    outside = np.where(grout[..., None], outside * 0.55, outside)
+    outside = np.where(grout[..., None], outside * 0.75, outside)
     rim_line = (edge_m < 0) & (edge_m > -0.03)
     outside = np.where(rim_line[..., None], outside * 0.8, outside)
     img = np.where((edge_m < 0)[..., None], outside, img)
@@ -117,15 +119,19 @@ def make_scene(rng: np.random.Generator, n_robots: int, camera: Camera | None = 
     div_x = 1.5 + rng.uniform(-0.02, 0.02)
     d = np.abs(xm - div_x) * px
     on_floor = edge_m > WALL_BAND_M
-    div_dark = np.exp(-(d / 1.0) ** 4)[..., None] * on_floor[..., None]
-    div_edge = np.exp(-((d - 2.0) / 0.8) ** 2)[..., None] * on_floor[..., None]
-    img = img * (1 - 0.35 * div_dark) + 25 * div_edge
+    # In the real frames it is a ~8 px grey-green band, paler than the water, with darker edges.
+    half_w = rng.uniform(1.5, 2.2)  # half-res px
+    div_band = np.exp(-(d / half_w) ** 4)[..., None] * on_floor[..., None]
+    div_edge = np.exp(-((d - half_w) / 0.6) ** 2)[..., None] * on_floor[..., None]
+    div_col = np.array([rng.uniform(150, 180), rng.uniform(120, 150), rng.uniform(85, 110)], np.float32)
+    img = img * (1 - 0.6 * div_band) + 0.6 * div_band * div_col
+    img = img * (1 - 0.3 * div_edge)
 
     img = img * light[..., None]
     # Haze: the bright milky glare of the ceiling lights on the surface, in a few broad patches.
-    haze = np.clip(_smooth_noise(rng, H, W, 70) * 0.5 + rng.uniform(-0.6, 0.2), 0, 1) * rng.uniform(0.2, 0.5)
+    haze = np.clip(_smooth_noise(rng, H, W, 70) * 0.5 + rng.uniform(-0.7, 0.0), 0, 1) * rng.uniform(0.15, 0.4)
     haze = haze.astype(np.float32)
-    haze_col = np.array([rng.uniform(215, 245), rng.uniform(205, 235), rng.uniform(150, 200)], np.float32)
+    haze_col = np.array([rng.uniform(225, 250), rng.uniform(200, 235), rng.uniform(120, 180)], np.float32)
     img = img * (1 - haze[..., None]) + haze[..., None] * haze_col
     full = (IMAGE_W, IMAGE_H)
     background = cv2.resize(np.clip(img, 0, 255).astype(np.uint8), full, interpolation=cv2.INTER_LINEAR)
@@ -150,29 +156,31 @@ def make_scene(rng: np.random.Generator, n_robots: int, camera: Camera | None = 
     # hides the difference.
     h2, w2 = H // 2, W // 2
     ch, cw = h2 + 2 * _PAD, w2 + 2 * _PAD
-    cell = int(rng.integers(5, 9))
+    cell = int(rng.integers(4, 8))
     ca = _smooth_noise(rng, ch, cw, cell) + 0.5 * _smooth_noise(rng, ch, cw, max(cell // 2, 2))
     cb = _smooth_noise(rng, ch, cw, cell + 2)
     mask = _smooth_noise(rng, h2, w2, 55)
-    density = rng.uniform(-0.3, 0.9)
+    density = rng.uniform(0.0, 1.0)
     edge_half = cv2.resize(edge_m, (w2, h2), interpolation=cv2.INTER_AREA)
-    glint_mask = np.clip((mask + density) * 0.8, 0, 1) * np.clip(edge_half / 0.05, 0, 1)
-    glint_mask = (glint_mask * rng.uniform(0.45, 0.9)).astype(np.float32)
+    glint_mask = np.clip((mask + density) * 1.2, 0, 1) * np.clip(edge_half / 0.05, 0, 1)
+    glint_mask = (glint_mask * rng.uniform(0.7, 1.0)).astype(np.float32)
     vel = rng.uniform(-0.3, 0.3, (2, 2)).astype(np.float32)
-    glint_rgb = (255, int(rng.uniform(225, 255)), int(rng.uniform(150, 215)))
-    glint_colour = np.empty((H, W, 3), np.uint8)
-    glint_colour[:] = glint_rgb
+    # Fine sparkle: the real glints are speckled clusters rather than smooth lines.
+    sparkle = np.clip(_smooth_noise(rng, h2, w2, 2) * 0.6 + 0.7, 0.0, 1.0).astype(np.float32)
+    glint_colour = (235.0, float(rng.uniform(210, 235)), float(rng.uniform(140, 200)))
 
     noise = np.empty((H + 2 * _PAD, W + 2 * _PAD, 3), np.int16)
     cv2.setRNGSeed(int(rng.integers(1 << 31)))  # cv2's generator: 10x faster than numpy's here
-    cv2.randn(noise, 0.0, float(rng.uniform(2.0, 5.0)))
+    cv2.randn(noise, 0.0, float(rng.uniform(3.0, 7.0)))
+    # Stored as its positive and negative parts so a frame adds noise with two saturating uint8 ops.
+    noise = np.stack([np.clip(noise, 0, 255), np.clip(-noise, 0, 255)]).astype(np.uint8)
 
     palette = rng.integers(0, 3, n_robots)
     colours = ROBOT_COLOURS[palette] + rng.uniform(-18, 18, (n_robots, 3)).astype(np.float32)
     return Scene(
         camera=cam, background=background, light=light, haze=haze, haze_colour=haze_col, caustic_a=ca.astype(np.float32), caustic_b=cb.astype(np.float32),
-        caustic_vel=vel, glint_mask=glint_mask, glint_colour=glint_colour,
-        glint_sharpness=float(rng.uniform(2.5, 4.5)), noise=noise, blur_sigma=float(rng.uniform(0.5, 1.1)),
+        caustic_vel=vel, glint_mask=glint_mask, glint_colour=glint_colour, sparkle=sparkle,
+        glint_sharpness=float(rng.uniform(1.6, 3.0)), noise=noise, blur_sigma=float(rng.uniform(0.8, 1.5)),
         jpeg_quality=int(rng.integers(72, 93)), timestamp=f"{int(rng.choice([40, 60, 80]))} ms",
         robot_colours=np.clip(colours, 0, 255), z_order=rng.permutation(n_robots), seed=int(rng.integers(1 << 31)),
     )
@@ -191,12 +199,13 @@ def water(scene: Scene, t: int) -> np.ndarray:
     a = _crop(scene.caustic_a, scene.caustic_vel[0] * t + _PAD)
     b = _crop(scene.caustic_b, scene.caustic_vel[1] * t + _PAD)
     f = cv2.addWeighted(a, 1.0, b, 0.8, 0.0)
-    g = np.maximum(1.0 - np.abs(f) * scene.glint_sharpness, 0.0)
+    g = np.clip(1.6 - np.abs(f) * (1.6 * scene.glint_sharpness), 0.0, 1.0)
     # Break the filaments into blotches with the fine part of the other field, as in the real pool.
-    breaker = np.clip(b * 1.5 + 0.3, 0.0, 1.0)
+    breaker = np.clip(b * 1.5 + 0.3, 0.0, 1.0) * scene.sparkle[: g.shape[0], : g.shape[1]]
     g = cv2.multiply(cv2.multiply(cv2.multiply(g, g), breaker), scene.glint_mask)
-    g = cv2.resize(g, (IMAGE_W, IMAGE_H), interpolation=cv2.INTER_LINEAR) * 0.9
-    return cv2.blendLinear(scene.background, scene.glint_colour, 1.0 - g, g)
+    # Glints add light: saturating uint8 addition at full size is the cheap way to composite them.
+    glints = cv2.merge([g * c for c in scene.glint_colour]).astype(np.uint8)
+    return cv2.add(scene.background, cv2.resize(glints, (IMAGE_W, IMAGE_H), interpolation=cv2.INTER_LINEAR))
 
 
 @dataclass
@@ -208,9 +217,15 @@ class RobotGeometry:
     fin: np.ndarray  # (R, 7, 2) caudal fin
     pectoral: np.ndarray  # (R, 2, 3, 2) the two pectoral fins
     highlight: np.ndarray  # (R, K, 2) specular stripe along the back
-    eye: np.ndarray  # (R, 3, 2) dark spot on the head and the two eyes
+    eye: np.ndarray  # (R, 1, 2) dark spot on the head
     keypoints: np.ndarray  # (R, 3, 2) head, body, tail, px
     alive: np.ndarray  # (R,) bool
+
+
+def to_pixels(geom_m: dict, camera: Camera, alive) -> RobotGeometry:
+    """One frame's geometry (arrays (R, k, 2) in metres, from `geometry.geometry_m`) -> pixels."""
+    g = {k: camera.to_px(np.asarray(v)) for k, v in geom_m.items()}
+    return RobotGeometry(alive=np.asarray(alive, bool), **g)
 
 
 _SHIFT = 4  # sub-pixel bits for cv2 drawing
@@ -229,53 +244,46 @@ def draw_robots(img: np.ndarray, scene: Scene, geom: RobotGeometry):
     """
     ids = np.zeros(img.shape[:2], np.uint8)
     H, W = img.shape[:2]
+    # Everything that can be done for all robots at once is, outside the drawing loop.
+    outline = np.concatenate([geom.body, geom.fin], axis=1)  # (R, P, 2)
+    lo = np.maximum(np.floor(outline.min(1)).astype(int) - 3, 0)
+    hi = np.minimum(np.ceil(outline.max(1)).astype(int) + 4, [W, H])
+    c = np.clip(np.round(geom.keypoints[:, 1]).astype(int), 0, [W - 1, H - 1])
+    gain = np.clip(scene.light[c[:, 1], c[:, 0]], 0.8, 1.2)[:, None]
+    haze = 0.7 * scene.haze[c[:, 1], c[:, 0]][:, None]
+    col = np.clip(scene.robot_colours * gain, 0, 255) * (1 - haze) + haze * scene.haze_colour
+    colours = {"col": col, "edge": col * 0.88, "lit": np.clip(col * 1.04 + 10, 0, 255),
+               "shine": np.clip(col + 0.35 * (255 - col), 0, 255), "spot": col * 0.6}
+    colours = {k: v.tolist() for k, v in colours.items()}
+    fixed = {k: _ipts(getattr(geom, k)) for k in ("body", "core", "fin", "pectoral", "highlight", "eye")}
+    spot_r = int(1.6 * _S)
     for k in scene.z_order:
-        if not geom.alive[k]:
-            continue
-        pts = np.concatenate([geom.body[k], geom.fin[k]], axis=0)
-        x0, y0 = np.floor(pts.min(0)).astype(int) - 3
-        x1, y1 = np.ceil(pts.max(0)).astype(int) + 4
-        x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
-        if x1 <= x0 or y1 <= y0:
+        (x0, y0), (x1, y1) = lo[k], hi[k]
+        if not geom.alive[k] or x1 <= x0 or y1 <= y0:
             continue
         roi = img[y0:y1, x0:x1]
-        o = np.array([x0, y0], np.float32)
-        base = scene.robot_colours[k]
-        cy = int(np.clip(geom.keypoints[k, 1, 1], 0, H - 1))
-        cx = int(np.clip(geom.keypoints[k, 1, 0], 0, W - 1))
-        gain = float(np.clip(scene.light[cy, cx], 0.8, 1.2))
-        haze = float(scene.haze[cy, cx]) * 0.7
-        col = np.clip(base * gain, 0, 255) * (1 - haze) + haze * scene.haze_colour
-        edge = col * 0.8
-        lit = np.clip(col * 1.04 + 10, 0, 255)
-        shine = np.clip(col + 0.35 * (255 - col), 0, 255)
-
+        o = np.array([x0, y0]) * int(_S)
+        body, core, fin = fixed["body"][k] - o, fixed["core"][k] - o, fixed["fin"][k] - o
         # Translucent fins first (the hull covers their roots).
         over = roi.copy()
-        cv2.fillPoly(over, [_ipts(geom.fin[k] - o)], col.tolist(), cv2.LINE_AA, _SHIFT)
-        for side in range(2):
-            cv2.fillPoly(over, [_ipts(geom.pectoral[k, side] - o)], col.tolist(), cv2.LINE_AA, _SHIFT)
+        cv2.fillPoly(over, [fin, *(fixed["pectoral"][k] - o)], colours["col"][k], cv2.LINE_AA, _SHIFT)
         cv2.addWeighted(over, 0.6, roi, 0.4, 0.0, dst=roi)
-        # Hull: darker rim, lit core, a specular stripe on the back, the dark spot and eyes.
-        cv2.fillPoly(roi, [_ipts(geom.body[k] - o)], edge.tolist(), cv2.LINE_AA, _SHIFT)
-        cv2.fillPoly(roi, [_ipts(geom.core[k] - o)], lit.tolist(), cv2.LINE_AA, _SHIFT)
-        cv2.polylines(roi, [_ipts(geom.highlight[k] - o)], False, shine.tolist(), 1, cv2.LINE_AA, _SHIFT)
-        # The electronics' dark spot on the head and two faint eyes.
-        cv2.circle(roi, tuple(_ipts(geom.eye[k, 0] - o)), int(1.6 * _S), (col * 0.45).tolist(), -1, cv2.LINE_AA, _SHIFT)
-        for e in (1, 2):
-            cv2.circle(roi, tuple(_ipts(geom.eye[k, e] - o)), int(0.9 * _S), (col * 0.6).tolist(), -1, cv2.LINE_AA,
-                       _SHIFT)
+        # Hull: slightly darker rim, lit core, a specular stripe on the back, the dark spot.
+        cv2.fillPoly(roi, [body], colours["edge"][k], cv2.LINE_AA, _SHIFT)
+        cv2.fillPoly(roi, [core], colours["lit"][k], cv2.LINE_AA, _SHIFT)
+        cv2.polylines(roi, [fixed["highlight"][k] - o], False, colours["shine"][k], 1, cv2.LINE_AA, _SHIFT)
+        cv2.circle(roi, tuple((fixed["eye"][k, 0] - o).tolist()), spot_r, colours["spot"][k], -1, cv2.LINE_AA, _SHIFT)
         # Label map: this robot now owns its hull and fin pixels.
-        id_roi = ids[y0:y1, x0:x1]
-        cv2.fillPoly(id_roi, [_ipts(geom.body[k] - o), _ipts(geom.fin[k] - o)], int(k) + 1, cv2.LINE_8, _SHIFT)
+        cv2.fillPoly(ids[y0:y1, x0:x1], [body, fin], int(k) + 1, cv2.LINE_8, _SHIFT)
     return ids
 
 
 def finish(img: np.ndarray, scene: Scene, t: int) -> np.ndarray:
     """Timestamp, optics blur and sensor noise: (H, W, 3) uint8 -> (H, W, 3) uint8."""
     cv2.putText(img, scene.timestamp, (6, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (40, 40, 215), 1, cv2.LINE_AA)
-    img = cv2.GaussianBlur(img, (0, 0), scene.blur_sigma)
-    rng = np.random.default_rng([scene.seed, t])
-    dx, dy = rng.integers(0, 2 * _PAD, 2)
-    n = scene.noise[dy:dy + IMAGE_H, dx:dx + IMAGE_W]
-    return np.clip(img.astype(np.int16) + n, 0, 255).astype(np.uint8)
+    img = cv2.GaussianBlur(img, (5, 5), scene.blur_sigma)
+    # Per-frame offsets into the noise bank, from (seed, t): the same frame always gets the same noise.
+    dx, dy = (np.random.SeedSequence([scene.seed, t]).generate_state(2) % (2 * _PAD)).tolist()
+    plus = scene.noise[0, dy:dy + IMAGE_H, dx:dx + IMAGE_W]
+    minus = scene.noise[1, dy:dy + IMAGE_H, dx:dx + IMAGE_W]
+    return cv2.subtract(cv2.add(img, plus), minus)

@@ -37,12 +37,12 @@ class BehaviourState:
 
 
 def init_behaviour(key, env_state: EnvState, bp: BehaviourParams = BehaviourParams()) -> BehaviourState:
-    key_s, key_a = jax.random.split(key)
     n = env_state.pos.shape[0]
+    u = jax.random.uniform(key, (2, n))
     return BehaviourState(
         wander_heading=env_state.heading,
-        speed=jax.random.uniform(key_s, (n,), minval=bp.speed_range_mps[0], maxval=bp.speed_range_mps[1]),
-        amp=jax.random.uniform(key_a, (n,), minval=bp.amp_range_rad[0], maxval=bp.amp_range_rad[1]),
+        speed=bp.speed_range_mps[0] + u[0] * (bp.speed_range_mps[1] - bp.speed_range_mps[0]),
+        amp=bp.amp_range_rad[0] + u[1] * (bp.amp_range_rad[1] - bp.amp_range_rad[0]),
         gather_point=jnp.array([1.5, 1.0]),
         gather_left_s=jnp.zeros(()),
     )
@@ -57,20 +57,23 @@ def make_scripted_policy(bp: BehaviourParams = BehaviourParams()):
 
     def policy(key, s: EnvState, b: BehaviourState, params: EnvParams):
         n = s.pos.shape[0]
-        keys = jax.random.split(key, 7)
+        key_u, key_z = jax.random.split(key)
+        # Two draws per step for everything (each random call is a large graph to compile).
+        u = jax.random.uniform(key_u, (2 * n + 4,))
+        z = jax.random.normal(key_z, (n,))
         dt = params.dt_s
         # Wander: at random times each robot picks a new heading and speed.
-        change = jax.random.uniform(keys[0], (n,)) < dt / bp.mean_turn_interval_s
-        new_heading = s.heading + bp.turn_sigma_rad * jax.random.normal(keys[1], (n,))
-        new_speed = jax.random.uniform(keys[2], (n,), minval=bp.speed_range_mps[0], maxval=bp.speed_range_mps[1])
+        change = u[:n] < dt / bp.mean_turn_interval_s
+        new_heading = s.heading + bp.turn_sigma_rad * z
+        lo, hi = bp.speed_range_mps
+        new_speed = lo + u[n:2 * n] * (hi - lo)
         wander = jnp.where(change, new_heading, b.wander_heading)
         speed = jnp.where(change, new_speed, b.speed)
 
         # Gatherings: start at random, aim every robot at one point near the middle of the pool.
-        start = (b.gather_left_s <= 0) & (jax.random.uniform(keys[3]) < dt * bp.gather_rate_hz)
-        point = jnp.array([params.pool_w_m, params.pool_h_m]) * jax.random.uniform(keys[4], (2,), minval=0.25,
-                                                                                    maxval=0.75)
-        dur = jax.random.uniform(keys[5], minval=bp.gather_duration_s[0], maxval=bp.gather_duration_s[1])
+        start = (b.gather_left_s <= 0) & (u[2 * n] < dt * bp.gather_rate_hz)
+        point = jnp.array([params.pool_w_m, params.pool_h_m]) * (0.25 + 0.5 * u[2 * n + 1:2 * n + 3])
+        dur = bp.gather_duration_s[0] + u[2 * n + 3] * (bp.gather_duration_s[1] - bp.gather_duration_s[0])
         gather_point = jnp.where(start, point, b.gather_point)
         gather_left = jnp.where(start, dur, b.gather_left_s - dt)
         # Each robot aims at its own spot on a small ring around the point, so they meet and

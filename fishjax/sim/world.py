@@ -91,17 +91,17 @@ def keypoints(state: EnvState, params: EnvParams):
 
 def random_poses(key, n, params: EnvParams, margin_m=0.35):
     """Non-overlapping random positions and headings for n robots (rejection on a jittered grid)."""
-    key_cell, key_jit, key_head = jax.random.split(key, 3)
     # A 6 x 4 grid of cells over the pool; robots take distinct cells, jittered inside them.
     gx, gy = 6, 4
-    cells = jax.random.permutation(key_cell, gx * gy)[:n]
+    u = jax.random.uniform(key, (gx * gy + 3 * n,))
+    cells = jnp.argsort(u[:gx * gy])[:n]  # a random permutation, cheaper to compile than permutation()
     cx = (cells % gx + 0.5) / gx
     cy = (cells // gx + 0.5) / gy
-    jit = jax.random.uniform(key_jit, (n, 2), minval=-0.15, maxval=0.15)
+    jit = 0.3 * u[gx * gy:gx * gy + 2 * n].reshape(n, 2) - 0.15
     w_in = params.pool_w_m - 2 * margin_m
     h_in = params.pool_h_m - 2 * margin_m
     pos = jnp.stack([margin_m + (cx + jit[:, 0] / gx) * w_in, margin_m + (cy + jit[:, 1] / gy) * h_in], -1)
-    heading = jax.random.uniform(key_head, (n,), minval=-jnp.pi, maxval=jnp.pi)
+    heading = (2 * u[gx * gy + 2 * n:] - 1) * jnp.pi
     return pos, heading
 
 
@@ -172,7 +172,6 @@ def _walls(pos, heading, q, params: EnvParams):
 
 def step(key, state: EnvState, action, params: EnvParams) -> EnvState:
     """Advance one control period.  action: (R, 3) commanded (freq Hz, amp rad, offset rad)."""
-    key_cur, key_v, key_w = jax.random.split(key, 3)
     dt = params.dt_s
     cmd = jnp.clip(action, jnp.array([0.0, 0.0, -0.8]), jnp.array([3.0, 0.8, 0.8]))
     cpg = state.cpg + (cmd - state.cpg) * (dt / params.cpg_tau_s)
@@ -185,11 +184,12 @@ def step(key, state: EnvState, action, params: EnvParams) -> EnvState:
     turn_rate = state.turn_rate + (turn_star - state.turn_rate) * (dt / params.turn_tau_s)
 
     n = state.pos.shape[0]
+    # One draw for all the noise of a step: each random call is a large graph for XLA to compile.
+    z = jax.random.normal(key, (2 + 3 * n,))
     current = state.current + (-state.current * dt / params.current_tau_s
-                               + params.current_sigma_mps * jnp.sqrt(2 * dt / params.current_tau_s)
-                               * jax.random.normal(key_cur, (2,)))
-    v_noise = params.noise_speed_mps * jax.random.normal(key_v, (n, 2))
-    w_noise = params.noise_turn_radps * jax.random.normal(key_w, (n,))
+                               + params.current_sigma_mps * jnp.sqrt(2 * dt / params.current_tau_s) * z[:2])
+    v_noise = params.noise_speed_mps * z[2:2 + 2 * n].reshape(n, 2)
+    w_noise = params.noise_turn_radps * z[2 + 2 * n:]
 
     heading = state.heading + (turn_rate + w_noise) * dt
     heading = jnp.mod(heading + jnp.pi, 2 * jnp.pi) - jnp.pi
