@@ -126,7 +126,7 @@ def reset(key, params: EnvParams, n_robots=MAX_ROBOTS, n_alive=None) -> EnvState
 
 
 def _collide(pos, heading, q, alive, params: EnvParams):
-    """Push overlapping robots apart: discs along each midline must not overlap.
+    """Push overlapping robots apart and out of the walls: discs along each midline must not overlap.
 
     pos (R,2), heading (R,), q (R,3), alive (R,) -> corrected pos (R,2).  For every pair of
     robots the deepest overlapping disc pair pushes both robots apart by half its depth (one
@@ -157,7 +157,8 @@ def _collide(pos, heading, q, alive, params: EnvParams):
         uy = jnp.take_along_axis(per_robot_pair(dy), deepest, -1)[..., 0]
         return pos + jnp.stack([(scale * ux).sum(1), (scale * uy).sum(1)], -1)
 
-    return jax.lax.fori_loop(0, params.collide_iters, one_iter, pos)
+    # Walls inside the loop: a robot squeezed against a wall passes the push on to its neighbour.
+    return jax.lax.fori_loop(0, params.collide_iters, lambda i, p: _walls(one_iter(i, p), heading, q, params), pos)
 
 
 def _walls(pos, heading, q, params: EnvParams):
@@ -199,8 +200,7 @@ def step(key, state: EnvState, action, params: EnvParams) -> EnvState:
     new = state.replace(pos=pos, heading=heading, speed=speed, turn_rate=turn_rate, phase=phase, cpg=cpg,
                         current=current, time_s=state.time_s + dt)
     p, a, q = pose(new, params)
-    pos = _collide(p, a, q, state.alive, params)
-    pos = _walls(pos, a, q, params)
+    pos = _collide(p, a, q, state.alive, params)  # ends with the wall projection: walls hold exactly
     pos = jnp.where(state.alive[:, None], pos, state.pos)  # parked robots stay parked
     # A contact or the wall takes the surge it opposes: a robot pressing on another slows down
     # instead of pressing harder every step.
