@@ -26,6 +26,28 @@ def _synth(args) -> int:
     return 0
 
 
+def _check(args) -> int:
+    import json
+
+    from fishjax.data.check import check_dataset
+
+    report = check_dataset(args.dataset, args.max_images)
+    if args.json:
+        print(json.dumps(report, indent=1, default=str))
+        return 0
+    for name, r in report.items():
+        print(f"{name}: {r['summary']}")
+        for record, reason in r["skipped"][:10]:
+            print(f"    skipped {record}: {reason}")
+        line = (f"    {r['robots']} robots; sizes {r['sizes']}; body points on robot colour "
+                f"{100 * r['body_on_robot_colour']:.1f} % of {r['visible_body_points']}; "
+                f"median head-body-tail {r['median_length_px']:.1f} px")
+        if "track_ids" in r:
+            line += f"; {r['track_ids']} track ids, largest body jump {r['max_body_jump_px']:.1f} px"
+        print(line)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fishjax", description=__doc__.splitlines()[0].rstrip(":") + ".")
     from fishjax import __version__
@@ -46,6 +68,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=0, help="render processes (default: one per core; 1 renders in this process)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_synth)
+
+    p = sub.add_parser("check", help="validate a dataset and print its label statistics",
+                       description="Load every split of a dataset in the Robotic-Fish-Pose-Dataset layout (the real "
+                                   "one or a synthetic one), report images skipped and why, and measure the labels: "
+                                   "body points on robot-coloured pixels, robot length, identities in videos.")
+    p.add_argument("dataset", help="dataset root (the folder holding training/ and testing/, or its parent)")
+    p.add_argument("--max-images", type=int, default=None, help="read at most this many images per split")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_check)
     return parser
 
 
@@ -60,7 +91,7 @@ def main(argv=None) -> int:
     enable_compilation_cache()
     try:
         return args.func(args)
-    except (ValueError, FileNotFoundError) as e:  # bad input: a clear message, not a traceback
+    except (ValueError, FileNotFoundError) as e:  # bad input (DatasetError too): a message, not a traceback
         print(f"fishjax {args.command}: error: {e}", file=sys.stderr)
         return 2
 

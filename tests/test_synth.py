@@ -88,3 +88,17 @@ def test_console_script_help():
     out = subprocess.run([sys.executable, "-m", "fishjax.cli", "synth", "--help"], capture_output=True, text=True,
                          check=True)
     assert "--train-images" in out.stdout and "--robots" in out.stdout
+
+
+def test_check_reports_a_corrupt_image_and_goes_on(dataset, tmp_path, capsys):
+    import shutil
+
+    root = tmp_path / "copy"
+    shutil.copytree(dataset, root)
+    (root / "training" / "trainImages" / "000002.jpg").write_bytes(b"not a jpeg")
+    assert main(["check", str(root)]) == 0
+    out = capsys.readouterr().out
+    assert "trainImages: loaded 5 images, 1 skipped" in out
+    assert "000002.jpg" in out and "unreadable" in out
+    assert main(["check", str(tmp_path / "nothing")]) == 2
+    assert "not found" in capsys.readouterr().err

@@ -88,3 +88,25 @@ def track_report(samples) -> dict:
         last = seen
         prev_video, prev_index = s.video, s.frame_index
     return {"track_ids": len(n_ids), "track_births_after_first_frame": births, "max_body_jump_px": max_jump}
+
+
+def check_dataset(root, max_images: int | None = None) -> dict:
+    """Load every split present under a dataset root (skipping bad images) and measure each.
+
+    Returns {split: {"summary": str, "skipped": [(record, reason)], **check_split(...)}}.
+    Raises DatasetError when no split is found.
+    """
+    from fishjax.data.coco import SPLITS, DatasetError, find_split, load_coco
+
+    out = {}
+    for name in SPLITS:
+        try:
+            path = find_split(root, name)
+        except DatasetError:
+            continue
+        coco = load_coco(path, on_error="skip")
+        out[name] = {"summary": coco.summary(), "skipped": [list(map(str, s)) for s in coco.skipped],
+                     **check_split(coco, max_images)}
+    if not out:
+        find_split(root, "trainImages")  # raises with what was looked for and what exists
+    return out

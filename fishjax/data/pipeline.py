@@ -303,6 +303,7 @@ def make_batches(
     drop_last: bool | None = None,
     align: Literal["topleft", "center"] = "topleft",
     num_workers: int | None = None,
+    start_batch: int = 0,
 ) -> Iterator[dict]:
     """One epoch of fixed-shape batches (B = batch_size, R = max_robots, H, W = out_wh[::-1]).
 
@@ -324,6 +325,8 @@ def make_batches(
         augment. When False the last batch is padded with empty rows (image_index -1, mask False).
       num_workers: decode threads (OpenCV releases the GIL); default min(4, cpu count). One batch
         is prepared ahead while the caller uses the current one.
+      start_batch: skip the epoch's first batches without loading them (a resumed run continues
+        the same epoch with the same order and augmentations).
     Images with more than ``max_robots`` robots keep the first ``max_robots`` (one warning per call).
     Raises DatasetError (from :func:`read_image`) for an image that cannot be read.
     """
@@ -374,8 +377,8 @@ def make_batches(
             indices = order[b * batch_size : (b + 1) * batch_size]
             return indices, [pool.submit(work, int(i)) for i in indices]
 
-        pending = submit(0) if n_batches > 0 else None
-        for b in range(n_batches):
+        pending = submit(start_batch) if start_batch < n_batches else None
+        for b in range(start_batch, n_batches):
             indices, futures = pending
             pending = submit(b + 1) if b + 1 < n_batches else None  # prefetch
             yield assemble(indices, [f.result() for f in futures])

@@ -1,0 +1,1 @@
+"""Training infrastructure shared by TAB and IOL: checkpoints, logs, progress, data parallelism."""
