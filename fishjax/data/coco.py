@@ -333,7 +333,7 @@ def _check_categories(json_path: Path, categories: list) -> set:
     return ids
 
 
-def _parse_image(img: Any, index: int, image_dir: Path, json_dir: Path) -> dict | str:
+def _parse_image(img: Any, index: int, image_dir: Path, json_dir: Path, check_images: bool = True) -> dict | str:
     """Checked fields of one image record (no pixels read), or the reason it is unusable."""
     if not isinstance(img, dict):
         return f"bad image record: expected an object, got {type(img).__name__}"
@@ -358,7 +358,7 @@ def _parse_image(img: Any, index: int, image_dir: Path, json_dir: Path) -> dict 
         return f"bad image record: frame_index {fi!r} is not an integer"
     video = img.get("video")
     path = _resolve_image(fn, image_dir, json_dir)
-    reason = _sniff_image(path)
+    reason = _sniff_image(path) if check_images or None in size else None
     if reason is not None:
         return f"{reason}: {path}" if reason == "missing image" else reason
     if None in size:
@@ -431,6 +431,7 @@ def load_coco(
     *,
     on_error: Literal["raise", "skip"] = "raise",
     area: Literal["auto", "file", "length"] = "auto",
+    check_images: bool = True,
 ) -> CocoSet:
     """Load and validate one COCO keypoint file.
 
@@ -450,6 +451,8 @@ def load_coco(
         the file as a whole (missing, not JSON, bad categories) raise in both modes.
       area: "auto": the file's ``area`` when > 0 and not merely the box's w*h, else the
         0.10 * L^2 default; "file": the file's area when > 0; "length": always the default.
+      check_images: False for labels only (e.g. scoring predictions against a GT json whose images
+        are elsewhere): image files are not looked at, unless the json lacks an image's size.
     Returns:
       a :class:`CocoSet`; images without annotations are kept (n = 0).
     Raises:
@@ -475,7 +478,7 @@ def load_coco(
     bad_ids: set = set()  # ids of images already dropped
     for i, img in enumerate(data["images"]):
         record = _image_record(img, i)
-        parsed = _parse_image(img, i, image_dir, json_path.parent)
+        parsed = _parse_image(img, i, image_dir, json_path.parent, check_images)
         if isinstance(parsed, dict) and (parsed["image_id"] in images or parsed["image_id"] in bad_ids):
             # Annotations could belong to either record, so neither is trustworthy.
             images.pop(parsed["image_id"], None)
