@@ -48,6 +48,16 @@ def _check(args) -> int:
     return 0
 
 
+def _eval_pose(args) -> int:
+    import json
+
+    from fishjax.eval import evaluate_pose, format_report
+
+    report = evaluate_pose(args.gt, args.pred, image_dir=args.image_dir)
+    print(json.dumps(report) if args.json else format_report(report))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fishjax", description=__doc__.splitlines()[0].rstrip(":") + ".")
     from fishjax import __version__
@@ -77,6 +87,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-images", type=int, default=None, help="read at most this many images per split")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_check)
+
+    p = sub.add_parser("eval", help="score predictions: pose (OKS AP, PCK, RMSE)",
+                       description="Score predictions by the evaluation protocol of DESIGN.md.")
+    ev = p.add_subparsers(dest="what", metavar="WHAT", required=True)
+    q = ev.add_parser("pose", help="OKS AP / AP50 / AP75 (pycocotools, sigma 0.063), PCK at 2/5/10 px, RMSE",
+                      description="OKS average precision with pycocotools COCOeval(iouType='keypoints'), "
+                                  "kpt_oks_sigmas 0.063 for head, body, tail and GT area = silhouette area (0.10 L^2 "
+                                  "when the file has none); PCK at 2 / 5 / 10 px and per-keypoint RMSE in pixels.")
+    q.add_argument("--gt", required=True, help="COCO keypoint json with the ground truth")
+    q.add_argument("--pred", required=True, help="COCO keypoint results json (fishjax predict writes one)")
+    q.add_argument("--image-dir", default=None, help=argparse.SUPPRESS)
+    q.add_argument("--json", action="store_true",
+                   help="print one JSON object (AP, AP50, AP75, PCK2, PCK5, PCK10, rmse_head, rmse_body, rmse_tail)")
+    q.set_defaults(func=_eval_pose)
     return parser
 
 

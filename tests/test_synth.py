@@ -102,3 +102,16 @@ def test_check_reports_a_corrupt_image_and_goes_on(dataset, tmp_path, capsys):
     assert "000002.jpg" in out and "unreadable" in out
     assert main(["check", str(tmp_path / "nothing")]) == 2
     assert "not found" in capsys.readouterr().err
+
+
+def test_eval_pose_command_scores_ground_truth_as_perfect(dataset, tmp_path, capsys):
+    import json
+
+    coco = load_split(dataset, "testImages")
+    preds = [{"image_id": s.image_id, "category_id": 1, "score": 1.0,
+              "keypoints": np.concatenate([k[:, :2], np.ones((3, 1))], 1).reshape(-1).tolist()}
+             for s in coco.samples for k in s.keypoints]
+    (tmp_path / "p.json").write_text(json.dumps(preds))
+    assert main(["eval", "pose", "--gt", str(coco.json_path), "--pred", str(tmp_path / "p.json"), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["AP"] == pytest.approx(1.0) and report["PCK2"] == 1.0 and report["rmse_body"] == 0.0
