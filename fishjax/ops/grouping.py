@@ -1,0 +1,308 @@
+"""Parsing robots from keypoint peaks, part affinity fields and detected boxes (host, numpy).
+
+OpenPose's bottom-up grouping, restricted by YOLO's top-down boxes (DESIGN.md, TAB parsing):
+
+1. A candidate limb (head->body or body->tail) is a pair of peaks that both lie in one common
+   detected box (boxes grown by ``box_margin`` px so a snout just outside a tight box still
+   counts). Its score is the line integral of the PAF along the pair (:func:`limb_scores`),
+   with OpenPose's penalty for long limbs; pairs shorter than a minimum length are no limbs.
+2. Each limb type is a one-to-one matching of peaks, global over the image (not per box, so a
+   body gets at most one head and one tail even when boxes overlap). Default: greedy by score,
+   as OpenPose. Option: Hungarian (``scipy.optimize.linear_sum_assignment``, largest total
+   score). On synthetic scenes greedy was as good as Hungarian on crossings and touching
+   robots, and better with spurious peaks: the largest total trades one strong true limb for
+   two weaker false ones (tests/test_ops_grouping.py has such a scene).
+3. Completion: a body with one limb whose other limb failed (two robots overlapping nearly
+   head to head average their fields to ~0 over a long stretch) gets the missing part on weaker
+   PAF support plus length and bend (:func:`_complete_limbs`). A lone body never starts a
+   robot this way.
+4. A robot is a body peak (the anchor: every robot has a body) with its matched head and tail.
+   It belongs to one box: the box holding most of its parts (margin included); ties go to a box
+   holding the body, then to the higher box score. Its parts are never split between boxes:
+   they all stay with the robot even if some lie outside that box. One box may hold several
+   robots.
+5. Robots with no part in any box are dropped (top-down corrects bottom-up) unless
+   ``keep_unboxed``; then pairs of peaks outside every box may be limbs too, and such robots get
+   ``box = -1``.
+
+Robot score = box score x pose score, pose score = (sum of the 3 part scores + sum of the 2 limb
+scores) / 5, each clipped to [0, 1], a missing part or limb counting 0 (1 for a perfect, whole,
+confirmed robot).
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import Literal, Sequence
+
+import numpy as np
+
+from fishjax.ops.heatmaps import LIMBS, sample_bilinear
+
+__all__ = [
+    "ROBOT_LENGTH_PX",
+    "LIMB_FRACTIONS",
+    "MAX_LIMB_PX",
+    "MIN_LIMB_PX",
+    "limb_scores",
+    "points_in_boxes",
+    "match_pairs",
+    "group_robots",
+]
+
+ROBOT_LENGTH_PX = 53.0  # head-to-tail midline in network px (95-100 native px x 416/752)
+LIMB_FRACTIONS = (0.55, 0.45)  # head->body, body->tail shares of the length (DESIGN.md)
+# A limb may be 1.5x its typical length before it is penalised: robots vary a little in
+# apparent size, and bending only shortens the head-body and body-tail chords.
+MAX_LIMB_PX = tuple(1.5 * f * ROBOT_LENGTH_PX for f in LIMB_FRACTIONS)  # (43.7, 35.8)
+# ... and below 0.6x it is no limb: the head is rigid, and a strong bend shortens the body->tail
+# chord by well under 40 % (synthetic labels: head->body 0.98-1.04x, body->tail 0.86-1.04x).
+MIN_LIMB_PX = tuple(0.6 * f * ROBOT_LENGTH_PX for f in LIMB_FRACTIONS)  # (17.5, 14.3)
+
+
+def limb_scores(
+    paf, a, b, stride: float = 4, n_samples: int = 10, max_length: float = np.inf, *,
+    min_length: float = 0.0, min_fraction: float = 0.0, sample_threshold: float = 0.05,
+) -> np.ndarray:
+    """OpenPose limb scores: mean of PAF . unit(a -> b) at points on the segment a -> b.
+
+    score = mean_t paf(a + t (b - a)) . u  +  min(max_length / |b - a| - 1, 0),
+    t = linspace(0, 1, n_samples). The second term (OpenPose's distance prior) penalises limbs
+    longer than ``max_length`` (-0.5 at twice the length). Limbs shorter than ``min_length`` are
+    no limbs at all (ours): seen from overhead at a fixed height every robot has nearly the same
+    limb lengths, and where two robots overlap head to head, a short pair made of one robot's
+    body and the other's tail sits on the other robot's field and would otherwise score well.
+
+    Args:
+      paf: (H, W, 2) one limb's field at output stride ``stride``.
+      a, b: (Na, 2), (Nb, 2) [x, y] input px of the limb's start and end candidates.
+      max_length, min_length: input px.
+      min_fraction: at least this share of the samples must have a dot product above
+        ``sample_threshold`` (OpenPose uses 0.8), else the score is -inf: a line that is strong
+        on one half only is not a limb.
+    Returns:
+      float64 (Na, Nb); -inf for pairs shorter than ``min_length`` (or coincident) and for pairs
+      failing ``min_fraction``.
+    """
+    a = np.asarray(a, np.float64).reshape(-1, 2)
+    b = np.asarray(b, np.float64).reshape(-1, 2)
+    d = b[None, :, :] - a[:, None, :]  # (Na, Nb, 2)
+    length = np.linalg.norm(d, axis=-1)
+    u = d / np.maximum(length, 1e-9)[..., None]
+    t = np.linspace(0.0, 1.0, n_samples)
+    pts = a[:, None, None, :] + t[:, None] * d[:, :, None, :]  # (Na, Nb, n, 2)
+    dots = np.sum(sample_bilinear(paf, pts, stride) * u[:, :, None, :], axis=-1)  # (Na, Nb, n)
+    with np.errstate(divide="ignore"):
+        prior = np.minimum(max_length / length - 1.0, 0.0)
+    score = dots.mean(axis=-1) + prior
+    ok = (length > 1e-6) & (length >= min_length) & (np.mean(dots > sample_threshold, axis=-1) >= min_fraction)
+    return np.where(ok, score, -np.inf)
+
+
+def points_in_boxes(xy, boxes, margin: float = 0.0) -> np.ndarray:
+    """(N, 2) px points inside (M, >=4) xyxy boxes grown by ``margin`` px: bool (N, M)."""
+    xy = np.asarray(xy, np.float64).reshape(-1, 2)
+    bx = np.asarray(boxes, np.float64)
+    bx = bx.reshape(-1, bx.shape[-1] if bx.size else 4)
+    x, y = xy[:, None, 0], xy[:, None, 1]
+    return ((x >= bx[:, 0] - margin) & (x <= bx[:, 2] + margin)
+            & (y >= bx[:, 1] - margin) & (y <= bx[:, 3] + margin))
+
+
+def match_pairs(weights, allowed, method: Literal["hungarian", "greedy"] = "greedy") -> list[tuple[int, int]]:
+    """One-to-one matching of rows to columns over allowed pairs with positive weight.
+
+    "hungarian" maximises the total weight (not the number of pairs: a disallowed pair costs 0,
+    the same as leaving both ends unmatched). "greedy" takes pairs by weight, descending, while
+    both ends are free (OpenPose).
+
+    Args:
+      weights: (Na, Nb) float; allowed: (Na, Nb) bool.
+    Returns:
+      [(row, col), ...] sorted by row.
+    """
+    weights = np.asarray(weights, np.float64)
+    ok = np.asarray(allowed, bool) & np.isfinite(weights) & (weights > 0)
+    if not ok.any():
+        return []
+    if method == "hungarian":
+        from scipy.optimize import linear_sum_assignment  # the one scipy use; imported on need
+
+        rows, cols = linear_sum_assignment(np.where(ok, -weights, 0.0))
+        pairs = [(int(r), int(c)) for r, c in zip(rows, cols) if ok[r, c]]
+    elif method == "greedy":
+        ra, cb = np.nonzero(ok)
+        used_a, used_b, pairs = set(), set(), []
+        for k in np.argsort(-weights[ra, cb], kind="stable"):
+            r, c = int(ra[k]), int(cb[k])
+            if r not in used_a and c not in used_b:
+                used_a.add(r)
+                used_b.add(c)
+                pairs.append((r, c))
+    else:
+        raise ValueError(f"method must be 'hungarian' or 'greedy', got {method!r}")
+    return sorted(pairs)
+
+
+def group_robots(
+    peaks: Sequence[np.ndarray],
+    pafs,
+    boxes,
+    stride: float = 4,
+    *,
+    n_samples: int = 10,
+    max_lengths: Sequence[float] = MAX_LIMB_PX,
+    min_lengths: Sequence[float] = MIN_LIMB_PX,
+    min_limb_score: float = 0.2,
+    min_fraction: float = 0.8,
+    part_weight: float = 0.1,
+    box_margin: float = 5.0,
+    min_parts: int = 2,
+    keep_unboxed: bool = False,
+    unboxed_score: float = 0.5,
+    matching: Literal["hungarian", "greedy"] = "greedy",
+    complete_limbs: bool = True,
+    complete_fraction: float = 0.2,
+    max_bend_deg: float = 75.0,
+) -> list[dict]:
+    """Group keypoint peaks into robots with the PAFs, inside detected boxes (module docstring).
+
+    Args:
+      peaks: 3 arrays (N_k, 3) [x, y, score] input px, for head, body, tail (e.g. from
+        :func:`fishjax.ops.heatmaps.find_peaks`).
+      pafs: (H, W, 4) at output stride ``stride``, channels [head->body dx, dy, body->tail dx, dy].
+      boxes: (M, 5) [x0, y0, x1, y1, score] input px, after NMS.
+      max_lengths: (2,) px, per limb, beyond which the limb score is penalised; min_lengths: (2,)
+        px, below which a pair is no limb (:func:`limb_scores`). Scale both with the robots'
+        apparent size if it changes (resized ROI crops, another camera height).
+      min_limb_score: a limb's PAF score must reach it.
+      min_fraction: share of the PAF samples that must support a limb (:func:`limb_scores`).
+      part_weight: the matching weight of a limb is its score + part_weight x the mean of its two
+        peaks' scores, so of two equally supported candidates the stronger peak wins (a spurious
+        weak peak lying on a real limb does not steal it).
+      box_margin: px by which boxes are grown for "lies in the box".
+      min_parts: fewer parts than this (a lone body peak by default) is not a robot.
+      keep_unboxed: keep robots outside every box (bottom-up only there), with box score
+        ``unboxed_score``.
+      matching: "greedy" (default) or "hungarian" (:func:`match_pairs`; needs scipy).
+      complete_limbs: give a robot that has one confirmed limb its other part on weaker PAF
+        evidence plus geometry (:func:`_complete_limbs`). Where two robots cross or overlap
+        nearly head to head the averaged PAF cancels over a long stretch, and the limbs there
+        fail ``min_fraction``.
+      complete_fraction: the share of supporting samples such a completing limb needs.
+      max_bend_deg: largest angle between head->body and body->tail for that completion (the
+        synthetic labels reach 64 degrees).
+    Returns:
+      Robots sorted by score (descending), each a dict: "keypoints" float64 (3, 3) [x, y, score]
+      (NaN, NaN, 0 for a missing part), "score" float, "box" int index into ``boxes`` (-1 if none).
+    """
+    parts = [np.asarray(p, np.float64).reshape(-1, 3) for p in peaks]
+    if len(parts) != 3:
+        raise ValueError(f"need peaks for head, body and tail, got {len(parts)} arrays")
+    boxes = np.asarray(boxes, np.float64).reshape(-1, 5)
+    pafs = np.asarray(pafs)
+    inside = [points_in_boxes(p[:, :2], boxes, box_margin) for p in parts]  # (N_k, M) each
+    outside = [~ins.any(axis=1) for ins in inside]  # (N_k,) in no box
+
+    # links[l][i_from] = (i_to, limb score) for limb l.
+    links: list[dict[int, tuple[int, float]]] = []
+    weak = []  # per limb (Na, Nb): score under complete_fraction, -inf where not allowed
+    for l, (ka, kb) in enumerate(LIMBS):
+        pa, pb = parts[ka], parts[kb]
+        common = (inside[ka].astype(np.int64) @ inside[kb].T.astype(np.int64)) > 0  # (Na, Nb)
+        if keep_unboxed:
+            common |= outside[ka][:, None] & outside[kb][None, :]
+        score = partial(limb_scores, pafs[..., 2 * l : 2 * l + 2], pa[:, :2], pb[:, :2], stride, n_samples,
+                        max_lengths[l], min_length=min_lengths[l])
+        s = score(min_fraction=min_fraction)
+        allowed = common & (s >= min_limb_score)
+        w = s + part_weight * (pa[:, None, 2] + pb[None, :, 2]) / 2
+        links.append({i: (j, float(s[i, j])) for i, j in match_pairs(w, allowed, matching)})
+        if complete_limbs:
+            weak.append(np.where(common, score(min_fraction=complete_fraction), -np.inf))
+
+    if complete_limbs:
+        _complete_limbs(links, parts, weak, min_lengths, max_lengths, max_bend_deg)
+    head_of = {j: (i, sc) for i, (j, sc) in links[0].items()}  # body -> (head, score)
+    tail_of = links[1]  # body -> (tail, score)
+    robots = []
+    for j in range(len(parts[1])):
+        members = {1: j}  # keypoint type -> peak index
+        limb_sc = []
+        if j in head_of:
+            members[0], sc = head_of[j]
+            limb_sc.append(sc)
+        if j in tail_of:
+            members[2], sc = tail_of[j]
+            limb_sc.append(sc)
+        if len(members) < min_parts:
+            continue
+        box, box_score = _choose_box(members, inside, boxes)
+        if box < 0:
+            if not keep_unboxed:
+                continue
+            box_score = unboxed_score
+        kps = np.full((3, 3), np.nan)
+        kps[:, 2] = 0.0
+        for k, i in members.items():
+            kps[k] = parts[k][i]
+        pose = (np.clip(kps[:, 2], 0, 1).sum() + np.clip(limb_sc, 0, 1).sum()) / 5
+        robots.append({"keypoints": kps, "score": float(box_score * pose), "box": int(box)})
+    robots.sort(key=lambda r: -r["score"])
+    return robots
+
+
+def _complete_limbs(links, parts, weak, min_lengths, max_lengths, max_bend_deg: float) -> None:
+    """Give bodies with exactly one limb their missing part on weaker evidence; edits ``links``.
+
+    A candidate is a part no robot holds, with a finite ``weak`` score (a common box, length at
+    least the minimum, ``complete_fraction`` of the PAF samples supporting it), at most the
+    maximum length, bending by at most ``max_bend_deg`` from the robot's other limb. Weight:
+    weak score + cos(bend) - |log(length / typical)|, typical = sqrt(min * max); taken greedily.
+    The limb keeps its weak score, clipped at 0, so such a robot scores lower than a fully
+    confirmed one. Only robots that already have a confirmed limb are completed: a lone body,
+    or a spurious one, never starts a robot this way, and a part with no field towards the body
+    (a spurious peak, with the real part hidden) is not attached.
+    """
+    heads, bodies, tails = (p[:, :2] for p in parts)
+    head_of = {j: i for i, (j, _) in links[0].items()}
+    tail_of = {j: t for j, (t, _) in links[1].items()}
+    free = [set(range(len(heads))) - set(links[0]), None, set(range(len(tails))) - set(tail_of.values())]
+    cos_min = np.cos(np.deg2rad(max_bend_deg))
+    cands = []  # (weight, limb, from index, to index)
+    for j in sorted(set(head_of) ^ set(tail_of)):  # bodies with exactly one limb
+        if j in tail_of:  # a head is missing: head -> body must continue body -> tail
+            ref = _unit(tails[tail_of[j]] - bodies[j])
+            pool, limb = [(bodies[j] - heads[i], i, j) for i in free[0] if np.isfinite(weak[0][i, j])], 0
+        else:
+            ref = _unit(bodies[j] - heads[head_of[j]])
+            pool, limb = [(tails[t] - bodies[j], j, t) for t in free[2] if np.isfinite(weak[1][j, t])], 1
+        typical = np.sqrt(min_lengths[limb] * max_lengths[limb])
+        for d, a, b in pool:
+            length = np.linalg.norm(d)
+            cos = float(np.dot(d / length, ref))
+            if length <= max_lengths[limb] and cos >= cos_min:
+                cands.append((weak[limb][a, b] + cos - abs(np.log(length / typical)), limb, a, b))
+    done = set()  # (limb, body) pairs completed
+    for _, limb, a, b in sorted(cands, key=lambda c: -c[0]):
+        part, body = (a, b) if limb == 0 else (b, a)
+        if part in free[2 * limb] and (limb, body) not in done:
+            free[2 * limb].discard(part)
+            done.add((limb, body))
+            links[limb][a] = (b, max(float(weak[limb][a, b]), 0.0))
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / max(float(np.linalg.norm(v)), 1e-9)
+
+
+def _choose_box(members: dict[int, int], inside: list[np.ndarray], boxes: np.ndarray) -> tuple[int, float]:
+    """The box holding most of a robot's parts (ties: holds the body, then higher score), or -1."""
+    if len(boxes) == 0:
+        return -1, 0.0
+    counts = sum(inside[k][i].astype(np.int64) for k, i in members.items())  # (M,)
+    if counts.max() == 0:
+        return -1, 0.0
+    body_in = inside[1][members[1]].astype(np.int64)
+    best = int(np.lexsort((boxes[:, 4], body_in, counts))[-1])
+    return best, float(boxes[best, 4])
