@@ -58,8 +58,47 @@ def _eval_pose(args) -> int:
     return 0
 
 
+def _train_tab(args) -> int:
+    from fishjax.config import load_config
+    from fishjax.tab.train import train_and_evaluate
+
+    cfg = load_config(args.config, args.set)
+    last = train_and_evaluate(cfg, args.workdir, progress=not args.quiet)
+    print(f"step {last.get('step')}: loss {last.get('loss', float('nan')):.4f}; weights, log.jsonl and loss.png "
+          f"in {args.workdir}")
+    return 0
+
+
+def _predict(args) -> int:
+    import json
+    from pathlib import Path
+
+    from fishjax.tab.predict import Predictor
+
+    predictor = Predictor.from_file(args.checkpoint)
+    source = Path(args.source)
+    if source.is_dir():
+        results = predictor.predict_folder(source, progress=not args.quiet)
+        n = len([p for p in source.iterdir()])
+    elif source.suffix == ".json":
+        from fishjax.data import load_coco
+
+        coco = load_coco(source, on_error="skip")
+        for record, reason in coco.skipped:
+            print(f"warning: skipped {record}: {reason}", file=sys.stderr)
+        results = predictor.predict_coco(coco, progress=not args.quiet)
+        predictor.skipped += coco.skipped
+        n = len(coco.samples) + len(coco.skipped)
+    else:
+        raise ValueError(f"{source}: expected a COCO json or a folder of images")
+    Path(args.out).write_text(json.dumps(results))
+    print(f"{len(results)} robots in {n - len(predictor.skipped)} images -> {args.out}"
+          f" ({len(predictor.skipped)} skipped)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="fishjax", description=__doc__.splitlines()[0].rstrip(":") + ".")
+    parser = argparse.ArgumentParser(prog="fishjax", description=__doc__.splitlines()[0])
     from fishjax import __version__
 
     parser.add_argument("--version", action="version", version=f"fishjax {__version__}")
@@ -87,6 +126,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-images", type=int, default=None, help="read at most this many images per split")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_check)
+
+    p = sub.add_parser("train", help="train a model from a config file (tab)",
+                       description="Train from an experiment config (a Python file with get_config()). A rerun "
+                                   "in the same workdir resumes from its last checkpoint.")
+    tr = p.add_subparsers(dest="what", metavar="WHAT", required=True)
+    q = tr.add_parser("tab", help="the TAB pose estimator", description="Train TAB (EfficientNet + YOLOv3 + OpenPose).")
+    q.add_argument("--config", required=True, help="experiment file, e.g. experiments/tab/b0_synth.py")
+    q.add_argument("--workdir", required=True, help="checkpoints, log.jsonl, loss.png and weights go here")
+    q.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="override config fields, e.g. steps=100 model.backbone=tiny data=data/synth")
+    q.add_argument("--quiet", action="store_true", help="no progress bar")
+    q.set_defaults(func=_train_tab)
+
+    p = sub.add_parser("predict", help="run TAB on a COCO json or a folder of images -> COCO results",
+                       description="Pose estimation with TAB. SOURCE is a COCO keypoint json (images in the folder "
+                                   "named like it: trainImages.json -> trainImages/) or a folder of images "
+                                   "(image_id = file stem). Writes COCO keypoint results in native pixels.")
+    p.add_argument("source")
+    p.add_argument("--out", required=True, help="results json")
+    p.add_argument("--checkpoint", default=None, help="weights file or training workdir (default: bundled)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_predict)
 
     p = sub.add_parser("eval", help="score predictions: pose (OKS AP, PCK, RMSE)",
                        description="Score predictions by the evaluation protocol of DESIGN.md.")

@@ -1,0 +1,175 @@
+"""TAB inference: letterbox -> jitted network -> parsing (boxes + NMS, peaks, PAF grouping in boxes)
+-> robots in native image pixels, and COCO keypoint results for a dataset or a folder of images.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp")
+
+
+@dataclass(frozen=True)
+class ParseConfig:
+    box_score: float = 0.3  # objectness to keep a box
+    nms_iou: float = 0.45
+    max_boxes: int = 20
+    peak_threshold: float = 0.15  # heatmap value of a keypoint peak
+    min_robot_score: float = 0.05
+
+
+class Predictor:
+    """Runs a TAB model on images.  variables = {"params", "batch_stats"}."""
+
+    def __init__(self, model_cfg, variables, parse: ParseConfig = ParseConfig()):
+        import jax
+
+        from fishjax.models.tab import make_tab
+
+        self.model_cfg = model_cfg
+        self.model = make_tab(model_cfg)
+        self.variables = variables
+        self.parse_cfg = parse
+        self._forward = jax.jit(lambda v, x: self.model.apply(v, x.astype("float32") / 255.0, train=False)[0])
+
+    @classmethod
+    def from_file(cls, path=None, parse: ParseConfig = ParseConfig()) -> "Predictor":
+        """Load weights written by `export_weights` (default: the bundled ones)."""
+        model_cfg, variables = load_weights(path)
+        return cls(model_cfg, variables, parse)
+
+    # -- stages -------------------------------------------------------------------------------
+    def preprocess(self, img: np.ndarray):
+        """(H, W, 3) uint8 BGR native -> ((h, w, 3) uint8 network image, Letterbox)."""
+        from fishjax.data.pipeline import letterbox
+
+        h, w = self.model_cfg.input_hw
+        return letterbox(img, (w, h))
+
+    def forward(self, batch: np.ndarray) -> dict:
+        """(B, h, w, 3) uint8 -> network outputs as numpy arrays."""
+        import jax
+
+        return jax.device_get(self._forward(self.variables, batch))
+
+    def parse(self, outputs: dict, b: int, lb) -> list[dict]:
+        """Robots of image b of a forward pass, in native px: [{"keypoints" (3, 3) [x, y, score],
+        "score", "bbox" [x, y, w, h]}], best first."""
+        from fishjax.ops import boxes as box_ops
+        from fishjax.ops import heatmaps as hm_ops
+        from fishjax.ops.grouping import group_robots
+
+        pc, mc = self.parse_cfg, self.model_cfg
+        boxes = np.zeros((0, 5))
+        if "yolo" in outputs:
+            dec = box_ops.decode_yolo([o[b] for o in outputs["yolo"]], np.asarray(mc.anchors), box_ops.STRIDES)
+            dec = dec[dec[:, 4] > pc.box_score]
+            boxes = dec[box_ops.nms(dec[:, :4], dec[:, 4], pc.nms_iou, pc.max_boxes)]
+        if "heatmaps" not in outputs:
+            raise ValueError("this TAB has no estimator (TAB-w/o-E): it finds boxes, not keypoints")
+        hm, paf = outputs["heatmaps"][b], outputs["pafs"][b]
+        peaks = [hm_ops.find_peaks(hm[..., k], pc.peak_threshold, 1, mc.heatmap_stride) for k in range(3)]
+        robots = group_robots(peaks, paf, boxes, mc.heatmap_stride, keep_unboxed="yolo" not in outputs)
+        out = []
+        for r in robots:
+            if r["score"] < pc.min_robot_score:
+                continue
+            kp = r["keypoints"].copy()
+            missing = ~np.isfinite(kp[:, 0])
+            kp[missing, :2] = kp[1, :2]  # a missing part is reported at the body, with score 0
+            kp[:, :2] = lb.to_native(kp[:, :2])
+            if r["box"] >= 0:
+                x0y0 = lb.to_native(boxes[r["box"], :2])
+                x1y1 = lb.to_native(boxes[r["box"], 2:4])
+            else:
+                x0y0, x1y1 = kp[:, :2].min(0) - 5, kp[:, :2].max(0) + 5
+            out.append({"keypoints": kp, "score": float(r["score"]),
+                        "bbox": [float(x0y0[0]), float(x0y0[1]), float(x1y1[0] - x0y0[0]), float(x1y1[1] - x0y0[1])]})
+        return out
+
+    def predict_images(self, images: list[np.ndarray]) -> list[list[dict]]:
+        """Native BGR images (any size) -> robots per image, in native px."""
+        pre = [self.preprocess(im) for im in images]
+        out = self.forward(np.stack([p[0] for p in pre]))
+        return [self.parse(out, b, pre[b][1]) for b in range(len(images))]
+
+    # -- datasets -----------------------------------------------------------------------------
+    def predict_coco(self, coco, batch_size: int = 4, progress: bool = True) -> list[dict]:
+        """COCO keypoint results for every readable image of a CocoSet; unreadable ones are
+        skipped with a warning (counted in self.skipped)."""
+        from fishjax.data import DatasetError, read_image
+
+        items = []
+        for s in coco.samples:
+            items.append((s.image_id, lambda s=s: read_image(s), str(s.path)))
+        return self._predict_items(items, batch_size, progress, DatasetError)
+
+    def predict_folder(self, folder, batch_size: int = 4, progress: bool = True) -> list[dict]:
+        """Results for the images of a folder (sorted by name); image_id = file stem."""
+        import cv2
+
+        files = sorted(p for p in Path(folder).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        items = [(p.stem, lambda p=p: cv2.imread(str(p)), str(p)) for p in files]
+        return self._predict_items(items, batch_size, progress, Exception)
+
+    def _predict_items(self, items, batch_size, progress, read_error) -> list[dict]:
+        from tqdm import tqdm
+
+        self.skipped = []
+        results = []
+        bar = tqdm(total=len(items), unit="img", desc="predict", disable=not progress)
+        for i0 in range(0, len(items), batch_size):
+            ids, imgs = [], []
+            for image_id, read, name in items[i0:i0 + batch_size]:
+                try:
+                    img = read()
+                except read_error as e:
+                    img, reason = None, str(e)
+                else:
+                    reason = "unreadable image"
+                if img is None or img.ndim != 3 or img.shape[2] != 3:
+                    warnings.warn(f"skipping {name}: {reason}", stacklevel=2)
+                    self.skipped.append((name, reason))
+                    continue
+                ids.append(image_id)
+                imgs.append(img)
+            if imgs:
+                for image_id, robots in zip(ids, self.predict_images(imgs)):
+                    results.extend(to_coco_results(image_id, robots))
+            bar.update(len(items[i0:i0 + batch_size]))
+        bar.close()
+        return results
+
+
+def to_coco_results(image_id, robots: list[dict]) -> list[dict]:
+    return [{"image_id": image_id, "category_id": 1,
+             "keypoints": [round(float(v), 2) for v in r["keypoints"].reshape(-1)],
+             "score": round(r["score"], 5), "bbox": [round(v, 2) for v in r["bbox"]]} for r in robots]
+
+
+BUNDLED = Path(__file__).resolve().parents[1] / "weights" / "tab.msgpack"
+
+
+def load_weights(path=None):
+    """(TABConfig, variables) from a file written by `fishjax.tab.train.export_weights`."""
+    from flax import serialization
+
+    from fishjax.tab.train import model_config_from_json
+
+    path = Path(path) if path else BUNDLED
+    if path.is_dir():  # a training workdir
+        path = path / "tab_weights.msgpack"
+    if not path.is_file():
+        raise FileNotFoundError(f"no TAB weights at {path}" + (" (no bundled weights yet: train with "
+                                "`fishjax train tab` and pass --checkpoint)" if path == BUNDLED else ""))
+    payload = serialization.msgpack_restore(path.read_bytes())
+    try:
+        model_cfg = model_config_from_json(json.loads(payload["config"]))
+    except (KeyError, TypeError) as e:
+        raise ValueError(f"{path}: not a fishjax TAB weights file ({e})") from e
+    return model_cfg, {"params": payload["params"], "batch_stats": payload["batch_stats"]}

@@ -1,0 +1,298 @@
+"""Train TAB: `train_and_evaluate(config, workdir)`.
+
+A jitted pure step with the state donated; optax Adam at the base lr, halved when the loss stops
+falling (optax.contrib.reduce_on_plateau); parts of the network frozen by optax.multi_transform
+(the paper's TAB-f-D / TAB-f-E); orbax checkpoints every `checkpoint_every` steps, and a rerun in
+the same workdir resumes at the same step with the same data order; JSON-lines log, a loss-curve
+PNG and a progress bar; data-parallel over every visible device (fishjax.training.parallel).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from fishjax.models.tab import TABConfig
+from fishjax.tab.loss import LossConfig
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a TAB run depends on.  Experiment files under experiments/tab/ build one."""
+
+    model: TABConfig = field(default_factory=TABConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    data: str = "data/synth"  # dataset root in the Robotic-Fish-Pose-Dataset layout
+    train_split: str = "trainImages"
+    val_split: str | None = "testImages"
+    batch_size: int = 8
+    steps: int = 20000
+    lr: float = 8e-3  # the paper's base lr
+    warmup_steps: int = 200
+    plateau_every: int = 200  # steps averaged into one plateau check
+    plateau_patience: int = 5  # checks without improvement before the lr halves
+    grad_clip: float = 10.0
+    freeze: tuple[str, ...] = ()  # subset of ("backbone", "detector", "estimator")
+    max_robots: int = 8
+    seed: int = 0
+    log_every: int = 20
+    checkpoint_every: int = 250
+    eval_every: int = 2000
+    eval_images: int = 100
+    fit_anchors: bool = True  # k-means the 9 anchors on the training boxes before step 0
+
+    def replace(self, **kw) -> "TrainConfig":
+        return dataclasses.replace(self, **kw)
+
+
+@dataclass
+class _Batches:
+    """Endless stream of training batches, epoch by epoch, resumable at any step."""
+
+    coco: object
+    cfg: TrainConfig
+    model_cfg: TABConfig
+
+    @property
+    def per_epoch(self) -> int:
+        return len(self.coco.samples) // self.cfg.batch_size
+
+    def from_step(self, step: int):
+        from fishjax.data.pipeline import make_batches
+        from fishjax.ops.boxes import STRIDES, yolo_targets_batch
+
+        h, w = self.model_cfg.input_hw
+        grids = tuple((h // s, w // s) for s in STRIDES)
+        epoch, start = divmod(step, self.per_epoch)
+        while True:
+            for batch in make_batches(self.coco, self.cfg.batch_size, seed=self.cfg.seed, epoch=epoch,
+                                      max_robots=self.cfg.max_robots, out_wh=(w, h), augment=True,
+                                      start_batch=start):
+                out = {k: batch[k] for k in ("image", "keypoints", "boxes", "mask")}
+                if self.model_cfg.detector:
+                    for s, t in enumerate(yolo_targets_batch(batch["boxes"], batch["mask"], self.model_cfg.anchors,
+                                                             STRIDES, grids)):
+                        out[f"yolo{s}"] = t
+                yield out
+            epoch, start = epoch + 1, 0
+
+
+def make_optimizer(cfg: TrainConfig, params):
+    import optax
+
+    from fishjax.models.tab import param_groups
+
+    schedule = optax.linear_schedule(cfg.lr * 0.01, cfg.lr, max(cfg.warmup_steps, 1))
+    adam = optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(schedule))
+    if cfg.freeze:
+        labels = {k: jax_tree_labels(v, "frozen" if k in cfg.freeze else "train") for k, v in param_groups(params).items()}
+        adam = optax.multi_transform({"train": adam, "frozen": optax.set_to_zero()}, labels)
+    plateau = optax.contrib.reduce_on_plateau(factor=0.5, patience=cfg.plateau_patience,
+                                              accumulation_size=cfg.plateau_every, rtol=1e-3, cooldown=1)
+    return optax.chain(adam, plateau)
+
+
+def jax_tree_labels(tree, label):
+    import jax
+
+    return jax.tree.map(lambda _: label, tree)
+
+
+def make_state_and_step(cfg: TrainConfig, model_cfg: TABConfig):
+    """(init_state(key) -> state, train_step(state, batch) -> (state, metrics), model)."""
+    import jax
+    import jax.numpy as jnp
+    from flax import struct
+
+    from fishjax.models.tab import make_tab
+    from fishjax.tab.loss import tab_loss
+
+    model = make_tab(model_cfg)
+    h, w = model_cfg.input_hw
+
+    @struct.dataclass
+    class State:
+        step: jax.Array
+        params: dict
+        batch_stats: dict
+        opt_state: tuple
+
+    def init_state(key):
+        variables = model.init(key, jnp.zeros((1, h, w, 3), jnp.float32))
+        tx = make_optimizer(cfg, variables["params"])
+        return State(step=jnp.zeros((), jnp.int32), params=variables["params"],
+                     batch_stats=variables.get("batch_stats", {}), opt_state=tx.init(variables["params"]))
+
+    def train_step(state, batch):
+        import optax
+
+        tx = make_optimizer(cfg, state.params)
+        x = batch["image"].astype(jnp.float32) / 255.0
+        targets = {"keypoints": batch["keypoints"], "boxes": batch["boxes"], "mask": batch["mask"],
+                   "yolo": [batch[f"yolo{s}"] for s in range(3)] if model_cfg.detector else None}
+        key = jax.random.fold_in(jax.random.key(cfg.seed), state.step)
+
+        def loss_fn(params):
+            out, aux = model.apply({"params": params, "batch_stats": state.batch_stats}, x, train=True, key=key)
+            loss, parts = tab_loss(out, targets, model_cfg, cfg.loss)
+            return loss, (parts, aux)
+
+        (loss, (parts, aux)), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
+        updates, opt_state = tx.update(grads, state.opt_state, state.params, value=loss)
+        params = optax.apply_updates(state.params, updates)
+        lr_scale = opt_state[-1].scale  # reduce_on_plateau is the last link of the chain
+        metrics = {"loss": loss, "grad_norm": optax.tree.norm(grads), "lr_scale": lr_scale, **parts}
+        return State(step=state.step + 1, params=params, batch_stats=aux.get("batch_stats", state.batch_stats),
+                     opt_state=opt_state), metrics
+
+    return init_state, jax.jit(train_step, donate_argnums=(0,)), model
+
+
+def _fit_anchors(coco, model_cfg: TABConfig) -> TABConfig:
+    from fishjax.data.pipeline import letterbox_params
+    from fishjax.models.anchors import fit_anchors
+
+    h, w = model_cfg.input_hw
+    wh = []
+    for s in coco.samples:
+        lb = letterbox_params((s.width, s.height), (w, h))
+        if len(s.boxes):
+            wh.append(s.boxes[:, 2:4] * lb.scale)
+    anchors = fit_anchors(np.concatenate(wh), k=9)
+    return dataclasses.replace(model_cfg, anchors=tuple(tuple(round(float(v), 2) for v in a) for a in anchors))
+
+
+def train_and_evaluate(cfg: TrainConfig, workdir, progress: bool = True) -> dict:
+    """Train (or resume) in `workdir`; returns the last logged metrics and eval scores."""
+    import jax
+
+    from fishjax.data import load_split
+    from fishjax.training import parallel
+    from fishjax.training.checkpoint import Checkpointer
+    from fishjax.training.metrics import RunLog, plot_curves
+    from fishjax.training.metrics import progress as progress_bar
+
+    workdir = Path(workdir)
+    workdir.mkdir(parents=True, exist_ok=True)
+    coco = load_split(cfg.data, cfg.train_split, on_error="skip")
+    if len(coco.samples) < cfg.batch_size:
+        raise ValueError(f"{coco.json_path}: {len(coco.samples)} usable images, fewer than batch_size {cfg.batch_size}")
+    model_cfg = _resolve_model_config(cfg, coco, workdir)
+    init_state, train_step, model = make_state_and_step(cfg, model_cfg)
+    mesh = parallel.data_mesh()
+    ckpt = Checkpointer(workdir, cfg.checkpoint_every)
+    abstract = jax.eval_shape(init_state, jax.random.key(cfg.seed))
+    if ckpt.latest_step() is None:
+        state = parallel.replicate(init_state(jax.random.key(cfg.seed)), mesh)
+        start = 0
+    else:
+        state, start = ckpt.restore_or(jax.tree.map(
+            lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=parallel.replicated(mesh)), abstract))
+    log = RunLog(workdir)
+    log.write(kind="start", step=start, config=_jsonable(cfg.replace(model=model_cfg)), devices=len(jax.devices()),
+              train_images=len(coco.samples), skipped=len(coco.skipped))
+    batches = _Batches(coco, cfg, model_cfg).from_step(start)
+    last, t_last, n_last = {}, time.perf_counter(), 0
+    bar = progress_bar(cfg.steps, start, "train tab", disable=not progress)
+    try:
+        for step in range(start, cfg.steps):
+            batch = parallel.shard_batch(next(batches), mesh)
+            state, metrics = train_step(state, batch)
+            n_last += cfg.batch_size
+            if (step + 1) % cfg.log_every == 0 or step + 1 == cfg.steps:
+                metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
+                now = time.perf_counter()
+                rate = n_last / (now - t_last)
+                t_last, n_last = now, 0
+                last = {"step": step + 1, **metrics, "images_per_s": rate}
+                log.write(kind="train", **last)
+                bar.set_postfix(loss=f"{metrics['loss']:.3f}", img_s=f"{rate:.1f}", lr=f"{cfg.lr * metrics['lr_scale']:.1e}")
+            bar.update(1)
+            if ckpt.save(step + 1, state):
+                plot_curves(log, workdir / "loss.png", keys=("loss", "heatmap", "paf", "obj"), title="TAB")
+            if cfg.val_split and cfg.eval_every and (step + 1) % cfg.eval_every == 0:
+                scores = evaluate_checkpoint(model, state, cfg, model_cfg)
+                log.write(kind="eval", step=step + 1, **scores)
+                last["eval"] = scores
+    finally:
+        bar.close()
+    ckpt.save(cfg.steps, state, force=True)
+    export_weights(state, model_cfg, workdir / "tab_weights.msgpack")
+    plot_curves(log, workdir / "loss.png", keys=("loss", "heatmap", "paf", "obj"), title="TAB")
+    ckpt.close()
+    return last
+
+
+def _resolve_model_config(cfg: TrainConfig, coco, workdir: Path) -> TABConfig:
+    """The model config of this run, fixed at step 0 (anchors fitted) and reused when resuming."""
+    path = workdir / "model_config.json"
+    if path.exists():
+        return model_config_from_json(json.loads(path.read_text()))
+    model_cfg = _fit_anchors(coco, cfg.model) if cfg.fit_anchors and cfg.model.detector else cfg.model
+    path.write_text(json.dumps(model_config_to_json(model_cfg), indent=1))
+    return model_cfg
+
+
+def model_config_to_json(mc: TABConfig) -> dict:
+    d = dataclasses.asdict(mc)
+    d["dtype"] = np.dtype(mc.dtype).name
+    return d
+
+
+def model_config_from_json(d: dict) -> TABConfig:
+    import jax.numpy as jnp
+
+    d = dict(d)
+    d["dtype"] = jnp.dtype(d.get("dtype", "float32"))
+    for k in ("input_hw", "detector_features", "estimator_features"):
+        if k in d:
+            d[k] = tuple(d[k])
+    d["anchors"] = tuple(tuple(a) for a in d["anchors"])
+    return TABConfig(**d)
+
+
+def export_weights(state, model_cfg: TABConfig, path) -> Path:
+    """Inference weights (params + batch stats, no optimizer state) and the model config, one file."""
+    import jax
+    from flax import serialization
+
+    payload = {"config": json.dumps(model_config_to_json(model_cfg)),
+               "params": jax.device_get(state.params), "batch_stats": jax.device_get(state.batch_stats)}
+    path = Path(path)
+    path.write_bytes(serialization.msgpack_serialize(payload))
+    return path
+
+
+def evaluate_checkpoint(model, state, cfg: TrainConfig, model_cfg: TABConfig) -> dict:
+    """OKS AP etc. (fishjax.eval) of the current state on the first `eval_images` of the val split."""
+    from fishjax.data import load_split
+    from fishjax.eval import evaluate_pose
+    from fishjax.tab.predict import Predictor
+
+    coco = load_split(cfg.data, cfg.val_split, on_error="skip")
+    coco.samples = coco.samples[: cfg.eval_images]
+    pred = Predictor(model_cfg, {"params": state.params, "batch_stats": state.batch_stats})
+    results = pred.predict_coco(coco, progress=False)
+    keep = {s.image_id for s in coco.samples}
+    report = evaluate_pose(coco, [r for r in results if r["image_id"] in keep])
+    return {k: report[k] for k in ("AP", "AP50", "AP75", "PCK2", "PCK5", "rmse_body") if report.get(k) is not None}
+
+
+def _jsonable(cfg) -> dict:
+    def conv(x):
+        if dataclasses.is_dataclass(x):
+            return {k: conv(v) for k, v in dataclasses.asdict(x).items()}
+        if isinstance(x, dict):
+            return {k: conv(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [conv(v) for v in x]
+        if isinstance(x, (str, int, float, bool)) or x is None:
+            return x
+        return str(x)
+
+    return conv(cfg)

@@ -1,0 +1,89 @@
+"""TAB training loop: a few steps of a tiny model, resume, data order, data parallelism, predict."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from fishjax.cli import main
+
+TINY = ["model.backbone='tiny'", "model.detector_features=(16, 16, 16)", "model.estimator_features=(16, 16, 16)",
+        "model.detector_blocks=1", "batch_size=2", "log_every=1", "checkpoint_every=2", "eval_every=0",
+        "warmup_steps=1"]
+CONFIG = "experiments/tab/tiny_smoke.py"
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    root = tmp_path_factory.mktemp("tabdata")
+    assert main(["synth", "--out", str(root), "--seed", "3", "--train-images", "8", "--test-images", "4",
+                 "--train-frames", "0", "--test-frames", "0", "--quiet"]) == 0
+    return root
+
+
+def _train(data, workdir, steps, extra=()):
+    return main(["train", "tab", "--config", CONFIG, "--workdir", str(workdir), "--quiet", "--set", f"data='{data}'",
+                 f"steps={steps}", *TINY, *extra])
+
+
+def test_train_resume_and_predict(data, tmp_path):
+    work = tmp_path / "run"
+    assert _train(data, work, 2) == 0
+    log = [json.loads(line) for line in (work / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in log if r["kind"] == "train"] == [1, 2]
+    assert np.isfinite(log[-1]["loss"])
+    assert (work / "loss.png").is_file() and (work / "tab_weights.msgpack").is_file()
+    # A rerun in the same workdir resumes at step 2 and goes on.
+    assert _train(data, work, 3) == 0
+    log = [json.loads(line) for line in (work / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in log if r["kind"] == "start"] == [0, 2]
+    assert [r["step"] for r in log if r["kind"] == "train"] == [1, 2, 3]
+    # predict with the run's weights writes COCO results (possibly empty for an untrained net).
+    out = tmp_path / "preds.json"
+    assert main(["predict", str(data / "testing" / "testImages.json"), "--out", str(out), "--checkpoint", str(work),
+                 "--quiet"]) == 0
+    assert isinstance(json.loads(out.read_text()), list)
+
+
+def test_resumed_data_order_is_the_same(data):
+    from fishjax.config import load_config
+    from fishjax.data import load_split
+    from fishjax.tab.train import _Batches
+
+    cfg = load_config(CONFIG, [f"data='{data}'", *TINY])
+    coco = load_split(data, "trainImages")
+    fresh = _Batches(coco, cfg, cfg.model).from_step(0)
+    batches = [next(fresh) for _ in range(6)]  # crosses an epoch boundary (4 batches per epoch)
+    for k in (1, 4, 5):
+        resumed = next(_Batches(coco, cfg, cfg.model).from_step(k))
+        for name in ("image", "keypoints", "yolo0"):
+            np.testing.assert_array_equal(resumed[name], batches[k][name])
+
+
+def test_two_devices_give_the_same_loss_as_one(data, tmp_path):
+    script = f"""
+import json, sys, jax
+from fishjax.config import load_config
+from fishjax.data import load_split
+from fishjax.tab.train import _Batches, make_state_and_step
+from fishjax.training import parallel
+cfg = load_config({CONFIG!r}, {[f"data='{data}'", *TINY]!r})
+coco = load_split({str(data)!r}, "trainImages")
+init_state, step, _ = make_state_and_step(cfg, cfg.model)
+mesh = parallel.data_mesh()
+state = parallel.replicate(init_state(jax.random.key(0)), mesh)
+batch = parallel.shard_batch(next(_Batches(coco, cfg, cfg.model).from_step(0)), mesh)
+_, m = step(state, batch)
+print(json.dumps({{"devices": len(jax.devices()), "loss": float(m["loss"])}}))
+"""
+    losses = {}
+    for n in (1, 2):
+        env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={n}", FISHJAX_CACHE="off")
+        out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, check=True)
+        r = json.loads(out.stdout.strip().splitlines()[-1])
+        assert r["devices"] == n
+        losses[n] = r["loss"]
+    assert losses[2] == pytest.approx(losses[1], rel=1e-4)
