@@ -75,7 +75,7 @@ def phased(x, w, s):
                for i in range(k) for j in range(k))
 
 
-CANDIDATES = {"grouped": grouped, "shifted": shifted, "phased": phased, "einsum": einsum, "fishjax": depthwise_conv}
+CANDIDATES = {"grouped": grouped, "shifted": shifted, "phased": phased, "fishjax": depthwise_conv, "einsum": einsum}
 FORWARD_ONLY = ("einsum",)  # 10-40x slower than shifted forward already; its backward only costs bench time
 
 
@@ -116,11 +116,15 @@ def main():
             grad = {n: jax.jit(jax.grad(lambda x, kern, ct, f=f: jnp.sum(f(x, kern, s) * ct), argnums=(0, 1)))
                     for n, f in CANDIDATES.items() if n not in FORWARD_ONLY}
             ref_grad = grad["grouped"](x, kern, ct)
-            err = {n: float(jnp.max(jnp.abs(f(x, kern) - ref))) for n, f in fwd.items()}
             grad_err = {n: max(float(jnp.max(jnp.abs(a - b)) / jnp.max(jnp.abs(b)))
                                for a, b in zip(g(x, kern, ct), ref_grad)) for n, g in grad.items()}
-            tf = time_rounds(fwd, (x, kern), args.reps)
             tb = time_rounds(grad, (x, kern, ct), args.reps)
+            # einsum goes last: whatever runs after it pays for the page faults of the huge buffers
+            # it frees (the same forward HLO timed 1.3-2x slower right after it)
+            err, tf = {}, {}
+            for group in ([n for n in fwd if n != "einsum"], ["einsum"]):
+                err.update({n: float(jnp.max(jnp.abs(fwd[n](x, kern) - ref))) for n in group})
+                tf.update(time_rounds({n: fwd[n] for n in group}, (x, kern), args.reps))
             row = {"input": [args.batch, h, w, c], "kernel": k, "stride": s,
                    "fwd_ms": {n: v[0] for n, v in tf.items()}, "fwd_min_ms": {n: v[1] for n, v in tf.items()},
                    "fwd_bwd_ms": {n: v[0] for n, v in tb.items()},

@@ -1,5 +1,10 @@
-"""TAB and its parts on tiny configs: shapes, strides, ablations, parameter groups, gradients."""
+"""TAB and its parts on tiny configs: shapes, strides, ablations, parameter groups, gradients.
 
+XLA:CPU compiles slowly, so the tiny TAB is compiled three times only (init, eval apply, one train
+step); everything else about shapes is checked with jax.eval_shape, which traces without compiling.
+"""
+
+import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -9,29 +14,36 @@ from jax import lax
 
 from fishjax.models import TABConfig, fit_anchors, make_tab, param_groups
 from fishjax.models.depthwise import DepthwiseConv, depthwise_conv
-from fishjax.models.efficientnet import VARIANTS, EfficientNet, round_filters
+from fishjax.models.efficientnet import VARIANTS, EfficientNet, PatchConv, round_filters
 
 H, W = 64, 96  # tiny input: strides 8/16/32 give 8x12, 4x6, 2x3
 
 
 def tiny(**kw):
-    return make_tab(TABConfig(backbone="tiny", input_hw=(H, W), detector_features=(32, 16, 8),
-                              estimator_features=(16, 8, 8), **kw))
+    # no MBConv blocks in the detector paths: a third less to compile (b0 traces them below)
+    kw = {"detector_features": (32, 16, 8), "detector_blocks": 0, "estimator_features": (16, 8, 8), **kw}
+    return make_tab(TABConfig(backbone="tiny", input_hw=(H, W), **kw))
+
+
+def normal(seed, shape):
+    """Test inputs from numpy: an eager jax.random draw would compile a kernel per shape."""
+    return jnp.asarray(np.random.default_rng(seed).standard_normal(shape), jnp.float32)
 
 
 @pytest.fixture(scope="module")
 def x():
-    return jax.random.uniform(jax.random.key(0), (2, H, W, 3))
+    return jnp.asarray(np.random.default_rng(0).uniform(size=(2, H, W, 3)), jnp.float32)
 
 
 @pytest.fixture(scope="module")
 def full(x):
-    tab = tiny()
+    """Tiny TAB with stochastic depth (which adds no parameters) and its initial variables."""
+    tab = tiny(drop_path_rate=0.5)
     return tab, jax.jit(tab.init)(jax.random.key(1), x)
 
 
 def shapes(tab, x):
-    """(variables, outputs) as ShapeDtypeStructs: traced, never compiled (fast)."""
+    """(variables, eval outputs) as ShapeDtypeStructs: traced, never compiled."""
     variables = jax.eval_shape(tab.init, jax.random.key(1), x)
     return variables, jax.eval_shape(lambda v, x: tab.apply(v, x)[0], variables, x)
 
@@ -41,15 +53,13 @@ def grouped_conv(x, kernel, stride):
                                     feature_group_count=x.shape[-1])
 
 
-@pytest.mark.parametrize("hw", [(9, 13), (8, 12), (2, 7)])
-@pytest.mark.parametrize("k", [3, 5])
-@pytest.mark.parametrize("stride", [1, 2])
+@pytest.mark.parametrize("hw, k, stride", [
+    ((9, 13), 3, 1), ((8, 12), 5, 1), ((8, 12), 3, 2), ((9, 13), 5, 2), ((9, 13), 3, 2), ((7, 6), 5, 2)])
 def test_depthwise_equals_grouped_conv(hw, k, stride):
-    """Values and gradients (input and kernel) on odd and even sizes, both strides."""
-    key_x, key_k, key_g = jax.random.split(jax.random.key(k * 10 + stride), 3)
-    x = jax.random.normal(key_x, (2, *hw, 6))
-    kernel = jax.random.normal(key_k, (k, k, 1, 6))
-    ct = jax.random.normal(key_g, (2, -(-hw[0] // stride), -(-hw[1] // stride), 6))
+    """Values and gradients (input and kernel) on odd and even sizes, both strides and kernels."""
+    x = normal(0, (2, *hw, 6))
+    kernel = normal(1, (k, k, 1, 6))
+    ct = normal(2, (2, -(-hw[0] // stride), -(-hw[1] // stride), 6))
 
     @jax.jit
     def both(x, kernel, ct):
@@ -65,16 +75,19 @@ def test_depthwise_equals_grouped_conv(hw, k, stride):
         np.testing.assert_allclose(g, r, rtol=1e-4, atol=1e-4)
 
 
-def test_depthwise_module_is_a_drop_in_for_grouped_nn_conv():
-    import flax.linen as nn
-
-    x = jax.random.normal(jax.random.key(0), (1, 10, 7, 4))
-    ref = nn.Conv(4, (5, 5), 2, padding="SAME", feature_group_count=4)
-    mine = DepthwiseConv((5, 5), 2, use_bias=True)
-    v = jax.jit(ref.init)(jax.random.key(1), x)
-    assert jax.tree.map(jnp.shape, jax.eval_shape(mine.init, jax.random.key(1), x)) == jax.tree.map(jnp.shape, v)
-    y, y_ref = jax.jit(lambda v, x: (mine.apply(v, x), ref.apply(v, x)))(v, x)
-    np.testing.assert_allclose(y, y_ref, rtol=1e-5, atol=1e-5)
+def test_depthwise_and_patch_conv_are_drop_ins_for_nn_conv():
+    x = normal(0, (1, 10, 7, 4))
+    grouped = nn.Conv(4, (5, 5), 2, padding="SAME", feature_group_count=4)
+    dense = nn.Conv(6, (3, 3), 2, padding="SAME", use_bias=False)
+    depthwise, patch = DepthwiseConv((5, 5), 2, use_bias=True), PatchConv(6, 3, 2)
+    v_grouped = {"params": {"kernel": normal(1, (5, 5, 1, 4)), "bias": normal(2, (4,))}}
+    v_dense = {"params": {"kernel": normal(3, (3, 3, 4, 6))}}
+    for mine, ref, v in ((depthwise, grouped, v_grouped), (patch, dense, v_dense)):
+        shape = jax.tree.map(jnp.shape, jax.eval_shape(mine.init, jax.random.key(1), x))
+        assert shape == jax.tree.map(jnp.shape, jax.eval_shape(ref.init, jax.random.key(1), x))
+        assert shape == jax.tree.map(jnp.shape, v)
+        y, y_ref = jax.jit(lambda v, x: (mine.apply(v, x), ref.apply(v, x)))(v, x)
+        np.testing.assert_allclose(y, y_ref, rtol=1e-5, atol=1e-5)
 
 
 def test_round_filters_matches_reference():
@@ -92,6 +105,21 @@ def test_outputs_shapes_and_strides(full, x):
     assert out["heatmaps"].shape == (2, H // 4, W // 4, 3)
     assert out["pafs"].shape == (2, H // 4, W // 4, 4)
     assert all(np.all(np.isfinite(a)) for a in jax.tree.leaves(out))
+    # objectness starts at the prior (1 %): the predictor's kernel is small, its bias the logit
+    obj = jax.nn.sigmoid(out["yolo"][0][..., 4])
+    assert 0.003 < float(jnp.median(obj)) < 0.03
+
+
+def test_init_draws_the_intended_scales(full, x):
+    tab, variables = full
+    p = variables["params"]["backbone"]
+    kernel = p["MBConv_1"]["ConvBN_0"]["Dense_0"]["kernel"]  # 1x1 expand (8, 16): He over fan-out
+    assert abs(float(jnp.std(kernel)) / np.sqrt(2 / kernel.shape[-1]) - 1) < 0.25
+    dw = p["MBConv_1"]["DepthwiseConv_0"]["kernel"]  # (3, 3, 1, 16): He over the 9 taps
+    assert abs(float(jnp.std(dw)) / np.sqrt(2 / 9) - 1) < 0.25
+    assert not np.allclose(p["MBConv_1"]["Project_0"]["kernel"][:4, :4], p["MBConv_2"]["Project_0"]["kernel"][:4, :4])
+    again = jax.jit(tab.init)(jax.random.key(1), x)
+    jax.tree.map(np.testing.assert_array_equal, again, variables)
 
 
 def test_param_groups_and_ablations(full, x):
@@ -112,19 +140,24 @@ def test_param_groups_and_ablations(full, x):
 def test_heatmap_stride_option(x):
     _, out = shapes(tiny(heatmap_stride=2), x)
     assert out["heatmaps"].shape == (2, H // 2, W // 2, 3) and out["pafs"].shape == (2, H // 2, W // 2, 4)
-    _, out = shapes(tiny(heatmap_stride=8), x)
+    _, out = shapes(tiny(heatmap_stride=8, detector=False), x)
     assert out["heatmaps"].shape == (2, H // 8, W // 8, 3)
 
 
-def test_rejects_inputs_not_multiple_of_32(full):
+def test_rejects_bad_inputs_and_configs(full):
     tab, variables = full
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="multiples of 32"):
         tab.apply(variables, jnp.zeros((1, 70, 96, 3)))
+    with pytest.raises(ValueError, match="detector, the estimator"):
+        TABConfig(detector=False, estimator=False)
+    with pytest.raises(ValueError, match="9 anchors"):
+        TABConfig(anchors=((10, 10),) * 6)
 
 
-def test_jit_grad_and_frozen_detector(full, x):
-    """One jitted SGD step on a dummy loss, in train mode; the detector frozen by an optax mask
-    stays put (TAB-f-D) while the backbone moves, and the batch stats are updated."""
+def test_jit_train_step_frozen_detector_and_stochastic_depth(full, x):
+    """One jitted SGD step on a dummy loss in train mode: gradients are finite; the detector, frozen
+    by an optax mask (TAB-f-D), stays put while the backbone moves; batch stats update; the
+    stochastic-depth key changes the loss and the same key gives the same loss."""
     tab, variables = full
     params, stats = variables["params"], variables["batch_stats"]
     tx = optax.multi_transform({"backbone": optax.sgd(0.1), "estimator": optax.sgd(0.1),
@@ -132,16 +165,16 @@ def test_jit_grad_and_frozen_detector(full, x):
     opt_state = tx.init(params)
 
     @jax.jit
-    def step(params, stats, opt_state, x):
+    def step(params, stats, opt_state, x, key):
         def loss_fn(p):
-            out, aux = tab.apply({"params": p, "batch_stats": stats}, x, train=True)
+            out, aux = tab.apply({"params": p, "batch_stats": stats}, x, train=True, key=key)
             return sum(jnp.mean(jnp.square(v)) for v in jax.tree.leaves(out)), aux
 
         (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params)
         updates, opt_state = tx.update(grads, opt_state, params)
         return optax.apply_updates(params, updates), aux, loss, grads
 
-    new, aux, loss, grads = step(params, stats, opt_state, x)
+    new, aux, loss, grads = step(params, stats, opt_state, x, jax.random.key(2))
     assert np.isfinite(float(loss))
     assert all(np.all(np.isfinite(g)) for g in jax.tree.leaves(grads))
     assert all(float(jnp.abs(g).max()) > 0 for g in jax.tree.leaves(grads["detector"]["pred0"]))
@@ -153,14 +186,10 @@ def test_jit_grad_and_frozen_detector(full, x):
     changed = jax.tree.map(lambda a, b: bool(jnp.any(a != b)), aux["batch_stats"], stats)
     assert all(jax.tree.leaves(changed))
 
-
-def test_stochastic_depth_uses_the_key(full, x):
-    variables = full[1]  # stochastic depth adds no parameters
-    tab = tiny(drop_path_rate=0.5)
-    apply = jax.jit(lambda v, x, key: tab.apply(v, x, train=True, key=key)[0]["heatmaps"])
-    a, b = apply(variables, x, jax.random.key(2)), apply(variables, x, jax.random.key(3))
-    assert not np.allclose(a, b)
-    np.testing.assert_array_equal(a, apply(variables, x, jax.random.key(2)))
+    # a block is dropped per sample with p = 0.2 here: over 6 keys the losses cannot all agree
+    losses = {float(step(params, stats, opt_state, x, jax.random.key(k))[2]) for k in range(3, 9)}
+    assert len(losses) > 1
+    assert float(step(params, stats, opt_state, x, jax.random.key(2))[2]) == float(loss)
 
 
 def test_b0_builds_at_full_size():
@@ -176,13 +205,16 @@ def test_b0_builds_at_full_size():
 
 def test_backbone_variants_widen_and_deepen():
     x = jax.ShapeDtypeStruct((1, 64, 64, 3), jnp.float32)
-    channels = {}
+    channels, blocks = {}, {}
     for name in ("b0", "b4", "b0_lite"):
-        feats = jax.eval_shape(lambda x: EfficientNet(VARIANTS[name]).init_with_output(jax.random.key(0), x, False)[0], x)
+        feats, variables = jax.eval_shape(
+            lambda x: EfficientNet(VARIANTS[name]).init_with_output(jax.random.key(0), x, False), x)
         channels[name] = [f.shape[-1] for f in feats]
+        blocks[name] = sum(k.startswith("MBConv") for k in variables["params"])
         assert [f.shape[1] for f in feats] == [8, 4, 2]
     assert channels["b0"] == [40, 112, 320] and channels["b4"] == [56, 160, 448]
     assert channels["b0_lite"] == [24, 56, 160]
+    assert blocks["b0"] == blocks["b0_lite"] == 16 and blocks["b4"] == 32
 
 
 def test_fit_anchors_recovers_clusters():
@@ -191,9 +223,9 @@ def test_fit_anchors_recovers_clusters():
     boxes = np.concatenate([c * rng.uniform(0.95, 1.05, (200, 2)) for c in true])
     anchors = fit_anchors(boxes, k=9, seed=0)
     assert anchors.shape == (9, 2) and anchors.dtype == np.float32
-    area = anchors.prod(1)
-    assert np.all(np.diff(area) >= 0)
-    # every true cluster has an anchor within 6 %
+    assert np.all(np.diff(anchors.prod(1)) >= 0)  # sorted by area
     err = np.abs(anchors[None] - true[:, None]).max(-1) / true[:, None].max(-1)
-    assert err.min(1).max() < 0.06
+    assert err.min(1).max() < 0.06  # every true cluster has an anchor within 6 %
     np.testing.assert_array_equal(anchors, fit_anchors(boxes, k=9, seed=0))
+    with pytest.raises(ValueError):
+        fit_anchors(boxes[:5])

@@ -60,6 +60,56 @@ def run_predictor(predictor, xy_px, visible):
     return np.asarray(mean), np.asarray(ok)
 
 
+def states_over_video(predictor, xy_px, visible):
+    """The predictor's state after each frame: a pytree with a leading frame axis F (jitted scan)."""
+    import jax
+    import jax.numpy as jnp
+
+    def run(p, xy, vis):
+        def body(s, frame):
+            s = p.update(s, *frame)
+            return s, s
+
+        xy = jnp.where(vis[..., None], xy, 0.0)
+        return jax.lax.scan(body, p.init(xy.shape[0]), (jnp.swapaxes(xy, 0, 1), jnp.swapaxes(vis, 0, 1)))[1]
+
+    return jax.jit(run)(predictor, jnp.asarray(xy_px, jnp.float32), jnp.asarray(visible, bool))
+
+
+def kstep_errors(predictor, xy_px, visible, ks=(1, 2, 5, 10), start_frame: int = 30, every: int = 2) -> dict:
+    """Error of k-step-ahead predictions (nothing observed after frame t, means fed back).
+
+    For t = start_frame - 1, start_frame - 1 + every, ...: the predictor takes frames <= t, then
+    `predict_ahead` gives frames t + 1 .. t + max(ks).  Returns {k: {"head", "body", "tail": px,
+    "n": targets}} over targets that are visible, for robots ready at t.
+    """
+    import jax
+
+    from fishjax.iol.predictor import predict_ahead
+
+    k_max = max(ks)
+    n_f = xy_px.shape[1]
+    ts = np.arange(start_frame - 1, n_f - k_max, every)
+    states = states_over_video(predictor, xy_px, visible)
+    states = jax.tree.map(lambda a: a[ts], states)
+
+    @jax.jit
+    def ahead(p, s):
+        means, _ = jax.vmap(lambda st: predict_ahead(p, st, k_max))(s)  # (len(ts), k, R, 3, 2)
+        return means, jax.vmap(p.ready)(s)
+
+    means, ok = (np.asarray(a) for a in ahead(predictor, states))
+    out = {}
+    for k in ks:
+        tgt = xy_px[:, ts + k]  # (R, len(ts), 3, 2)
+        pred = np.moveaxis(means[:, k - 1], 0, 1)  # (R, len(ts), 3, 2)
+        mask = visible[:, ts + k] & np.moveaxis(ok, 0, 1)[..., None]
+        err = np.linalg.norm(pred - tgt, axis=-1)
+        out[k] = {name: float(err[..., i][mask[..., i]].mean()) for i, name in enumerate(KEYPOINTS)}
+        out[k]["n"] = int(mask.sum())
+    return out
+
+
 def prediction_errors(mean_px, ready, xy_px, visible, start_frame: int = 30) -> dict:
     """Mean Euclidean error per keypoint (px) over visible targets of frames >= start_frame."""
     err = np.linalg.norm(mean_px - xy_px, axis=-1)  # (R, F, 3)

@@ -12,11 +12,13 @@ A robot whose keypoints are hidden is updated with visible = False: IOL then fee
 prediction back as the observation and the Kalman filter only advances time, so calling `update`
 with nothing visible k - 1 times and then `predict` is the k-step-ahead prediction that bridges
 hidden frames (`predict_ahead` does it in one scan).  Rows that are not `ready` (IOL: no frame with
-all three keypoints seen yet; Kalman: a keypoint never seen) predict the last seen position with a
-huge covariance.
+all three keypoints seen yet; Kalman: some keypoint never seen) get a huge covariance (1e8 px^2), and
+IOL predicts each keypoint's last seen position for them.
 
 Predictors are pytrees (flax.struct dataclasses; params are leaves, settings static), so they can
-be passed to jitted functions; `Jitted(predictor)` wraps the methods in `jax.jit` once.
+be passed to jitted functions; `Jitted(predictor)` calls module-level jitted functions, so all
+predictors of one kind and shape share one compilation.  States are pytrees too (carry them in a
+tracker state, `jax.tree.map` over them, stack them).
 
     IOLPredictor(model, params, mode="stream")  one LSTM step per frame, the carry kept in the state
     IOLPredictor(model, params, mode="window", window=T)  the paper's form: a fresh scan over the
@@ -118,11 +120,9 @@ def predict_ahead(predictor, state, k: int):
     Returns (mean (k, R, 3, 2) px, cov (k, R, 3, 2, 2) px^2) for frames t+1 .. t+k after `state`
     (which has taken frame t).  k is static.
     """
-    n = state.seen.shape[0] if hasattr(state, "seen") else state.started.shape[0]
-    hidden = jnp.zeros((n, 3), bool)
-
     def body(s, _):
         mean, cov = predictor.predict(s)
+        hidden = jnp.zeros(mean.shape[:-1], bool)  # (R, 3): nothing observed
         return predictor.update(s, mean, hidden), (mean, cov)
 
     _, (means, covs) = jax.lax.scan(body, state, None, length=k)

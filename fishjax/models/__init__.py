@@ -4,6 +4,6 @@
 """
 
 from fishjax.models.anchors import DEFAULT_ANCHORS, fit_anchors
-from fishjax.models.tab import TABConfig, TABModel, make_tab, param_groups
+from fishjax.models.tab import PRESETS, TABConfig, TABModel, make_tab, param_groups
 
-__all__ = ["DEFAULT_ANCHORS", "TABConfig", "TABModel", "fit_anchors", "make_tab", "param_groups"]
+__all__ = ["DEFAULT_ANCHORS", "PRESETS", "TABConfig", "TABModel", "fit_anchors", "make_tab", "param_groups"]

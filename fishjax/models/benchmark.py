@@ -1,10 +1,13 @@
 """Inference speed of TAB variants on this machine: compile time apart from steady-state time.
 
-    python -m fishjax.models.benchmark [--backbone b0 b0_lite] [--reps 30] [--set FIELD=LITERAL ...]
+    python -m fishjax.models.benchmark [--preset b0 cpu] [--frame-hw 288 416] [--reps 30] [--set FIELD=LITERAL ...]
 
-For each backbone: the whole frame (batch 1, 288x416) and a batch of 5 ROI crops (96x192), jitted
-`apply(..., train=False)`; prints one JSON line per case with the median / min ms per call after
-warm-up, the compile time and the float32 parameter count and size.  ~1 min per backbone here.
+For each preset (tab.PRESETS, with overrides): the whole frame (batch 1, 288x416) and a batch of 5
+ROI crops (96x192), jitted `apply(..., train=False)`; prints one JSON line per case with the median
+/ min ms per call after warm-up, the compile time, the float32 parameter count and size, and a
+matmul rate that shows how much of the CPU the run had.  ~1 min per preset here.  Other jobs on the
+machine stretch wall times unpredictably; `taskset -c 0 python -m fishjax.models.benchmark ...`
+gives steadier single-core numbers (the matmul then shows ~42 GFLOP/s, ~84 on two idle cores).
 """
 
 from __future__ import annotations
@@ -20,9 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from fishjax.models.tab import TABConfig, make_tab
-
-CASES = (("frame", 1, (288, 416)), ("roi_crops", 5, (96, 192)))
+from fishjax.models.tab import PRESETS, TABConfig, make_tab
 
 
 def benchmark_tab(config: TABConfig, batch: int, hw: tuple[int, int], reps: int = 30, seed: int = 0) -> dict:
@@ -32,20 +33,24 @@ def benchmark_tab(config: TABConfig, batch: int, hw: tuple[int, int], reps: int 
     x = jax.random.uniform(key_x, (batch, *hw, 3))
     variables = jax.jit(tab.init)(key_init, x)
     fn = jax.jit(lambda v, x: tab.apply(v, x, train=False)[0])
-    t0 = time.perf_counter()
+    t0 = time.perf_counter()  # trace + compile: what the first call costs
     compiled = fn.lower(variables, x).compile()
     compile_s = time.perf_counter() - t0
     jax.block_until_ready(compiled(variables, x))  # warm-up: first-call allocations
-    times = []
+    times, cpu_times = [], []
     for _ in range(reps):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         jax.block_until_ready(compiled(variables, x))
         times.append((time.perf_counter() - t0) * 1e3)
+        cpu_times.append((time.process_time() - c0) * 1e3)
     n_params = sum(int(np.prod(a.shape)) for a in jax.tree.leaves(variables["params"]))
     return {
         "backbone": config.backbone, "batch": batch, "input_hw": list(hw),
         "ms_median": round(float(np.median(times)), 2), "ms_min": round(float(np.min(times)), 2),
         "ms_per_image": round(float(np.median(times)) / batch, 2), "compile_s": round(compile_s, 2),
+        # CPU time of all threads per call: other jobs on the cores stretch the wall time, much
+        # less this; on an idle machine the wall time lies between cpu_ms / n_cores and cpu_ms
+        "cpu_ms_median": round(float(np.median(cpu_times)), 2),
         "params_m": round(n_params / 1e6, 3), "params_mb_f32": round(n_params * 4 / 2**20, 2),
         "load_avg_1min": round(os.getloadavg()[0], 2), "matmul_gflops": matmul_gflops(),
     }
@@ -69,17 +74,19 @@ def matmul_gflops(reps: int = 20) -> float:
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--backbone", nargs="+", default=["b0", "b0_lite"])
+    ap.add_argument("--preset", nargs="+", default=["b0", "cpu"], choices=sorted(PRESETS))
+    ap.add_argument("--frame-hw", type=int, nargs=2, default=(288, 416), help="whole-frame input (H W)")
     ap.add_argument("--reps", type=int, default=30)
     ap.add_argument("--set", nargs="*", default=[], metavar="FIELD=LITERAL",
                     help="TABConfig overrides, e.g. detector_blocks=1 'estimator_features=(128, 64, 32)'")
     args = ap.parse_args()
     overrides = {f: ast.literal_eval(v) for f, v in (item.split("=", 1) for item in args.set)}
-    for name in args.backbone:
-        config = dataclasses.replace(TABConfig(backbone=name), **overrides)
-        for case, batch, hw in CASES:
-            print(json.dumps({"case": case, **benchmark_tab(config, batch, hw, args.reps),
-                              "overrides": args.set}), flush=True)
+    cases = (("frame", 1, tuple(args.frame_hw)), ("roi_crops", 5, (96, 192)))
+    for name in args.preset:
+        config = dataclasses.replace(PRESETS[name], **overrides)
+        for case, batch, hw in cases:
+            print(json.dumps({"preset": name, "overrides": args.set, "case": case,
+                              **benchmark_tab(config, batch, hw, args.reps)}), flush=True)
 
 
 if __name__ == "__main__":

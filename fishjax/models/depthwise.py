@@ -25,6 +25,8 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
+from fishjax.models.initializers import variance_scaling
+
 
 def same_padding(n: int, k: int, s: int) -> tuple[int, tuple[int, int]]:
     """TF 'SAME' for one axis of length n, kernel k, stride s -> (out_len, (pad_before, pad_after))."""
@@ -33,7 +35,7 @@ def same_padding(n: int, k: int, s: int) -> tuple[int, tuple[int, int]]:
     return out, (total // 2, total - total // 2)
 
 
-def _taps(xp, kh: int, kw: int, s: int, ho: int, wo: int):
+def strided_taps(xp, kh: int, kw: int, s: int, ho: int, wo: int):
     """Yield ((i, j), xp[:, i::s, j::s][:, :ho, :wo]) for every tap of a kh x kw kernel."""
     b, _, _, c = xp.shape
     for i in range(kh):
@@ -42,7 +44,7 @@ def _taps(xp, kh: int, kw: int, s: int, ho: int, wo: int):
                                     (1, s, s, 1))
 
 
-def _pad_same(x, kh: int, kw: int, s: int):
+def pad_same(x, kh: int, kw: int, s: int):
     """x (B, H, W, C) -> (padded x, out_h, out_w)."""
     ho, ph = same_padding(x.shape[1], kh, s)
     wo, pw = same_padding(x.shape[2], kw, s)
@@ -51,9 +53,9 @@ def _pad_same(x, kh: int, kw: int, s: int):
 
 def _forward(x, kernel, s: int):
     kh, kw = kernel.shape[:2]
-    xp, ho, wo = _pad_same(x, kh, kw, s)
+    xp, ho, wo = pad_same(x, kh, kw, s)
     out = None
-    for (i, j), tap in _taps(xp, kh, kw, s, ho, wo):
+    for (i, j), tap in strided_taps(xp, kh, kw, s, ho, wo):
         term = tap * kernel[i, j, 0]
         out = term if out is None else out + term
     return out
@@ -100,8 +102,8 @@ def _kernel_grad(x, g, kh: int, kw: int, s: int):
 
     def one_image(acc, xg):
         xi, gi = xg[0][None], xg[1][None]
-        xp, ho, wo = _pad_same(xi, kh, kw, s)
-        prods = tuple(tap * gi for _, tap in _taps(xp, kh, kw, s, ho, wo))
+        xp, ho, wo = pad_same(xi, kh, kw, s)
+        prods = tuple(tap * gi for _, tap in strided_taps(xp, kh, kw, s, ho, wo))
         zeros = tuple(jnp.zeros((), acc.dtype) for _ in prods)
         sums = lax.reduce(prods, zeros, lambda a, b: tuple(u + v for u, v in zip(a, b)), (0, 1, 2))
         return acc + jnp.stack(sums).reshape(kh, kw, 1, -1).astype(acc.dtype), None
@@ -147,7 +149,7 @@ class DepthwiseConv(nn.Module):
     use_bias: bool = False
     dtype: jnp.dtype | None = None
     param_dtype: jnp.dtype = jnp.float32
-    kernel_init: nn.initializers.Initializer = nn.initializers.variance_scaling(2.0, "fan_in", "truncated_normal")
+    kernel_init: nn.initializers.Initializer = variance_scaling(2.0, "fan_in")
 
     @nn.compact
     def __call__(self, x):

@@ -24,9 +24,10 @@ from typing import Sequence
 import flax.linen as nn
 import jax.numpy as jnp
 
-from fishjax.models.depthwise import DepthwiseConv
+from fishjax.models.depthwise import DepthwiseConv, pad_same, strided_taps
+from fishjax.models.initializers import variance_scaling
 
-conv_init = nn.initializers.variance_scaling(2.0, "fan_out", "truncated_normal")
+conv_init = variance_scaling(2.0, "fan_out")  # He over fan-out, as the EfficientNet reference
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,10 +51,9 @@ B0_STAGES = (
     Stage(6, 3, 1, 320, 1),  # ends at stride 32
 )
 
-TINY_STAGES = (
-    Stage(1, 3, 1, 8, 1),
-    Stage(2, 3, 2, 8, 1),
-    Stage(2, 3, 2, 16, 2),  # two blocks, so a residual (and stochastic depth) is exercised
+TINY_STAGES = (  # five blocks: no expansion, a residual (for stochastic depth), 3x3 and 5x5
+    Stage(1, 3, 2, 8, 1),
+    Stage(2, 3, 2, 16, 2),  # ends at stride 8
     Stage(2, 5, 2, 16, 1),
     Stage(2, 3, 2, 24, 1),
 )
@@ -100,6 +100,30 @@ def round_filters(n: int, width: float, divisor: int = 8) -> int:
 ACTIVATIONS = {"swish": nn.swish, "hard_swish": nn.hard_swish, "relu6": nn.relu6}
 
 
+class PatchConv(nn.Module):
+    """'SAME' kxk conv without bias as im2col + one matmul: (B, H, W, C) -> (B, H/s, W/s, features).
+
+    Params `kernel` (k, k, C, features), as nn.Conv.  For the stem (C = 3) XLA:CPU's convolution
+    is ~2x slower than concatenating the k*k strided slices into (B, H/s, W/s, k*k*C) patches and
+    multiplying them by the reshaped kernel.  The image needs no gradient, so the slices' costly
+    transpose never runs.
+    """
+
+    features: int
+    kernel: int = 3
+    strides: int = 2
+    dtype: jnp.dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x):
+        k = self.kernel
+        kernel = self.param("kernel", conv_init, (k, k, x.shape[-1], self.features))
+        x, kernel = nn.dtypes.promote_dtype(x, kernel, dtype=self.dtype)
+        xp, ho, wo = pad_same(x, k, k, self.strides)
+        patches = jnp.concatenate([t for _, t in strided_taps(xp, k, k, self.strides, ho, wo)], axis=-1)
+        return patches @ kernel.reshape(-1, self.features)  # taps row-major, channels inside: kernel's order
+
+
 class ConvBN(nn.Module):
     """Conv (no bias) + BatchNorm [+ activation]: (B, H, W, C) -> (B, H/s, W/s, features)."""
 
@@ -115,8 +139,7 @@ class ConvBN(nn.Module):
             # a 1x1 conv as a matmul over the channel axis: XLA:CPU runs the dot 10-30 % faster
             x = nn.Dense(self.features, use_bias=False, kernel_init=conv_init, dtype=self.dtype)(x)
         else:
-            x = nn.Conv(self.features, (self.kernel, self.kernel), self.strides, padding="SAME", use_bias=False,
-                        kernel_init=conv_init, dtype=self.dtype)(x)
+            x = PatchConv(self.features, self.kernel, self.strides, self.dtype)(x)
         x = batch_norm(train, self.dtype)(x)
         return ACTIVATIONS[self.act](x) if self.act else x
 

@@ -35,6 +35,9 @@ import numpy as np
 
 from fishjax.models.anchors import DEFAULT_ANCHORS
 from fishjax.models.efficientnet import ACTIVATIONS, VARIANTS, ConvBN, EfficientNet, MBConv, batch_norm, conv_init
+from fishjax.models.initializers import shared_noise_init, truncated_normal, variance_scaling
+
+lecun = variance_scaling(1.0, "fan_in")  # flax's default conv init, drawn flat (initializers.py)
 
 STRIDES = (8, 16, 32)
 ANCHORS_PER_SCALE = 3
@@ -82,6 +85,16 @@ class TABConfig:
         return int(math.log2(32 // self.heatmap_stride))
 
 
+PRESETS = {
+    "paper": TABConfig(backbone="b4"),  # the paper's network (input, heads and widths as in DESIGN.md)
+    "b0": TABConfig(),
+    # for the CPU budget (module docstring): the half-width hard-swish backbone, half-width detector
+    # paths of one MBConv block, quarter-width estimator stages (the paper's cost 4x the backbone's)
+    "cpu": TABConfig(backbone="b0_lite", detector_features=(128, 64, 32), detector_blocks=1,
+                     estimator_features=(64, 32, 32)),
+}
+
+
 class DetectorPath(nn.Module):
     """1x1 ConvBN to `features`, then `blocks` 3x3 MBConv blocks: (B, h, w, C) -> (B, h, w, features)."""
 
@@ -113,11 +126,12 @@ class BoxPredictor(nn.Module):
 
     @nn.compact
     def __call__(self, x):
-        prior = math.log(OBJECTNESS_PRIOR / (1 - OBJECTNESS_PRIOR))
         bias = np.zeros((self.anchors, BOX_CHANNELS), np.float32)
-        bias[:, 4] = prior  # so the objectness loss does not start dominated by empty cells
-        y = nn.Conv(self.anchors * BOX_CHANNELS, (1, 1), kernel_init=nn.initializers.normal(0.01),
-                    bias_init=lambda *_: jnp.asarray(bias.reshape(-1)), dtype=self.dtype)(x)
+        # objectness starts at the prior, so the loss of the many empty cells does not dominate
+        bias[:, 4] = math.log(OBJECTNESS_PRIOR / (1 - OBJECTNESS_PRIOR))
+        y = nn.Conv(self.anchors * BOX_CHANNELS, (1, 1), kernel_init=truncated_normal(0.01),
+                    bias_init=lambda key, shape, dtype=jnp.float32: jnp.asarray(bias.reshape(shape), dtype),
+                    dtype=self.dtype)(x)
         return y.reshape(*y.shape[:3], self.anchors, BOX_CHANNELS)
 
 
@@ -166,8 +180,8 @@ class Estimator(nn.Module):
             x = nn.ConvTranspose(f, (4, 4), (2, 2), padding="SAME", use_bias=False, kernel_init=conv_init,
                                  dtype=self.dtype)(x)
             x = ACTIVATIONS[self.act](batch_norm(train, self.dtype)(x))
-        heatmaps = nn.Conv(self.num_keypoints, (1, 1), dtype=self.dtype, name="heatmaps")(x)
-        pafs = nn.Conv(2 * self.num_limbs, (1, 1), dtype=self.dtype, name="pafs")(x)
+        heatmaps = nn.Conv(self.num_keypoints, (1, 1), kernel_init=lecun, dtype=self.dtype, name="heatmaps")(x)
+        pafs = nn.Conv(2 * self.num_limbs, (1, 1), kernel_init=lecun, dtype=self.dtype, name="pafs")(x)
         return heatmaps, pafs
 
 
@@ -220,11 +234,8 @@ def make_tab(config: TABConfig = TABConfig()) -> TABModel:
 
     def init(key, x):
         _check_input(x)
-        # Threefry bits for a large parameter take ~1-2 s each to compile on XLA:CPU (a jitted B0
-        # init: ~50 s); XLA's RngBitGenerator ("rbg") compiles in a fraction, so the parameters are
-        # drawn from an rbg key derived from `key` (still deterministic in `key`).
-        key = jax.random.wrap_key_data(jax.random.bits(key, (4,), jnp.uint32), impl="rbg")
-        return module.init(key, x, train=False)
+        # one noise draw for all kernels: a jitted init compiles in seconds (initializers.py)
+        return shared_noise_init(module.init, key, x, train=False)
 
     def apply(variables, x, train: bool = False, key=None):
         _check_input(x)
