@@ -1,0 +1,251 @@
+"""Detectors the tracker calls: TAB on the whole frame or on a fixed batch of ROI crops, and a
+label-driven stand-in that tests and ground-truth evaluations use to drive the same tracker.
+
+Both answer two questions about one frame, in native pixels::
+
+    det = detector.whole(frame)              # every robot of the frame
+    det = detector.rois(frame, centres_px)   # robots seen in crops around (S, 2) body points
+
+`det` is a `Detections`: kps (D, 3, 3) [x, y, score] per head/body/tail (score 0 = part not
+found; its x, y are then meaningless), score (D,), truncated (D,) bool (some part touches a crop
+edge that is not the frame's edge: the robot may be cut, and a whole copy from another crop is
+preferred).  `detector.times` accumulates the seconds of the frame's stages (prepare, tab_frame,
+tab_roi, parse); the tracker reads and clears it.
+
+ROI geometry: the frame is letterboxed once to the network image (416x288 for 752x480, 0.553 net
+px per native px, the scale TAB is trained at), and S fixed-size crops (`crop` net px square,
+default 96: a robot is ~53 net px long and its body point ~29 net px from the snout, so a 96 crop
+centred on a predicted body point holds the whole robot with ~19 net px (~34 native px) to spare
+for prediction error) are cut from it inside one jitted call (`vmap` of `lax.dynamic_slice`) and
+go through TAB as one (S, crop, crop, 3) batch.  S is fixed (`slots`), unused slots are padding,
+so the call compiles once.  A crop's start is clamped into the network image on the host exactly
+as `dynamic_slice` clamps it, so detections map back to frame pixels through a `Letterbox` whose
+pad is minus the crop's offset.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+EDGE_NET_PX = 2.5  # a part this close to a crop edge may belong to a robot cut by the crop
+
+
+@dataclass
+class Detections:
+    kps: np.ndarray  # (D, 3, 3) [x, y, score] native px
+    score: np.ndarray  # (D,)
+    truncated: np.ndarray  # (D,) bool
+
+    @staticmethod
+    def empty() -> "Detections":
+        return Detections(np.zeros((0, 3, 3)), np.zeros(0), np.zeros(0, bool))
+
+    def __len__(self) -> int:
+        return len(self.score)
+
+    def select(self, idx) -> "Detections":
+        return Detections(self.kps[idx], self.score[idx], self.truncated[idx])
+
+    @staticmethod
+    def concat(parts: list["Detections"]) -> "Detections":
+        parts = [p for p in parts if len(p)]
+        if not parts:
+            return Detections.empty()
+        return Detections(np.concatenate([p.kps for p in parts]), np.concatenate([p.score for p in parts]),
+                          np.concatenate([p.truncated for p in parts]))
+
+
+def dedupe(det: Detections, radius_px: float) -> Detections:
+    """One detection per robot: of detections whose body points lie within `radius_px`, keep the
+    untruncated one with the highest score (robots seen by several crops)."""
+    if len(det) < 2:
+        return det
+    order = np.lexsort((-det.score, det.truncated))  # untruncated first, then by score
+    body = det.kps[:, 1, :2]
+    keep: list[int] = []
+    for i in order:
+        if all(np.hypot(*(body[i] - body[j])) > radius_px for j in keep):
+            keep.append(int(i))
+    return det.select(np.array(sorted(keep), int))
+
+
+def _robots_to_detections(robots: list[dict], truncated: list[bool] | None = None) -> Detections:
+    if not robots:
+        return Detections.empty()
+    kps = np.stack([r["keypoints"] for r in robots]).astype(np.float64)
+    score = np.array([r["score"] for r in robots], np.float64)
+    trunc = np.array(truncated if truncated is not None else [False] * len(robots), bool)
+    return Detections(kps, score, trunc)
+
+
+def crop_offsets(centres_net: np.ndarray, crop: int, net_wh: tuple[int, int]) -> np.ndarray:
+    """(S, 2) crop centres in network px -> (S, 2) int top-left [x, y] of `crop`-square crops,
+    clamped into the network image as `lax.dynamic_slice` clamps them."""
+    w, h = net_wh
+    start = np.rint(np.asarray(centres_net, np.float64) - crop / 2).astype(np.int64)
+    return np.stack([np.clip(start[:, 0], 0, w - crop), np.clip(start[:, 1], 0, h - crop)], axis=1)
+
+
+class TABDetector:
+    """TAB (a `fishjax.tab.predict.Predictor`) on whole frames and on `slots` ROI crops per call."""
+
+    def __init__(self, predictor, slots: int = 5, crop: int = 96):
+        import jax
+
+        if crop % 32:
+            raise ValueError(f"crop must be a multiple of 32 (TAB's stride), got {crop}")
+        self.predictor = predictor
+        self.slots, self.crop = int(slots), int(crop)
+        self.net_hw = tuple(predictor.model_cfg.input_hw)
+        if crop > min(self.net_hw):
+            raise ValueError(f"crop {crop} is larger than the network image {self.net_hw}")
+        self.times: dict[str, float] = {}
+        model = predictor.model
+        c = self.crop
+
+        def roi_forward(variables, image_net, offsets):  # (h, w, 3) uint8, (S, 2) int32 [x, y]
+            cut = lambda o: jax.lax.dynamic_slice(image_net, (o[1], o[0], 0), (c, c, 3))  # noqa: E731
+            crops = jax.vmap(cut)(offsets)  # (S, c, c, 3)
+            return model.apply(variables, crops.astype("float32") / 255.0, train=False)[0]
+
+        self._roi_forward = jax.jit(roi_forward)
+
+    def _tick(self, stage: str, t0: float) -> float:
+        t1 = time.perf_counter()
+        self.times[stage] = self.times.get(stage, 0.0) + t1 - t0
+        return t1
+
+    def compile(self, native_wh: tuple[int, int] = (752, 480)) -> dict:
+        """Compile both paths now; returns seconds per path (what the first frames would pay)."""
+        w, h = native_wh
+        img = np.zeros((h, w, 3), np.uint8)
+        out = {}
+        t0 = time.perf_counter()
+        self.whole(img)
+        out["tab_frame_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        self.rois(img, np.array([[w / 2, h / 2]]))
+        out["tab_roi_s"] = time.perf_counter() - t0
+        self.times = {}
+        return out
+
+    def whole(self, image: np.ndarray) -> Detections:
+        import jax
+
+        t0 = time.perf_counter()
+        net, lb = self.predictor.preprocess(image)
+        t0 = self._tick("prepare", t0)
+        out = jax.device_get(self.predictor._forward(self.predictor.variables, net[None]))
+        t0 = self._tick("tab_frame", t0)
+        det = _robots_to_detections(self.predictor.parse(out, 0, lb))
+        self._tick("parse", t0)
+        return det
+
+    def rois(self, image: np.ndarray, centres_px: np.ndarray) -> Detections:
+        """Robots in crops centred on `centres_px` (S' <= slots, 2) native px (pooled, deduplicated
+        by the caller)."""
+        import jax
+
+        from fishjax.data.pipeline import Letterbox
+
+        n = len(centres_px)
+        if n == 0:
+            return Detections.empty()
+        if n > self.slots:
+            raise ValueError(f"{n} crops for {self.slots} slots")
+        t0 = time.perf_counter()
+        net, lb = self.predictor.preprocess(image)
+        h, w = net.shape[:2]
+        offsets = crop_offsets(lb.to_net(centres_px), self.crop, (w, h))
+        padded = np.zeros((self.slots, 2), np.int32)
+        padded[:n] = offsets
+        t0 = self._tick("prepare", t0)
+        out = jax.device_get(self._roi_forward(self.predictor.variables, net, padded))
+        t0 = self._tick("tab_roi", t0)
+        parts = []
+        c, e = self.crop, EDGE_NET_PX
+        for b in range(n):
+            ox, oy = offsets[b]
+            lb_crop = Letterbox(scale=lb.scale, pad=(lb.pad[0] - ox, lb.pad[1] - oy), in_wh=lb.in_wh, out_wh=(c, c))
+            robots = self.predictor.parse(out, b, lb_crop)
+            trunc = []
+            for r in robots:
+                xy = lb_crop.to_net(r["keypoints"][:, :2])[r["keypoints"][:, 2] > 0]  # crop px
+                # an edge of the crop that is also the network image's edge cuts nothing new
+                cut_l, cut_t = ox > 0, oy > 0
+                cut_r, cut_b = ox + c < w, oy + c < h
+                near = ((cut_l & (xy[:, 0] < e)) | (cut_t & (xy[:, 1] < e))
+                        | (cut_r & (xy[:, 0] > c - 1 - e)) | (cut_b & (xy[:, 1] > c - 1 - e)))
+                trunc.append(bool(near.any()))
+            parts.append(_robots_to_detections(robots, trunc))
+        self._tick("parse", t0)
+        return Detections.concat(parts)
+
+
+class LabelDetector:
+    """Detections read from ground-truth labels (a CocoSet with the frames' file names), with
+    optional noise, head/tail flips and misses drawn from a seeded generator: drives the tracker's
+    association and identity logic deterministically, without a network.
+
+    ROI mode sees what a crop would: robots whose body lies in the (crop / scale)-square window
+    around a centre, parts outside the window hidden.
+    """
+
+    def __init__(self, coco_set, noise_px: float = 0.0, flip_prob: float = 0.0, miss_prob: float = 0.0,
+                 seed: int = 0, crop_native_px: float = 96 / 0.5532, slots: int = 64):
+        self.by_name = {s.file_name: s for s in coco_set.samples}
+        self.by_name.update({str(s.path.name): s for s in coco_set.samples})
+        self.noise_px, self.flip_prob, self.miss_prob = noise_px, flip_prob, miss_prob
+        self.rng = np.random.default_rng(seed)
+        self.half = crop_native_px / 2
+        self.slots = slots
+        self.times: dict[str, float] = {}
+        self.file_name: str | None = None  # set by the tracker before each frame
+        self.flips_injected = 0
+
+    def compile(self, native_wh=(752, 480)) -> dict:
+        return {}
+
+    def _robots(self, image) -> tuple[np.ndarray, np.ndarray]:
+        s = self.by_name.get(self.file_name)
+        if s is None:
+            return np.zeros((0, 3, 3)), np.zeros(0)
+        kps = s.keypoints.astype(np.float64).copy()
+        h, w = image.shape[:2]
+        vis = (kps[..., 2] > 0) & (kps[..., 0] >= 0) & (kps[..., 0] <= w - 1) & (kps[..., 1] >= 0) & (kps[..., 1] <= h - 1)
+        kps[..., 2] = vis.astype(np.float64)
+        return kps, np.ones(len(kps))
+
+    def _perturb(self, kps: np.ndarray) -> Detections:
+        n = len(kps)
+        kps = kps.copy()
+        if n:
+            kps[..., :2] += self.rng.normal(0.0, self.noise_px, (n, 3, 2)) if self.noise_px else 0.0
+            keep = self.rng.random(n) >= self.miss_prob
+            flip = self.rng.random(n) < self.flip_prob
+            kps[flip] = kps[flip][:, ::-1]
+            self.flips_injected += int(flip[keep].sum())
+            kps = kps[keep]
+        kps = kps[(kps[..., 2] > 0).sum(1) >= 2]  # a robot shows at least two parts (TAB's min_parts)
+        kps[..., 2] = np.where(kps[..., 2] > 0, 1.0, 0.0)
+        kps[kps[..., 2] == 0, :2] = kps[kps[..., 2] == 0][:, :2] * 0  # hidden parts carry no position
+        return Detections(kps, np.ones(len(kps)), np.zeros(len(kps), bool))
+
+    def whole(self, image) -> Detections:
+        return self._perturb(self._robots(image)[0])
+
+    def rois(self, image, centres_px) -> Detections:
+        kps, _ = self._robots(image)
+        parts = []
+        for c in np.asarray(centres_px).reshape(-1, 2):
+            inside = (np.abs(kps[..., 0] - c[0]) <= self.half) & (np.abs(kps[..., 1] - c[1]) <= self.half)
+            k = kps.copy()
+            k[..., 2] = np.where(inside & (k[..., 2] > 0), 1.0, 0.0)
+            seen = inside[:, 1] & (kps[:, 1, 2] > 0)
+            det = self._perturb(k[seen])
+            det.truncated = (det.kps[..., 2] == 0).any(1)
+            parts.append(det)
+        return Detections.concat(parts)

@@ -1,0 +1,139 @@
+"""`fishjax track` as a library call: source -> tracker -> tracks.csv (+ summary json, + overlay mp4).
+
+    tracker = build_tracker(checkpoint=None, robots=5)
+    summary = track_source("testing/testVideos.json", "tracks.csv", tracker, render="overlay.mp4")
+
+tracks.csv: one row per robot seen in a frame, columns `CSV_COLUMNS`, native px, frame = 0-based
+position in the source; a part TAB did not find is written at its IOL prediction.  Beside it,
+`<stem>.summary.json`: the counts (frames, skipped and why, ROI share, identities, flips) and the
+path ("full" / "roi") of every frame, which `fishjax eval track` reads for the ROI share.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+CSV_COLUMNS = ["frame", "file_name", "track_id", "head_x", "head_y", "body_x", "body_y", "tail_x", "tail_y", "score"]
+STAGES = ("decode", "prepare", "tab_frame", "tab_roi", "parse", "iol", "assoc")
+
+
+def summary_path(tracks_csv) -> Path:
+    p = Path(tracks_csv)
+    return p.with_name(p.stem + ".summary.json")
+
+
+def build_tracker(checkpoint=None, iol: str = "iol_t30", cfg=None, detector=None):
+    """A Tracker with TAB weights `checkpoint` (None = bundled) and IOL weights `iol` (a bundled
+    name, a file, or "kalman")."""
+    from fishjax.iol.predictor import KalmanPredictor, load_predictor
+    from fishjax.track.detector import TABDetector
+    from fishjax.track.tracker import FusedIOL, Tracker, TrackerConfig
+
+    cfg = cfg or TrackerConfig()
+    if detector is None:
+        from fishjax.tab.predict import Predictor
+
+        detector = TABDetector(Predictor.from_file(checkpoint), slots=cfg.robots or cfg.max_tracks, crop=cfg.crop)
+    predictor = KalmanPredictor() if iol == "kalman" else load_predictor(iol, mode="stream")
+    return Tracker(detector, FusedIOL(predictor), cfg)
+
+
+def _row(frame: int, name: str, tid: int, kp: np.ndarray, score: float) -> list:
+    xy = [f"{v:.2f}" for v in kp[:, :2].reshape(-1)]
+    return [frame, name, tid, *xy, f"{score:.4f}"]
+
+
+def track_source(source, out_csv, tracker, render=None, progress: bool = True, max_frames: int | None = None,
+                 keep_times: bool = False) -> dict:
+    """Track every frame of `source` (a path / camera index, or a FrameSource) into `out_csv`.
+
+    Returns the summary (also written to `<stem>.summary.json`): frames, skipped, roi_share,
+    identities, per-stage median ms, fps; with keep_times the per-frame stage seconds too.
+    """
+    from fishjax.training.metrics import progress as progress_bar
+    from fishjax.track.sources import FrameSource, open_source
+
+    src = source if isinstance(source, FrameSource) else open_source(source, max_frames=max_frames)
+    out_csv = Path(out_csv)
+    out_csv.parent.mkdir(parents=True, exist_ok=True)
+    renderer = None
+    paths, per_frame = [], []
+    bar = progress_bar(src.total or 0, 0, "track", unit="frame", disable=not progress)
+    t_start = time.perf_counter()
+    n_rows = 0
+    with out_csv.open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(CSV_COLUMNS)
+        for frame in src:
+            res = tracker.step(frame.image, frame.index, frame.file_name)
+            for tid, kp, sc in zip(res.track_ids, res.kps, res.scores):
+                writer.writerow(_row(frame.index, frame.file_name, int(tid), kp, float(sc)))
+                n_rows += 1
+            times = dict(res.times)
+            times["decode"] = frame.decode_s
+            per_frame.append(times)
+            paths.append([frame.index, res.path])
+            if render:
+                if renderer is None:
+                    from fishjax.track.render import OverlayWriter
+
+                    renderer = OverlayWriter(render, (frame.image.shape[1], frame.image.shape[0]))
+                renderer.write(frame.image, res)
+            if progress:
+                bar.update(1)
+                bar.set_postfix_str(f"{res.path} {len(res.track_ids)} robots")
+    bar.close()
+    if renderer is not None:
+        renderer.close()
+    wall_s = time.perf_counter() - t_start
+    stats = tracker.summary()
+    reasons: dict[str, int] = {}
+    for _, _, reason in src.skipped:
+        kind = reason.split(":", 1)[0]
+        reasons[kind] = reasons.get(kind, 0) + 1
+    summary = {
+        "source": str(src.name), "frames": stats["frames"], "rows": n_rows, "skipped": len(src.skipped),
+        "skipped_reasons": reasons, "skipped_frames": [[i, n, r] for i, n, r in src.skipped[:100]],
+        **{k: v for k, v in stats.items() if k != "frames"},
+        "median_ms": stage_medians(per_frame), "wall_s": round(wall_s, 2),
+        "fps_wall": round(stats["frames"] / max(wall_s, 1e-9), 2), "paths": paths,
+    }
+    summary_path(out_csv).write_text(json.dumps(summary))
+    if keep_times:
+        summary["per_frame"] = per_frame
+    return summary
+
+
+def stage_medians(per_frame: list[dict]) -> dict:
+    """Median ms per stage over frames (a stage absent from a frame counts 0 there) + the median
+    of the frames' totals."""
+    if not per_frame:
+        return {}
+    out = {}
+    for s in STAGES:
+        out[s] = round(1e3 * float(np.median([t.get(s, 0.0) for t in per_frame])), 3)
+    out["total"] = round(1e3 * float(np.median([sum(t.get(s, 0.0) for s in STAGES) for t in per_frame])), 3)
+    return out
+
+
+def format_summary(summary: dict, out_csv) -> str:
+    m = summary.get("median_ms", {})
+    lines = [f"{summary['frames']} frames tracked ({summary['full_frames']} whole, {summary['roi_frames']} ROI: "
+             f"{100 * summary['roi_share']:.1f} % ROI), {summary['identities']} identities, {summary['rows']} rows "
+             f"-> {out_csv}",
+             f"skipped {summary['skipped']} frames" + (f": {summary['skipped_reasons']}" if summary['skipped'] else ""),
+             f"head/tail flips corrected {summary['flips_corrected']}, rejected {summary['flips_rejected']}; "
+             f"lost {summary['lost_events']} times, reacquired {summary['reacquired']}",
+             f"median ms per frame {m.get('total', float('nan')):.1f} ({', '.join(f'{k} {v:.1f}' for k, v in m.items() if k != 'total')}); "
+             f"{summary['fps_wall']:.1f} frames/s wall (compile included)"]
+    return "\n".join(lines)
+
+
+def main_print(summary: dict, out_csv) -> None:
+    print(format_summary(summary, out_csv), file=sys.stdout)

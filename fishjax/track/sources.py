@@ -1,0 +1,194 @@
+"""Frame sources for the tracker: a video file, a folder of frames (sorted by name), a COCO video
+json (frames in frame_index order) or a camera index.
+
+    source = open_source("testing/testVideos.json")
+    for frame in source:              # Frame(index, file_name, image (H, W, 3) uint8 BGR, decode_s)
+        ...
+    source.skipped                    # [(index, name, reason)] frames passed over, with a warning
+
+`index` is the 0-based position in the source (skipped frames keep their positions).  A frame
+that cannot be read (missing, truncated JPEG, undecodable), or whose size differs from the first
+good frame's (or `expect_wh`), is skipped with a warning and tracking goes on; a video that ends
+before the frame count in its header is reported as truncated.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp")
+VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".mpg", ".mpeg", ".wmv")
+
+
+@dataclass
+class Frame:
+    index: int  # 0-based position in the source
+    file_name: str  # the frame's file name (json / folder), or "<video name>#<index>"
+    image: np.ndarray  # (H, W, 3) uint8 BGR
+    decode_s: float  # seconds spent reading and decoding it
+
+
+def _natural_key(text: str) -> tuple:
+    return tuple(int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", text))
+
+
+class FrameSource:
+    """Iterable of `Frame`s; subclasses yield (index, name, image or reason string, seconds)."""
+
+    kind = "frames"
+
+    def __init__(self, name: str, expect_wh: tuple[int, int] | None = None, max_frames: int | None = None):
+        self.name = name
+        self.expect_wh = tuple(expect_wh) if expect_wh else None
+        self.max_frames = max_frames
+        self.skipped: list[tuple[int, str, str]] = []
+        self.total: int | None = None  # frames the source announces, when it knows
+
+    def _raw(self) -> Iterator[tuple[int, str, object, float]]:
+        raise NotImplementedError
+
+    def _skip(self, index: int, name: str, reason: str) -> None:
+        warnings.warn(f"skipping frame {index} ({name}): {reason}", stacklevel=3)
+        self.skipped.append((index, name, reason))
+
+    def __iter__(self) -> Iterator[Frame]:
+        for index, name, img, dt in self._raw():
+            if self.max_frames is not None and index >= self.max_frames:
+                break
+            if isinstance(img, str):
+                self._skip(index, name, img)
+                continue
+            if img is None or img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+                self._skip(index, name, "not a colour 8-bit image")
+                continue
+            wh = (img.shape[1], img.shape[0])
+            if self.expect_wh is None:
+                self.expect_wh = wh
+            elif wh != self.expect_wh:
+                self._skip(index, name, f"size {wh[0]}x{wh[1]}, expected {self.expect_wh[0]}x{self.expect_wh[1]}")
+                continue
+            yield Frame(index, name, img, dt)
+
+    def summary(self) -> str:
+        return f"{self.kind} {self.name}: {len(self.skipped)} frames skipped"
+
+
+class FolderSource(FrameSource):
+    kind = "folder"
+
+    def __init__(self, folder, **kw):
+        super().__init__(str(folder), **kw)
+        self.files = sorted((p for p in Path(folder).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES),
+                            key=lambda p: _natural_key(p.name))
+        if not self.files:
+            raise ValueError(f"{folder}: no images ({', '.join(IMAGE_SUFFIXES)}) in the folder")
+        self.total = len(self.files)
+
+    def _raw(self):
+        from fishjax.data.coco import _decode  # checks truncated JPEGs before decoding
+
+        for i, p in enumerate(self.files):
+            t0 = time.perf_counter()
+            img = _decode(p)
+            yield i, p.name, img, time.perf_counter() - t0
+
+
+class CocoVideoSource(FrameSource):
+    """A COCO video json's frames in (video, frame_index) order; records the json itself could not
+    use are reported too (they have no position)."""
+
+    kind = "coco"
+
+    def __init__(self, json_path, **kw):
+        from fishjax.data.coco import load_coco, video_frames
+
+        super().__init__(str(json_path), **kw)
+        self.coco = load_coco(json_path, on_error="skip")
+        for record, reason in self.coco.skipped:
+            warnings.warn(f"{json_path}: skipped {record}: {reason}", stacklevel=2)
+        self.samples = video_frames(self.coco)
+        self.total = len(self.samples)
+
+    def _raw(self):
+        from fishjax.data.coco import DatasetError, read_image
+
+        for i, s in enumerate(self.samples):
+            t0 = time.perf_counter()
+            try:
+                img = read_image(s)
+            except DatasetError as e:
+                img = e.reason
+            yield i, s.file_name, img, time.perf_counter() - t0
+
+
+class VideoSource(FrameSource):
+    """A video file or a camera (an int index)."""
+
+    kind = "video"
+
+    def __init__(self, spec, **kw):
+        import cv2
+
+        super().__init__(str(spec), **kw)
+        self.camera = isinstance(spec, int)
+        self.cap = cv2.VideoCapture(spec)
+        if not self.cap.isOpened():
+            what = f"camera {spec}" if self.camera else f"{spec}"
+            raise ValueError(f"{what}: OpenCV cannot open it")
+        n = int(self.cap.get(cv2.CAP_PROP_FRAME_COUNT))
+        self.total = n if (n > 0 and not self.camera) else None
+        self.stem = "camera" if self.camera else Path(str(spec)).name
+        if self.camera:
+            self.kind = "camera"
+
+    def _raw(self):
+        i = 0
+        failures = 0
+        try:
+            while True:
+                if self.max_frames is not None and i >= self.max_frames:
+                    break
+                t0 = time.perf_counter()
+                ok, img = self.cap.read()
+                dt = time.perf_counter() - t0
+                if not ok:
+                    if self.camera and failures < 10:  # a camera may drop a frame
+                        failures += 1
+                        yield i, f"{self.stem}#{i}", "camera returned no frame", dt
+                        i += 1
+                        continue
+                    break
+                failures = 0
+                yield i, f"{self.stem}#{i}", img, dt
+                i += 1
+        finally:
+            self.cap.release()
+        if self.total is not None and i < self.total and (self.max_frames is None or i < self.max_frames):
+            missing = self.total - i
+            warnings.warn(f"{self.name}: truncated video: it ended after {i} of {self.total} frames", stacklevel=2)
+            self.skipped.extend((j, f"{self.stem}#{j}", "truncated video") for j in range(i, self.total))
+            del missing
+
+
+def open_source(spec, expect_wh=None, max_frames: int | None = None) -> FrameSource:
+    """The `FrameSource` for a path or a camera index (an int, or a string of digits)."""
+    kw = dict(expect_wh=expect_wh, max_frames=max_frames)
+    if isinstance(spec, int) or (isinstance(spec, str) and spec.isdigit() and not Path(spec).exists()):
+        return VideoSource(int(spec), **kw)
+    path = Path(spec)
+    if path.is_dir():
+        return FolderSource(path, **kw)
+    if not path.exists():
+        raise FileNotFoundError(f"{spec}: no such file, folder or camera")
+    if path.suffix.lower() == ".json":
+        return CocoVideoSource(path, **kw)
+    if path.suffix.lower() in VIDEO_SUFFIXES or path.suffix.lower() not in IMAGE_SUFFIXES:
+        return VideoSource(str(path), **kw)
+    raise ValueError(f"{spec}: a single image is not a video; give its folder")

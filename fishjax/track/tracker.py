@@ -1,0 +1,399 @@
+"""The tracking loop of the paper's Fig. 5: TAB detections, IOL predictions, identities.
+
+Per frame t (`Tracker.step`):
+
+1. Path.  The whole frame goes through TAB on the first frame, every `full_every` frames, when a
+   track went missing in the last frame or an unexplained robot showed up in a crop, while fewer
+   robots are tracked than expected (exactly-N mode) every `retry_every` frames, and when there
+   are more tracks than ROI slots.  Otherwise: one crop per track around its IOL-predicted body
+   point, all crops through TAB in one fixed-shape batch (`detector.TABDetector.rois`).
+2. Detections from overlapping crops are deduplicated (a robot seen whole wins over a cut copy).
+3. Association, Hungarian (`scipy.optimize.linear_sum_assignment`) in stages:
+   a. tracks seen in the last frame: cost = mean squared Mahalanobis distance of the detected
+      keypoints under the predicted Gaussians (IOL covariance + a `floor_px` detection-noise
+      floor), gated on the body point (d^2 < `gate_d2` and < `max_jump_px`);
+   b. tracks missing for k frames: body distance to their k-step-ahead prediction (IOL fed back
+      its own means) within a radius that grows with k;
+   c. exactly-N mode, all N identities issued: a confident detection nobody explains is the
+      missing robot that re-entered, wherever it is (nearest last position).
+   Left-over confident whole robots start new identities (up to N, or `max_tracks`).
+4. Heading continuity: a detection whose head->tail direction points against the track's
+   (predicted, or last seen for a missing track) is a head/tail flip: it is matched with head and
+   tail swapped, and counted (`stats["flips_corrected"]`); if the swapped robot does not fit the
+   prediction either, it is rejected.  No flip is accepted silently.
+5. One IOL step for all track slots (matched ones observe their keypoints, the others are fed
+   back their prediction) gives the Gaussians for frame t + 1.
+
+Identities are kept through collisions (the gate and the predicted covariance), through short
+occlusions (stage b) and across leaving and re-entering the view (stage b with a growing radius,
+stage c in exactly-N mode; with N unknown a lost identity waits `max_lost` frames).
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from fishjax.track.detector import Detections, dedupe
+
+BIG = 1e9
+SWAP = np.array([2, 1, 0])  # head <-> tail
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    robots: int | None = None  # exactly-N mode: the number of robots when it is known
+    full_every: int = 25  # K: the whole frame at least this often (frames); 0 = only when needed
+    crop: int = 96  # ROI side, network px (0.553 net px per native px: 173 native px)
+    max_tracks: int = 8  # track slots (IOL batch, ROI slots) when N is unknown
+    floor_px: float = 3.0  # detection noise added to the predicted covariance, px std
+    gate_d2: float = 16.0  # body Mahalanobis gate (chi^2, 2 dof: p = 0.9997)
+    max_jump_px: float = 25.0  # body gate in px whatever the covariance says
+    reacquire_px: float = 30.0  # body radius for a track missing 1 frame ...
+    grow_px: float = 6.0  # ... growing by this per further missing frame ...
+    max_reacquire_px: float = 150.0  # ... up to this
+    bridge_frames: int = 10  # a missing track keeps its crop and its heading check this long
+    retry_every: int = 5  # whole frame this often while robots are missing
+    max_lost: int = 75  # N unknown: frames a missing identity waits for re-entry
+    new_score: float = 0.3  # robot score to start (or re-enter) an identity
+    dedupe_px: float = 12.0  # bodies closer than this are one robot
+    coast_frames: int = 5  # a track missing up to this many frames is reported at its prediction (score 0)
+
+
+@dataclass
+class FrameResult:
+    index: int
+    file_name: str
+    path: str  # "full" | "roi"
+    track_ids: np.ndarray  # (M,) ids seen in this frame
+    kps: np.ndarray  # (M, 3, 3) [x, y, score] native px (hidden parts score 0)
+    scores: np.ndarray  # (M,)
+    times: dict = field(default_factory=dict)  # seconds per stage
+
+
+def _direction(kps_xy: np.ndarray, vis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3, 2), (N, 3) -> unit head - tail direction (N, 2), valid (N,) (both seen, apart)."""
+    d = kps_xy[:, 0] - kps_xy[:, 2]
+    n = np.linalg.norm(d, axis=-1)
+    ok = vis[:, 0] & vis[:, 2] & (n > 1e-3)
+    return d / np.maximum(n, 1e-3)[:, None], ok
+
+
+def association_cost(det_xy, det_vis, mean, cov, ready, ref_dir, ref_ok, cfg: TrackerConfig):
+    """Cost of explaining detection d by track t, flip-aware and gated.
+
+    det_xy (D, 3, 2), det_vis (D, 3) bool, mean (T, 3, 2) px, cov (T, 3, 2, 2) px^2, ready (T,),
+    ref_dir (T, 2) unit head - tail direction, ref_ok (T,).
+    Returns cost (D, T) (BIG = not allowed), swap (D, T) bool (match with head and tail swapped).
+    """
+    floor = cfg.floor_px ** 2 * np.eye(2)
+    loose = (cfg.max_jump_px / 2) ** 2 * np.eye(2)
+    cov_eff = np.where(ready[:, None, None, None], cov, loose) + floor  # (T, 3, 2, 2)
+    inv = np.linalg.inv(cov_eff)
+
+    def d2_of(xy, vis):  # (D, T, 3)
+        diff = xy[:, None] - mean[None]  # (D, T, 3, 2)
+        d2 = np.einsum("dtki,tkij,dtkj->dtk", diff, inv, diff)
+        return np.where(vis[:, None], d2, 0.0), np.linalg.norm(diff, axis=-1)
+
+    d2_o, px_o = d2_of(det_xy, det_vis)
+    d2_s, px_s = d2_of(det_xy[:, SWAP], det_vis[:, SWAP])
+    nvis = np.maximum(det_vis.sum(1), 1)[:, None]  # (D, 1)
+    cost_o, cost_s = d2_o.sum(-1) / nvis, d2_s.sum(-1) / nvis
+    ddir, dok = _direction(det_xy, det_vis)
+    cos = ddir @ ref_dir.T  # (D, T)
+    dir_known = dok[:, None] & ref_ok[None]
+    # heading decides when both directions are known; otherwise the better-fitting orientation
+    swap = np.where(dir_known, cos < 0, cost_s < cost_o)
+    cost = np.where(swap, cost_s, cost_o)
+    # the body gate: the body is where head-tail swaps do not move it
+    bd2, bpx = d2_o[..., 1], px_o[..., 1]
+    body_seen = det_vis[:, 1][:, None]
+    gd2 = np.where(body_seen, bd2, cost)
+    gpx = np.where(body_seen, bpx, np.where(swap[..., None], px_s, px_o).mean(-1))
+    ok = (gd2 < cfg.gate_d2) & (gpx < cfg.max_jump_px)
+    # a swapped robot must fit the prediction as a whole, head and tail too
+    ok &= ~swap | (cost_s < cfg.gate_d2)
+    return np.where(ok, cost, BIG), swap
+
+
+def hungarian(cost: np.ndarray) -> list[tuple[int, int]]:
+    """Pairs (row, col) of a minimum-cost assignment, BIG entries never paired."""
+    if cost.size == 0:
+        return []
+    finite = np.where(cost >= BIG, BIG, cost)
+    rows, cols = linear_sum_assignment(finite)
+    return [(int(r), int(c)) for r, c in zip(rows, cols) if cost[r, c] < BIG]
+
+
+class FusedIOL:
+    """A predictor (IOL, Kalman: the `fishjax.iol.predictor` interface) with update + predict fused
+    into one jitted call whose parameters are compile-time constants.
+
+    Passing IOL's 3.8 M parameters as call arguments cost about twice the time per step here
+    (56 leaves flattened and laid out on every call); baked in, XLA lays them out once.
+    """
+
+    def __init__(self, predictor):
+        import jax
+
+        self.predictor = predictor
+        self.name = getattr(predictor, "name", type(predictor).__name__)
+
+        def step(state, obs_px, visible):
+            state = predictor.update(state, obs_px, visible)
+            return state, predictor.predict(state)
+
+        self._step = jax.jit(step)
+        self._reset = jax.jit(predictor.reset)
+
+    def init(self, n_robots: int):
+        return self.predictor.init(n_robots)
+
+    def step(self, state, obs_px, visible):
+        return self._step(state, obs_px, visible)
+
+    def reset(self, state, robots):
+        return self._reset(state, robots)
+
+
+class Tracker:
+    """Tracks robots through frames: `step(image, index, file_name) -> FrameResult`.
+
+    detector: `detector.TABDetector` (or `LabelDetector`); iol: a predictor with the interface
+    of `fishjax.iol.predictor` wrapped in `FusedIOL` (or `Jitted`): IOL stream mode, or the
+    Kalman filter.
+    """
+
+    def __init__(self, detector, iol, cfg: TrackerConfig = TrackerConfig()):
+        self.detector, self.iol, self.cfg = detector, iol, cfg
+        self.capacity = cfg.robots or cfg.max_tracks
+        slots = getattr(detector, "slots", self.capacity)
+        if slots < self.capacity and cfg.robots:
+            raise ValueError(f"detector has {slots} ROI slots for {cfg.robots} robots")
+        c = self.capacity
+        self.track_id = np.full(c, -1)  # (C,) identity in the slot, -1 = free
+        self.missed = np.zeros(c, int)  # (C,) consecutive frames not seen
+        self.last = np.zeros((c, 3, 3))  # (C, 3, 3) last seen keypoints, native px
+        self.mean = np.zeros((c, 3, 2))  # (C, 3, 2) prediction for the next frame, px
+        self.cov = np.tile(np.eye(2) * 1e8, (c, 3, 1, 1))  # (C, 3, 2, 2) px^2
+        self.state = iol.init(c)
+        self.next_id = 0
+        self.frames = 0
+        self.last_full = -10**9
+        self.need_full = True
+        self.stats = {"frames": 0, "full_frames": 0, "roi_frames": 0, "flips_corrected": 0,
+                      "flips_rejected": 0, "new_tracks": 0, "reacquired": 0, "lost_events": 0, "expired": 0}
+
+    # -- helpers ----------------------------------------------------------------------------------
+    @property
+    def alive(self) -> np.ndarray:
+        return self.track_id >= 0
+
+    def _ready(self) -> np.ndarray:
+        return self.cov[:, :, 0, 0].max(1) < 1e7
+
+    def _choose_path(self) -> str:
+        cfg = self.cfg
+        seen = self.alive & (self.missed == 0)
+        if self.frames == 0 or self.need_full or not seen.any():
+            return "full"
+        if cfg.full_every and self.frames - self.last_full >= cfg.full_every:
+            return "full"
+        n_alive = int(self.alive.sum())
+        short = (cfg.robots and n_alive < cfg.robots) or (self.alive & (self.missed > 0)).any()
+        if short and self.frames - self.last_full >= cfg.retry_every:
+            return "full"
+        if seen.sum() > getattr(self.detector, "slots", self.capacity):
+            return "full"
+        return "roi"
+
+    def _roi_centres(self) -> np.ndarray:
+        slots = getattr(self.detector, "slots", self.capacity)
+        order = [i for i in np.flatnonzero(self.alive) if self.missed[i] <= self.cfg.bridge_frames]
+        order.sort(key=lambda i: self.missed[i])  # seen tracks first
+        return self.mean[np.array(order[:slots], int), 1]
+
+    # -- one frame --------------------------------------------------------------------------------
+    def step(self, image: np.ndarray, index: int | None = None, file_name: str = "") -> FrameResult:
+        cfg = self.cfg
+        index = self.frames if index is None else index
+        if hasattr(self.detector, "file_name"):
+            self.detector.file_name = file_name
+        self.detector.times = {}
+        path = self._choose_path()
+        if path == "full":
+            det = self.detector.whole(image)
+            self.last_full = self.frames
+            self.stats["full_frames"] += 1
+        else:
+            det = self.detector.rois(image, self._roi_centres())
+            self.stats["roi_frames"] += 1
+        t0 = time.perf_counter()
+        det = dedupe(det, cfg.dedupe_px)
+        matches, unexplained = self._associate(det, path)
+        t1 = time.perf_counter()
+
+        # observations for the IOL step
+        c = self.capacity
+        obs = self.mean[:, :, :].copy()
+        vis = np.zeros((c, 3), bool)
+        new_slots = np.zeros(c, bool)
+        ids, kps_out, scores = [], [], []
+        for slot, d, swap, is_new in matches:
+            kp = det.kps[d][SWAP] if swap else det.kps[d]
+            self.stats["flips_corrected"] += int(swap)
+            v = kp[:, 2] > 0
+            obs[slot, v] = kp[v, :2]
+            vis[slot] = v
+            self.last[slot, v] = kp[v]
+            self.last[slot, ~v, 2] = 0.0
+            self.missed[slot] = 0
+            new_slots[slot] = is_new
+            ids.append(int(self.track_id[slot]))
+            kp = kp.copy()
+            kp[~v, :2] = self.mean[slot, ~v]  # a part not found: where the track predicted it
+            kp[~v, 2] = 0.0
+            kps_out.append(kp)
+            scores.append(float(det.score[d]))
+        matched = np.zeros(c, bool)
+        matched[[m[0] for m in matches]] = True
+        # coasting: a robot hidden for a moment (under another, at a crop edge) is where IOL says
+        h, w = image.shape[:2]
+        coast = self.alive & ~matched & (self.missed < cfg.coast_frames) & self._ready()
+        for slot in np.flatnonzero(coast):
+            bx, by = self.mean[slot, 1]
+            if 0 <= bx <= w - 1 and 0 <= by <= h - 1:
+                ids.append(int(self.track_id[slot]))
+                kps_out.append(np.concatenate([self.mean[slot], np.zeros((3, 1))], axis=1))
+                scores.append(0.0)
+        lost_now = self.alive & ~matched
+        self.missed[lost_now] += 1
+        self.stats["lost_events"] += int((lost_now & (self.missed == 1)).sum())
+        if cfg.robots is None:  # an identity that stayed away too long is given up
+            gone = self.alive & (self.missed > cfg.max_lost)
+            if gone.any():
+                self.track_id[gone] = -1
+                self.stats["expired"] += int(gone.sum())
+        t2 = time.perf_counter()
+        if new_slots.any():
+            self.state = self.iol.reset(self.state, new_slots)
+        self.state, (mean, cov) = self.iol.step(self.state, obs.astype(np.float32), vis)
+        self.mean, self.cov = np.asarray(mean, np.float64), np.asarray(cov, np.float64)
+        t3 = time.perf_counter()
+
+        # next frame's path
+        self.need_full = bool((self.alive & (self.missed == 1)).any()) or unexplained
+        self.frames += 1
+        self.stats["frames"] += 1
+        times = dict(self.detector.times)
+        times["assoc"] = (t1 - t0) + (t2 - t1)
+        times["iol"] = t3 - t2
+        order = np.argsort(ids) if ids else np.zeros(0, int)
+        return FrameResult(index=index, file_name=file_name, path=path,
+                           track_ids=np.asarray(ids, int)[order],
+                           kps=np.asarray(kps_out, np.float64).reshape(-1, 3, 3)[order],
+                           scores=np.asarray(scores)[order], times=times)
+
+    def _associate(self, det: Detections, path: str):
+        """-> ([(slot, detection, swap, new)], unexplained robot in a crop?)."""
+        cfg = self.cfg
+        det_xy, det_vis = det.kps[..., :2], det.kps[..., 2] > 0
+        free_det = np.ones(len(det), bool)
+        matches = []
+        # a. tracks seen in the last frame
+        seen = np.flatnonzero(self.alive & (self.missed == 0))
+        if len(seen) and len(det):
+            ref_dir, ref_ok = _direction(self.mean[seen], np.ones((len(seen), 3), bool))
+            ref_ok &= self._ready()[seen]
+            last_dir, last_ok = _direction(self.last[seen, :, :2], self.last[seen, :, 2] > 0)
+            ref_dir = np.where(ref_ok[:, None], ref_dir, last_dir)
+            ref_ok = ref_ok | last_ok
+            cost, swap = association_cost(det_xy, det_vis, self.mean[seen], self.cov[seen], self._ready()[seen],
+                                          ref_dir, ref_ok, cfg)
+            for d, j in hungarian(cost):
+                matches.append((int(seen[j]), d, bool(swap[d, j]), False))
+                free_det[d] = False
+        # b. tracks missing for a few frames: growing radius around the k-step prediction
+        lost = np.flatnonzero(self.alive & (self.missed > 0))
+        cand = np.flatnonzero(free_det)
+        if len(lost) and len(cand):
+            cost, swap = self._reacquire_cost(det, cand, lost)
+            for a, j in hungarian(cost):
+                d = int(cand[a])
+                matches.append((int(lost[j]), d, bool(swap[a, j]), False))
+                free_det[d] = False
+                self.stats["reacquired"] += 1
+        # c. exactly N: the missing robot re-entered somewhere else
+        confident = free_det & (det.score >= cfg.new_score) & ~det.truncated & (det_vis.sum(1) == 3)
+        taken = {m[0] for m in matches}
+        lost = np.array([s for s in np.flatnonzero(self.alive & (self.missed > 0)) if s not in taken], int)
+        n_ids = int(self.alive.sum())
+        if cfg.robots and n_ids >= cfg.robots and len(lost) and confident.any() and path == "full":
+            cand = np.flatnonzero(confident)
+            dist = np.linalg.norm(det_xy[cand, 1][:, None] - self.last[lost, 1, :2][None], axis=-1)
+            for a, j in hungarian(dist):
+                d = int(cand[a])
+                matches.append((int(lost[j]), d, False, True))
+                free_det[d] = False
+                confident[d] = False
+                self.stats["reacquired"] += 1
+        # new identities
+        unexplained = False
+        for d in np.flatnonzero(confident):
+            if path != "full":
+                unexplained = True  # a robot nobody predicted: look at the whole next frame
+                continue
+            free_slots = np.flatnonzero(~self.alive)
+            if not len(free_slots) or (cfg.robots and self.alive.sum() >= cfg.robots):
+                break
+            slot = int(free_slots[0])
+            self.track_id[slot] = self.next_id
+            self.next_id += 1
+            self.missed[slot] = 0
+            matches.append((slot, int(d), False, True))
+            self.stats["new_tracks"] += 1
+        self._count_rejected_flips(det, free_det)
+        return matches, unexplained
+
+    def _reacquire_cost(self, det: Detections, cand: np.ndarray, lost: np.ndarray):
+        cfg = self.cfg
+        xy, vis = det.kps[cand, :, :2], det.kps[cand, :, 2] > 0
+        radius = np.minimum(cfg.reacquire_px + cfg.grow_px * (self.missed[lost] - 1), cfg.max_reacquire_px)
+        pred_body = self.mean[lost, 1]
+        dist = np.linalg.norm(xy[:, 1][:, None] - pred_body[None], axis=-1)  # (A, L)
+        ddir, dok = _direction(xy, vis)
+        ldir, lok = _direction(self.last[lost, :, :2], self.last[lost, :, 2] > 0)
+        lok &= self.missed[lost] <= cfg.bridge_frames
+        swap = (ddir @ ldir.T < 0) & dok[:, None] & lok[None]
+        ok = (dist < radius[None]) & vis[:, 1][:, None]
+        return np.where(ok, dist / radius[None], BIG), swap
+
+    def _count_rejected_flips(self, det: Detections, free_det: np.ndarray) -> None:
+        """Unmatched detections on a seen track's body, pointing against its heading: flips the
+        gates refused (counted, never used)."""
+        seen = np.flatnonzero(self.alive & (self.missed == 0))
+        idx = np.flatnonzero(free_det)
+        if not len(seen) or not len(idx):
+            return
+        xy, vis = det.kps[idx, :, :2], det.kps[idx, :, 2] > 0
+        ddir, dok = _direction(xy, vis)
+        tdir, tok = _direction(self.mean[seen], np.ones((len(seen), 3), bool))
+        near = np.linalg.norm(xy[:, 1][:, None] - self.mean[seen, 1][None], axis=-1) < self.cfg.max_jump_px
+        against = (ddir @ tdir.T < 0) & dok[:, None] & tok[None] & near
+        self.stats["flips_rejected"] += int(against.any(1).sum())
+
+    def summary(self) -> dict:
+        s = dict(self.stats)
+        s["roi_share"] = s["roi_frames"] / max(s["frames"], 1)
+        s["identities"] = self.next_id
+        return s
+
+
+def warn_flips(stats: dict) -> None:
+    if stats.get("flips_corrected"):
+        warnings.warn(f"{stats['flips_corrected']} head/tail flips corrected by heading continuity", stacklevel=2)
