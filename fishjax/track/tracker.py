@@ -62,6 +62,12 @@ class TrackerConfig:
     new_score: float = 0.3  # robot score to start (or re-enter) an identity
     dedupe_px: float = 12.0  # bodies closer than this are one robot
     coast_frames: int = 5  # a track missing up to this many frames is reported at its prediction (score 0)
+    # robots swim head first: a track whose body moved >= back_px backwards along its own
+    # head->tail axis over back_frames frames (and mostly along it), back_checks frames running,
+    # was started flipped (a flip on its first frame has no heading to be checked against)
+    back_frames: int = 10
+    back_px: float = 12.0  # simulated robots: at most 9.4 px backwards in 10 frames (collisions)
+    back_checks: int = 3
 
 
 @dataclass
@@ -182,12 +188,15 @@ class Tracker:
         self.mean = np.zeros((c, 3, 2))  # (C, 3, 2) prediction for the next frame, px
         self.cov = np.tile(np.eye(2) * 1e8, (c, 3, 1, 1))  # (C, 3, 2, 2) px^2
         self.state = iol.init(c)
+        self.hist = np.zeros((c, cfg.back_frames + 1, 2))  # (C, F + 1, 2) last body points, ring
+        self.hist_n = np.zeros(c, int)  # consecutive frames in hist
+        self.backwards = np.zeros(c, int)  # consecutive frames the track moved backwards
         self.next_id = 0
         self.frames = 0
         self.last_full = -10**9
         self.need_full = True
         self.stats = {"frames": 0, "full_frames": 0, "roi_frames": 0, "flips_corrected": 0,
-                      "flips_rejected": 0, "new_tracks": 0, "reacquired": 0, "lost_events": 0, "expired": 0}
+                      "flips_rejected": 0, "track_flips": 0, "new_tracks": 0, "reacquired": 0, "lost_events": 0, "expired": 0}
 
     # -- helpers ----------------------------------------------------------------------------------
     @property
@@ -247,6 +256,10 @@ class Tracker:
         for slot, d, swap, is_new in matches:
             kp = det.kps[d][SWAP] if swap else det.kps[d]
             self.stats["flips_corrected"] += int(swap)
+            if self._moving_backwards(slot, kp, is_new):
+                kp = kp[SWAP]  # the track itself was flipped: turn it round, restart its history
+                is_new = True
+                self.stats["track_flips"] += 1
             v = kp[:, 2] > 0
             obs[slot, v] = kp[v, :2]
             vis[slot] = v
@@ -360,12 +373,39 @@ class Tracker:
         self._count_rejected_flips(det, free_det)
         return matches, unexplained
 
+    def _moving_backwards(self, slot: int, kp: np.ndarray, is_new: bool) -> bool:
+        """Record the body point of a matched track; True when the track moves tail first."""
+        cfg = self.cfg
+        if is_new or self.missed[slot] > 0 or kp[1, 2] <= 0:
+            self.hist_n[slot] = 0
+            self.backwards[slot] = 0
+        f = cfg.back_frames + 1
+        if kp[1, 2] > 0:
+            self.hist[slot, self.hist_n[slot] % f] = kp[1, :2]
+            self.hist_n[slot] += 1
+        n = self.hist_n[slot]
+        if n < f or kp[0, 2] <= 0 or kp[2, 2] <= 0:
+            return False
+        disp = kp[1, :2] - self.hist[slot, n % f]  # body now minus body back_frames ago
+        axis = kp[0, :2] - kp[2, :2]
+        fwd = float(disp @ axis) / max(float(np.linalg.norm(axis)), 1e-6)
+        back = fwd < -cfg.back_px and fwd < -0.8 * float(np.linalg.norm(disp))
+        self.backwards[slot] = self.backwards[slot] + 1 if back else 0
+        if self.backwards[slot] >= cfg.back_checks:
+            self.hist_n[slot] = 0
+            self.backwards[slot] = 0
+            return True
+        return False
+
     def _reacquire_cost(self, det: Detections, cand: np.ndarray, lost: np.ndarray):
         cfg = self.cfg
         xy, vis = det.kps[cand, :, :2], det.kps[cand, :, 2] > 0
         radius = np.minimum(cfg.reacquire_px + cfg.grow_px * (self.missed[lost] - 1), cfg.max_reacquire_px)
-        pred_body = self.mean[lost, 1]
-        dist = np.linalg.norm(xy[:, 1][:, None] - pred_body[None], axis=-1)  # (A, L)
+        # the k-step prediction, or where it was last seen: a robot that swam out of view comes
+        # back near where it left, whatever the extrapolation says
+        to_pred = np.linalg.norm(xy[:, 1][:, None] - self.mean[lost, 1][None], axis=-1)  # (A, L)
+        to_last = np.linalg.norm(xy[:, 1][:, None] - self.last[lost, 1, :2][None], axis=-1)
+        dist = np.minimum(to_pred, to_last)
         ddir, dok = _direction(xy, vis)
         ldir, lok = _direction(self.last[lost, :, :2], self.last[lost, :, 2] > 0)
         lok &= self.missed[lost] <= cfg.bridge_frames

@@ -1,0 +1,278 @@
+"""Tracking: association arrays, identities through noise / flips / misses / leaving the view
+(ground-truth-driven detector), sources that skip bad frames, the three commands end to end on a
+few frames (a tiny random TAB), and ROI-vs-whole-frame agreement with the bundled TAB weights."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fishjax.data.coco import Sample, load_coco
+from fishjax.iol.predictor import KalmanPredictor
+from fishjax.track.detector import Detections, LabelDetector, crop_offsets, dedupe
+from fishjax.track.tracker import BIG, FusedIOL, Tracker, TrackerConfig, association_cost, hungarian
+
+BUNDLED_TAB = Path(__file__).resolve().parents[1] / "fishjax" / "weights" / "tab.msgpack"
+CSV_HEADER = ["frame", "file_name", "track_id", "head_x", "head_y", "body_x", "body_y", "tail_x", "tail_y", "score"]
+
+
+# ---------------------------------------------------------------------------------------------
+# array code
+# ---------------------------------------------------------------------------------------------
+def _robot(x, y, heading=(1.0, 0.0)):
+    """(3, 2) head, body, tail of a straight robot with its body at (x, y) pointing along heading."""
+    u = np.asarray(heading, float) / np.linalg.norm(heading)
+    return np.array([[x, y] + 53 * u, [x, y], [x, y] - 44 * u])
+
+
+def test_association_cost_gates_and_swaps_flips():
+    mean = np.stack([_robot(100, 100), _robot(300, 100)])  # (2, 3, 2) two tracks heading +x
+    cov = np.tile(np.eye(2), (2, 3, 1, 1))
+    ready, cfg = np.ones(2, bool), TrackerConfig()
+    ref = np.array([[1.0, 0.0], [1.0, 0.0]])
+    det = np.stack([_robot(302, 101), _robot(101, 99)[::-1], _robot(200, 300)])  # near t1, flipped t0, far
+    cost, swap = association_cost(det, np.ones((3, 3), bool), mean, cov, ready, ref, np.ones(2, bool), cfg)
+    assert cost[0, 1] < 1 and cost[0, 0] >= BIG  # near track 1 only
+    assert swap[1, 0] and cost[1, 0] < 1  # the flipped robot matches track 0 with head and tail swapped
+    assert (cost[2] >= BIG).all()  # nobody is 200 px away
+    assert hungarian(cost) == [(0, 1), (1, 0)]
+    # a "flip" whose head and tail do not fit the prediction when swapped is rejected, not accepted
+    bent = _robot(100, 100, (-1.0, 0.2))  # points backwards and off axis: swapped it still does not fit
+    bent[0] = [60, 160]
+    cost2, _ = association_cost(bent[None], np.ones((1, 3), bool), mean[:1], cov[:1], ready[:1], ref[:1],
+                                np.ones(1, bool), cfg)
+    assert cost2[0, 0] >= BIG
+
+
+def test_crop_offsets_clamp_like_dynamic_slice_and_dedupe():
+    off = crop_offsets(np.array([[10.0, 10.0], [200.0, 150.0], [410.0, 280.0]]), 96, (416, 288))
+    assert off.tolist() == [[0, 0], [152, 102], [320, 192]]
+    kps = np.zeros((3, 3, 3))
+    kps[:, 1, :2] = [[100, 100], [105, 100], [300, 300]]
+    kps[..., 2] = 1
+    det = dedupe(Detections(kps, np.array([0.9, 0.5, 0.7]), np.array([True, False, False])), 12)
+    assert len(det) == 2 and det.kps[0, 1, 0] == 105  # the whole copy wins over the cut one
+
+
+# ---------------------------------------------------------------------------------------------
+# identities with a ground-truth-driven detector
+# ---------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def video(tmp_path_factory):
+    """A 40-frame, 4-robot synthetic video with collisions (fishjax synth, ~5 s)."""
+    from fishjax.data.synth import SynthConfig, write_dataset
+    from fishjax.runtime import enable_compilation_cache
+
+    enable_compilation_cache()  # the simulator's compile (~25 s) is then paid once per machine
+    root = tmp_path_factory.mktemp("synth")
+    write_dataset(root, 7, SynthConfig(train_images=0, test_images=0, train_frames=0, test_frames=40, robots=4,
+                                       workers=1), progress=False)
+    return root / "testing" / "testVideos.json"
+
+
+def _track_labels(gt, detector, cfg, out, iol=None):
+    from fishjax.track.evaluate import evaluate_tracks
+    from fishjax.track.pipeline import track_source
+
+    tracker = Tracker(detector, iol or FusedIOL(KalmanPredictor()), cfg)
+    summary = track_source(gt, out, tracker, progress=False)
+    return tracker, summary, evaluate_tracks(gt, out)
+
+
+@pytest.mark.parametrize("robots", [4, None])
+def test_identities_through_noise_flips_and_misses(video, tmp_path, robots):
+    det = LabelDetector(load_coco(video), noise_px=1.0, flip_prob=0.15, miss_prob=0.05, seed=3)
+    tracker, summary, r = _track_labels(video, det, TrackerConfig(robots=robots), tmp_path / "t.csv")
+    assert r["id_switches"] == 0 and r["hyp_ids"] == 4
+    assert r["mota"] >= 0.97
+    assert summary["flips_corrected"] > 0  # flips were injected, and every one was caught:
+    # a track started flipped (no heading to check on its first frame) is turned round by its
+    # motion within ~15 frames; after that no row has its head at the tail (~97 px off)
+    assert _worst_head_error(video, tmp_path / "t.csv", from_frame=20) < 6.0
+    assert 0.5 < summary["roi_share"] < 1.0  # whole frames at the start, on misses and every K
+
+
+def _worst_head_error(gt, tracks_csv, from_frame):
+    from fishjax.data.coco import video_frames
+    from fishjax.track.evaluate import read_tracks
+
+    frames = video_frames(load_coco(gt))
+    worst = 0.0
+    for r in read_tracks(tracks_csv):
+        if r["frame"] < from_frame or r["score"] == 0:
+            continue
+        k = frames[r["frame"]].keypoints
+        g = k[np.argmin(np.linalg.norm(k[:, 1, :2] - r["kps"][1], axis=-1))]
+        if g[0, 2] > 0:
+            worst = max(worst, float(np.linalg.norm(g[0, :2] - r["kps"][0])))
+    return worst
+
+
+def test_identities_with_iol_and_roi_share_in_eval(video, tmp_path):
+    from fishjax.iol.predictor import load_predictor
+
+    det = LabelDetector(load_coco(video), noise_px=0.5, seed=1)
+    _, summary, r = _track_labels(video, det, TrackerConfig(robots=4), tmp_path / "t.csv",
+                                  iol=FusedIOL(load_predictor("iol_t30")))
+    assert r["id_switches"] == 0 and r["mota"] >= 0.99 and r["rmse_body"] < 1.5
+    assert r["roi_share"] == pytest.approx(summary["roi_share"])
+
+
+class _Coco:
+    """A hand-made video: one robot swims right out of the frame and comes back; one stays."""
+
+    def __init__(self, n=60, w=752, h=480):
+        self.samples = []
+        for t in range(n):
+            x = 600 + 12 * t if t < 30 else 600 + 12 * 30 - 12 * (t - 30)  # out at t ~ 15 .. 45
+            heading = (1.0, 0.0) if t < 30 else (-1.0, 0.0)
+            a = _robot(x, 240, heading)
+            b = _robot(200 + t, 100)
+            kps = np.concatenate([np.stack([a, b]), np.full((2, 3, 1), 2.0)], axis=2).astype(np.float32)
+            self.samples.append(Sample(image_id=t, file_name=f"{t:03d}.jpg", path=Path(f"{t:03d}.jpg"), width=w,
+                                       height=h, keypoints=kps, boxes=np.zeros((2, 4), np.float32),
+                                       areas=np.ones(2, np.float32), track_ids=np.array([0, 1])))
+
+
+@pytest.mark.parametrize("robots", [2, None])
+def test_robot_leaving_and_reentering_keeps_its_identity(robots):
+    coco = _Coco()
+    tracker = Tracker(LabelDetector(coco), FusedIOL(KalmanPredictor()), TrackerConfig(robots=robots))
+    img = np.zeros((480, 752, 3), np.uint8)
+    seen = {}
+    for t, s in enumerate(coco.samples):
+        res = tracker.step(img, t, s.file_name)
+        for tid, kp, sc in zip(res.track_ids, res.kps, res.scores):
+            if sc > 0:  # observed (not coasted)
+                seen.setdefault(int(tid), []).append(t)
+    assert sorted(seen) == [0, 1]  # no third identity for the robot that came back
+    gone = [t for t in range(60) if t not in seen[0] and t not in seen[1]]
+    assert not gone and max(seen[0]) == 59 and 15 < len(seen[0]) < 55
+    assert tracker.summary()["identities"] == 2
+
+
+# ---------------------------------------------------------------------------------------------
+# sources
+# ---------------------------------------------------------------------------------------------
+def test_folder_source_skips_bad_frames(tmp_path):
+    import cv2
+
+    from fishjax.track.sources import open_source
+
+    img = np.full((48, 64, 3), 90, np.uint8)
+    for i in range(5):
+        cv2.imwrite(str(tmp_path / f"f{i}.jpg"), img)
+    cv2.imwrite(str(tmp_path / "f10.jpg"), img)  # natural order: after f4
+    data = (tmp_path / "f1.jpg").read_bytes()
+    (tmp_path / "f1.jpg").write_bytes(data[: len(data) // 2])  # truncated JPEG
+    cv2.imwrite(str(tmp_path / "f2.jpg"), np.zeros((40, 64, 3), np.uint8))  # wrong size
+    (tmp_path / "f3.jpg").write_bytes(b"not a jpeg at all")
+    src = open_source(str(tmp_path))
+    with pytest.warns(UserWarning, match="skipping frame"):
+        frames = list(src)
+    assert [f.index for f in frames] == [0, 4, 5] and frames[-1].file_name == "f10.jpg"
+    reasons = {i: r for i, _, r in src.skipped}
+    assert sorted(reasons) == [1, 2, 3] and "truncated" in reasons[1] and "size" in reasons[2]
+
+
+def test_video_source_reports_a_truncated_video(tmp_path):
+    import cv2
+
+    from fishjax.track.sources import open_source
+
+    path = tmp_path / "v.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 25, (64, 48))
+    for i in range(20):
+        writer.write(np.full((48, 64, 3), 10 * i, np.uint8))
+    writer.release()
+    full = list(open_source(str(path)))
+    assert len(full) == 20
+    data = path.read_bytes()
+    cut = tmp_path / "cut.avi"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    src = open_source(str(cut))
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        frames = list(src)
+    assert 0 < len(frames) < 20
+    if src.total:  # the header still announces 20 frames: the missing ones are counted
+        assert len(frames) + len(src.skipped) == src.total
+        assert any("truncated" in str(x.message) for x in w)
+
+
+# ---------------------------------------------------------------------------------------------
+# commands end to end (tiny random TAB: plumbing, not quality)
+# ---------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def tiny_tab(tmp_path_factory):
+    import jax
+    from types import SimpleNamespace
+
+    from fishjax.models.tab import TABConfig, make_tab
+    from fishjax.tab.train import export_weights
+
+    cfg = TABConfig(backbone="tiny", detector_features=(16, 16, 16), estimator_features=(16, 16, 16))
+    v = jax.jit(make_tab(cfg).init)(jax.random.key(0), np.zeros((1, 288, 416, 3), np.float32))
+    path = tmp_path_factory.mktemp("tab") / "tiny.msgpack"
+    export_weights(SimpleNamespace(params=v["params"], batch_stats=v.get("batch_stats", {})), cfg, path)
+    return path
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "fishjax.track.cli", *map(str, args)], capture_output=True,
+                          text=True, timeout=300)
+
+
+def test_track_and_eval_commands(video, tiny_tab, tmp_path):
+    out, mp4 = tmp_path / "tracks.csv", tmp_path / "overlay.mp4"
+    p = _cli("track", video, "--out", out, "--render", mp4, "--robots", 4, "--checkpoint", tiny_tab,
+             "--iol", "kalman", "--max-frames", 6, "--quiet", "--json")
+    assert p.returncode == 0, p.stderr
+    summary = json.loads(p.stdout)
+    assert summary["frames"] == 6 and summary["skipped"] == 0
+    with out.open() as f:
+        assert next(csv.reader(f)) == CSV_HEADER
+    assert mp4.stat().st_size > 0 and (tmp_path / "tracks.summary.json").is_file()
+    p = _cli("eval", "track", "--gt", video, "--tracks", out, "--json")
+    assert p.returncode == 0, p.stderr
+    r = json.loads(p.stdout)
+    assert {"mota", "idf1", "id_switches", "rmse_head", "rmse_body", "rmse_tail", "roi_share"} <= set(r)
+    p = _cli("track", tmp_path / "missing.avi", "--out", out, "--quiet")
+    assert p.returncode == 2 and "error" in p.stderr
+
+
+def test_bench_track_keys(video, tiny_tab):
+    from fishjax.track.bench import bench_track
+
+    r = bench_track(checkpoint=tiny_tab, data=video.parents[1], frames=8, robots=4, iol="kalman", warmup=2)
+    for k in ("pipeline_ms", "pipeline_fps", "roi_ms", "iol_ms", "decode_ms", "tab_frame_ms", "parse_ms",
+              "assoc_ms", "compile_s"):
+        assert k in r
+    assert r["timed_frames"] == 6 and r["pipeline_ms"] > 0
+
+
+# ---------------------------------------------------------------------------------------------
+# detection quality (bundled weights)
+# ---------------------------------------------------------------------------------------------
+@pytest.mark.skipif(not BUNDLED_TAB.is_file(), reason="no bundled TAB weights (fishjax/weights/tab.msgpack) yet")
+def test_roi_detections_agree_with_whole_frame(video):
+    from fishjax.data.coco import read_image, video_frames
+    from fishjax.tab.predict import Predictor
+    from fishjax.track.detector import TABDetector
+
+    det = TABDetector(Predictor.from_file(), slots=4)
+    s = video_frames(load_coco(video))[0]
+    img = read_image(s)
+    gt_body = s.keypoints[:, 1, :2]
+    roi = dedupe(det.rois(img, gt_body + 5.0), 12)  # crops a little off centre, as predictions are
+    whole = det.whole(img)
+    for d in (roi, whole):
+        dist = np.linalg.norm(d.kps[:, 1, :2][:, None] - gt_body[None], axis=-1).min(0)
+        assert (dist < 4.0).mean() >= 0.75  # most robots found, where they are, in frame pixels
