@@ -188,8 +188,10 @@ class Tracker:
         self.mean = np.zeros((c, 3, 2))  # (C, 3, 2) prediction for the next frame, px
         self.cov = np.tile(np.eye(2) * 1e8, (c, 3, 1, 1))  # (C, 3, 2, 2) px^2
         self.state = iol.init(c)
+        self._pending = None  # (mean, cov) device arrays of a dispatched IOL step
         self.hist = np.zeros((c, cfg.back_frames + 1, 2))  # (C, F + 1, 2) last body points, ring
-        self.hist_n = np.zeros(c, int)  # consecutive frames in hist
+        self.hist_t = np.zeros((c, cfg.back_frames + 1), int)  # (C, F + 1) their frame numbers
+        self.hist_n = np.zeros(c, int)  # records so far
         self.backwards = np.zeros(c, int)  # consecutive frames the track moved backwards
         self.next_id = 0
         self.frames = 0
@@ -199,6 +201,16 @@ class Tracker:
                       "flips_rejected": 0, "track_flips": 0, "new_tracks": 0, "reacquired": 0, "lost_events": 0, "expired": 0}
 
     # -- helpers ----------------------------------------------------------------------------------
+    def sync(self) -> float:
+        """Wait for the IOL prediction dispatched by the last step; returns the seconds waited."""
+        if self._pending is None:
+            return 0.0
+        t0 = time.perf_counter()
+        mean, cov = self._pending
+        self.mean, self.cov = np.asarray(mean, np.float64), np.asarray(cov, np.float64)
+        self._pending = None
+        return time.perf_counter() - t0
+
     @property
     def alive(self) -> np.ndarray:
         return self.track_id >= 0
@@ -231,6 +243,7 @@ class Tracker:
     def step(self, image: np.ndarray, index: int | None = None, file_name: str = "") -> FrameResult:
         cfg = self.cfg
         index = self.frames if index is None else index
+        t_sync = self.sync()
         if hasattr(self.detector, "file_name"):
             self.detector.file_name = file_name
         self.detector.times = {}
@@ -295,8 +308,8 @@ class Tracker:
         t2 = time.perf_counter()
         if new_slots.any():
             self.state = self.iol.reset(self.state, new_slots)
-        self.state, (mean, cov) = self.iol.step(self.state, obs.astype(np.float32), vis)
-        self.mean, self.cov = np.asarray(mean, np.float64), np.asarray(cov, np.float64)
+        # dispatched, not awaited: IOL runs while the caller reads and decodes the next frame
+        self.state, self._pending = self.iol.step(self.state, obs.astype(np.float32), vis)
         t3 = time.perf_counter()
 
         # next frame's path
@@ -305,7 +318,7 @@ class Tracker:
         self.stats["frames"] += 1
         times = dict(self.detector.times)
         times["assoc"] = (t1 - t0) + (t2 - t1)
-        times["iol"] = t3 - t2
+        times["iol"] = t_sync + (t3 - t2)  # waiting for the last prediction + dispatching the next
         order = np.argsort(ids) if ids else np.zeros(0, int)
         return FrameResult(index=index, file_name=file_name, path=path,
                            track_ids=np.asarray(ids, int)[order],
@@ -374,19 +387,27 @@ class Tracker:
         return matches, unexplained
 
     def _moving_backwards(self, slot: int, kp: np.ndarray, is_new: bool) -> bool:
-        """Record the body point of a matched track; True when the track moves tail first."""
+        """Record the body point of a matched track; True when the track moves tail first.
+
+        Compares the body now with the body about `back_frames` frames ago (frames where the
+        track was missed are simply absent from the record, so misses do not restart it)."""
         cfg = self.cfg
-        if is_new or self.missed[slot] > 0 or kp[1, 2] <= 0:
+        f = cfg.back_frames + 1
+        if is_new:
             self.hist_n[slot] = 0
             self.backwards[slot] = 0
-        f = cfg.back_frames + 1
-        if kp[1, 2] > 0:
-            self.hist[slot, self.hist_n[slot] % f] = kp[1, :2]
-            self.hist_n[slot] += 1
-        n = self.hist_n[slot]
-        if n < f or kp[0, 2] <= 0 or kp[2, 2] <= 0:
+        if kp[1, 2] <= 0:
             return False
-        disp = kp[1, :2] - self.hist[slot, n % f]  # body now minus body back_frames ago
+        n = self.hist_n[slot]
+        self.hist[slot, n % f] = kp[1, :2]
+        self.hist_t[slot, n % f] = self.frames
+        self.hist_n[slot] = n = n + 1
+        if n < 2 or kp[0, 2] <= 0 or kp[2, 2] <= 0:
+            return False
+        old = n % f if n >= f else 0  # the oldest record
+        if self.frames - self.hist_t[slot, old] < cfg.back_frames:
+            return False
+        disp = kp[1, :2] - self.hist[slot, old]
         axis = kp[0, :2] - kp[2, :2]
         fwd = float(disp @ axis) / max(float(np.linalg.norm(axis)), 1e-6)
         back = fwd < -cfg.back_px and fwd < -0.8 * float(np.linalg.norm(disp))
