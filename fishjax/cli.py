@@ -69,6 +69,53 @@ def _train_tab(args) -> int:
     return 0
 
 
+def _train_iol(args) -> int:
+    import json
+
+    from fishjax.config import load_config
+    from fishjax.iol.train import train_iol
+
+    cfg = load_config(args.config, args.set)
+    metrics = train_iol(cfg, args.workdir, progress=not args.quiet)
+    print(json.dumps(metrics))
+    return 0
+
+
+def _eval_iol(args) -> int:
+    import json
+    import warnings
+
+    from fishjax.iol.evaluate import evaluate_iol, format_table
+
+    weights = {}
+    for item in args.weights:
+        name, sep, path = item.partition("=")
+        if not sep:
+            raise ValueError(f"--weights {item!r}: expected NAME=FILE")
+        weights[name] = path
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = evaluate_iol(args.gt, weights=weights or None, models=tuple(args.models), mode=args.mode,
+                              start_frame=args.start_frame)
+    for w in caught:
+        print(f"warning: {w.message}", file=sys.stderr)
+    if args.json:
+        print(json.dumps({name: {k: r[k] for k in ("head", "body", "tail", "fps")} for name, r in result.items()}))
+    else:
+        print(format_table(result))
+    return 0
+
+
+def _bench_tab(args) -> int:
+    import json
+
+    from fishjax.tab.bench import bench_tab, format_bench
+
+    r = bench_tab(args.checkpoint, n_frames=args.frames, reps=args.reps)
+    print(json.dumps(r) if args.json else format_bench(r))
+    return 0
+
+
 def _predict(args) -> int:
     import json
     from pathlib import Path
@@ -127,7 +174,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_check)
 
-    p = sub.add_parser("train", help="train a model from a config file (tab)",
+    p = sub.add_parser("train", help="train a model from a config file (tab, iol)",
                        description="Train from an experiment config (a Python file with get_config()). A rerun "
                                    "in the same workdir resumes from its last checkpoint.")
     tr = p.add_subparsers(dest="what", metavar="WHAT", required=True)
@@ -139,6 +186,15 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--quiet", action="store_true", help="no progress bar")
     q.set_defaults(func=_train_tab)
 
+    q = tr.add_parser("iol", help="the IOL / IL / OL keypoint predictor",
+                      description="Train IOL (per-keypoint LSTMs + common LSTM -> bivariate Gaussians) on simulated "
+                                  "tracks, e.g. experiments/iol/iol_t10.py, iol_t30.py, il_t30.py, ol_t30.py.")
+    q.add_argument("--config", required=True, help="experiment file, e.g. experiments/iol/iol_t30.py")
+    q.add_argument("--workdir", required=True, help="checkpoints, log.jsonl, loss.png and weights.msgpack go here")
+    q.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="override config fields, e.g. steps=100")
+    q.add_argument("--quiet", action="store_true", help="no progress bar")
+    q.set_defaults(func=_train_iol)
+
     p = sub.add_parser("predict", help="run TAB on a COCO json or a folder of images -> COCO results",
                        description="Pose estimation with TAB. SOURCE is a COCO keypoint json (images in the folder "
                                    "named like it: trainImages.json -> trainImages/) or a folder of images "
@@ -149,7 +205,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_predict)
 
-    p = sub.add_parser("eval", help="score predictions: pose (OKS AP, PCK, RMSE)",
+    p = sub.add_parser("eval", help="score predictions: pose (OKS AP, PCK, RMSE), iol (next-frame error)",
                        description="Score predictions by the evaluation protocol of DESIGN.md.")
     ev = p.add_subparsers(dest="what", metavar="WHAT", required=True)
     q = ev.add_parser("pose", help="OKS AP / AP50 / AP75 (pycocotools, sigma 0.063), PCK at 2/5/10 px, RMSE",
@@ -162,6 +218,32 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--json", action="store_true",
                    help="print one JSON object (AP, AP50, AP75, PCK2, PCK5, PCK10, rmse_head, rmse_body, rmse_tail)")
     q.set_defaults(func=_eval_pose)
+    q = ev.add_parser("iol", help="next-frame keypoint error of IOL (T=30, T=10), IL, OL and Kalman (Tables II, IV)",
+                      description="Given ground-truth histories from a COCO video file, predict every robot's next "
+                                  "keypoints and report the mean error in pixels per keypoint (targets from frame "
+                                  "--start-frame on, visible ones only) and each predictor's frames per second "
+                                  "(update + predict of all robots, median after warm-up).")
+    q.add_argument("--gt", required=True, help="COCO video json (e.g. testing/testVideos.json)")
+    q.add_argument("--models", nargs="*", default=["iol_t30", "iol_t10", "il", "ol", "kalman"],
+                   choices=["iol_t30", "iol_t10", "il", "ol", "kalman"])
+    q.add_argument("--weights", nargs="*", default=[], metavar="NAME=FILE", help="weights instead of the bundled ones")
+    q.add_argument("--mode", choices=["window", "stream"], default="window",
+                   help="window: the paper's fresh scan over the last T frames; stream: one LSTM step per frame")
+    q.add_argument("--start-frame", type=int, default=30, help="first scored frame (default 30)")
+    q.add_argument("--json", action="store_true", help='one object {"iol_t30": {"head", "body", "tail", "fps"}, ...}')
+    q.set_defaults(func=_eval_iol)
+
+    p = sub.add_parser("bench", help="time the pipeline on this machine: tab",
+                       description="Median per-frame times after warm-up, compile time apart.")
+    bn = p.add_subparsers(dest="what", metavar="WHAT", required=True)
+    q = bn.add_parser("tab", help="decode + resize + network + parsing of one 752x480 frame",
+                      description="Time TAB on JPEG frames of a synthetic 5-robot video: decode, letterbox, the "
+                                  "jitted network (batch 1) and parsing, median ms per frame after warm-up.")
+    q.add_argument("--checkpoint", default=None, help="weights file or training workdir (default: bundled)")
+    q.add_argument("--frames", type=int, default=20, help="distinct frames (default 20)")
+    q.add_argument("--reps", type=int, default=3, help="passes over the frames (default 3)")
+    q.add_argument("--json", action="store_true", help="print one JSON object (tab_full_ms, compile_s, ...)")
+    q.set_defaults(func=_bench_tab)
     return parser
 
 

@@ -11,7 +11,8 @@ import pytest
 from fishjax.iol.kalman import KalmanPredictor
 from fishjax.iol.loss import bivariate_nll
 from fishjax.iol.predictor import IOLPredictor, Jitted, load_predictor, load_weights, save_weights
-from fishjax.iol.train import IOLConfig, make_train, override, train_iol
+from fishjax.config import override
+from fishjax.iol.train import IOLConfig, make_train, train_iol
 from fishjax.models.iol import IMAGE_WH, gaussian_px, make_model
 
 
@@ -155,7 +156,7 @@ def test_train_step_lowers_loss():
 
 def test_resume_restores_step(tmp_path):
     tracks = cv_tracks(8, 60)
-    train_iol(override(TINY_RUN, ["steps=2"]), tmp_path, progress=False, tracks=tracks, val_tracks=tracks)
+    train_iol(dataclasses.replace(TINY_RUN, steps=2), tmp_path, progress=False, tracks=tracks, val_tracks=tracks)
     train_iol(TINY_RUN, tmp_path, progress=False, tracks=tracks, val_tracks=tracks)  # resumes at 2, runs to 4
     from fishjax.training.checkpoint import Checkpointer
 
@@ -169,4 +170,4 @@ def test_resume_restores_step(tmp_path):
     params, meta = load_weights(tmp_path / "weights.msgpack")
     assert meta["step"] == "4"
     jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=2e-3, atol=1e-4), params, state["params"])
-    assert dataclasses.replace(TINY_RUN, steps=2) == override(TINY_RUN, ["steps=2"])
+    assert dataclasses.replace(TINY_RUN, steps=2) == override(TINY_RUN, ["steps"], 2)

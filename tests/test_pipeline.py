@@ -185,6 +185,31 @@ def test_keypoints_follow_the_image_under_augmentation(tmp_path):
     assert flips[:, 0].any() and flips[:, 1].any() and (~flips).any()
 
 
+def test_crops_keep_labels_on_the_image(tmp_path):
+    """Zoomed training windows: the dot stays under its head label; hidden or cut labels follow the window."""
+    cs = dot_set(tmp_path, n_images=6)
+    seen, scales = 0, []
+    for epoch in range(4):
+        for b in make_batches(cs, 3, seed=5, epoch=epoch, crop_wh=(160, 96), scale_range=(0.8, 1.25)):
+            assert b["image"].shape == (3, 96, 160, 3)
+            scales.extend(b["scale"] / S)
+            for row in range(3):
+                kp, box = b["keypoints"][row, 0], b["boxes"][row, 0]
+                visible = kp[:, 2] > 0
+                inside = (kp[:, 0] >= 0) & (kp[:, 0] <= 159) & (kp[:, 1] >= 0) & (kp[:, 1] <= 95)
+                assert not (visible & ~inside).any()
+                if not b["mask"][row, 0]:
+                    continue
+                assert box[0] >= 0 and box[1] >= 0 and box[0] + box[2] <= 160 + 1e-6 and box[1] + box[3] <= 96 + 1e-6
+                if visible[0] and 3 <= kp[0, 0] <= 156 and 3 <= kp[0, 1] <= 92:
+                    gray = b["image"][row].astype(np.float64).sum(-1)
+                    peak = np.array(np.unravel_index(np.argmax(gray), gray.shape)[::-1])
+                    assert np.abs(peak - kp[0, :2]).max() <= 1.0, (epoch, row, peak, kp[0])
+                    seen += 1
+    assert seen >= 12  # most windows are centred near a robot
+    assert 0.8 <= min(scales) < 0.95 and 1.1 < max(scales) <= 1.25
+
+
 def test_unreadable_image_raises_in_batches(tmp_path):
     cs = dot_set(tmp_path, n_images=2)
     cs.samples[1].path.write_bytes(b"garbage" * 10)

@@ -46,6 +46,40 @@ def test_train_resume_and_predict(data, tmp_path):
     assert main(["predict", str(data / "testing" / "testImages.json"), "--out", str(out), "--checkpoint", str(work),
                  "--quiet"]) == 0
     assert isinstance(json.loads(out.read_text()), list)
+    _check_weights_files(data, work, tmp_path)
+
+
+def _check_weights_files(data, work, tmp_path):
+    """export_checkpoint = the run's weights; other configs' weights are refused by name; bench runs."""
+    import jax
+    from flax import serialization
+
+    from fishjax.tab.bench import bench_tab
+    from fishjax.tab.predict import Predictor, load_weights
+    from fishjax.tab.train import export_checkpoint
+
+    _, final = load_weights(work / "tab_weights.msgpack")
+    _, exported = load_weights(export_checkpoint(work, tmp_path / "exported.msgpack"))
+    jax.tree.map(np.testing.assert_array_equal, exported, final)
+
+    payload = serialization.msgpack_restore((work / "tab_weights.msgpack").read_bytes())
+    config = json.loads(payload["config"])
+    config["estimator_features"] = [32, 16, 16]  # a config these weights were not trained with
+    payload["config"] = json.dumps(config)
+    other = tmp_path / "other.msgpack"
+    other.write_bytes(serialization.msgpack_serialize(payload))
+    with pytest.raises(ValueError, match=r"do not fit the model config.*estimator.*shape"):
+        Predictor.from_file(other)
+    not_tab = tmp_path / "not_tab.msgpack"
+    not_tab.write_bytes(serialization.msgpack_serialize({"params": payload["params"]}))
+    with pytest.raises(ValueError, match="not a fishjax TAB weights file"):
+        Predictor.from_file(not_tab)
+
+    jpegs = [p.read_bytes() for p in sorted((data / "testing" / "testImages").glob("*.jpg"))[:2]]
+    r = bench_tab(work, frames=jpegs, reps=1)
+    assert r["frames"] == 2 and r["compile_s"] > 0
+    parts = r["decode_ms"] + r["resize_ms"] + r["network_ms"] + r["parse_ms"]
+    assert 0 < r["tab_full_ms"] and abs(r["tab_full_ms"] - parts) < 0.5 * parts + 1
 
 
 def test_resumed_data_order_is_the_same(data):

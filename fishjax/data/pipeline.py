@@ -241,8 +241,16 @@ def load_example(
     *,
     out_wh: tuple[int, int] = NET_WH,
     align: Literal["topleft", "center"] = "topleft",
+    crop_wh: tuple[int, int] | None = None,
+    scale_range: tuple[float, float] = (1.0, 1.0),
 ) -> dict:
     """One image through the pipeline; ``rng=None`` means no augmentation.
+
+    With ``crop_wh`` (and an rng) the image is a ``crop_wh`` window of the ``out_wh`` letterbox
+    zoomed by a factor drawn from ``scale_range``, centred near a random robot (p = 0.9) or
+    anywhere: one warp from native pixels, so labels map exactly. Keypoints outside the window get
+    v = 0, boxes are clipped to it, and a robot keeps its row only if a keypoint or 30 % of its box
+    is inside. Training on crops costs 2-3x less per robot than on whole frames.
 
     Returns dict:
       image: uint8 (out_h, out_w, 3) BGR.
@@ -261,18 +269,63 @@ def load_example(
     else:
         hflip = vflip = False
     img, kps, boxes = flip(img, sample.keypoints, sample.boxes, horizontal=hflip, vertical=vflip)
-    img, lb = letterbox(img, out_wh, align=align)
+    areas = np.asarray(sample.areas, np.float64)
+    if rng is not None and crop_wh is not None:
+        lb = _crop_letterbox(letterbox_params((img.shape[1], img.shape[0]), out_wh, align), kps, crop_wh,
+                             scale_range, rng)
+        img = cv2.warpAffine(img, lb.matrix, lb.out_wh, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                             borderValue=(PAD_VALUE,) * 3)
+    else:
+        img, lb = letterbox(img, out_wh, align=align)
     if rng is not None:
         img = hsv_jitter(img, rng)
     kps[..., :2] = lb.to_net(kps[..., :2])
+    boxes = lb.boxes_to_net(boxes)
+    if rng is not None and crop_wh is not None:
+        kps, boxes, keep = _clip_to_window(kps, boxes, crop_wh)
+        kps, boxes, areas = kps[keep], boxes[keep], areas[keep]
     return dict(
         image=img,
         keypoints=kps,
-        boxes=lb.boxes_to_net(boxes),
-        areas=np.asarray(sample.areas, np.float64) * lb.scale**2,
+        boxes=boxes,
+        areas=areas * lb.scale**2,
         letterbox=lb,
         flip=(hflip, vflip),
     )
+
+
+def _crop_letterbox(lb0: Letterbox, kps: np.ndarray, crop_wh, scale_range, rng: np.random.Generator) -> Letterbox:
+    """The Letterbox of a zoomed ``crop_wh`` window of ``lb0``'s network image (see load_example)."""
+    u = rng.random(6)  # drawn up front: the stream does not depend on the image's labels
+    scale = lb0.scale * (scale_range[0] + u[0] * (scale_range[1] - scale_range[0]))
+    (w, h), (cw, ch) = lb0.in_wh, crop_wh
+    seen = kps[..., 2] > 0
+    robots = np.flatnonzero(seen.any(axis=1))
+    if len(robots) and u[1] < 0.9:
+        r = robots[min(int(u[2] * len(robots)), len(robots) - 1)]
+        centre = kps[r, seen[r], :2].mean(axis=0) + (np.array(u[3:5]) - 0.5) * np.array([cw, ch]) / scale / 2
+    else:
+        centre = np.array([u[3] * w, u[4] * h])
+    pad = []
+    for c, size, win in ((centre[0], w, cw), (centre[1], h, ch)):
+        p = win / 2 - (c + 0.5) * scale + 0.5
+        span = size * scale
+        pad.append(float(np.clip(p, win - span, 0.0)) if span >= win else float((win - span) / 2))
+    return Letterbox(scale=float(scale), pad=(pad[0], pad[1]), in_wh=lb0.in_wh, out_wh=(int(cw), int(ch)))
+
+
+def _clip_to_window(kps: np.ndarray, boxes: np.ndarray, wh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Hide keypoints outside [0, w) x [0, h), clip boxes (n, 4) xywh to it; keep mask (n,)."""
+    w, h = wh
+    kps = kps.copy()
+    inside = (kps[..., 0] >= 0) & (kps[..., 0] <= w - 1) & (kps[..., 1] >= 0) & (kps[..., 1] <= h - 1)
+    kps[..., 2] = np.where(inside, kps[..., 2], 0)
+    x0, y0 = np.clip(boxes[:, 0], 0, w), np.clip(boxes[:, 1], 0, h)
+    x1, y1 = np.clip(boxes[:, 0] + boxes[:, 2], 0, w), np.clip(boxes[:, 1] + boxes[:, 3], 0, h)
+    clipped = np.stack([x0, y0, x1 - x0, y1 - y0], axis=-1)
+    kept_area = clipped[:, 2] * clipped[:, 3] >= 0.3 * boxes[:, 2] * boxes[:, 3]
+    keep = (kps[..., 2] > 0).any(axis=1) | kept_area
+    return kps, clipped, keep
 
 
 def _empty_batch(batch_size: int, max_robots: int, out_wh: tuple[int, int]) -> dict:
@@ -304,6 +357,8 @@ def make_batches(
     align: Literal["topleft", "center"] = "topleft",
     num_workers: int | None = None,
     start_batch: int = 0,
+    crop_wh: tuple[int, int] | None = None,
+    scale_range: tuple[float, float] = (1.0, 1.0),
 ) -> Iterator[dict]:
     """One epoch of fixed-shape batches (B = batch_size, R = max_robots, H, W = out_wh[::-1]).
 
@@ -327,6 +382,8 @@ def make_batches(
         is prepared ahead while the caller uses the current one.
       start_batch: skip the epoch's first batches without loading them (a resumed run continues
         the same epoch with the same order and augmentations).
+      crop_wh, scale_range: with augment, train on zoomed windows (see :func:`load_example`);
+        the batch's H, W are then crop_wh[::-1].
     Images with more than ``max_robots`` robots keep the first ``max_robots`` (one warning per call).
     Raises DatasetError (from :func:`read_image`) for an image that cannot be read.
     """
@@ -344,11 +401,12 @@ def make_batches(
 
     def work(idx: int) -> dict:
         rng = _example_rng(seed, epoch, idx) if augment else None
-        return load_example(coco_set.samples[idx], rng, out_wh=out_wh, align=align)
+        return load_example(coco_set.samples[idx], rng, out_wh=out_wh, align=align, crop_wh=crop_wh,
+                            scale_range=scale_range)
 
     def assemble(indices: np.ndarray, examples: list[dict]) -> dict:
         nonlocal warned
-        batch = _empty_batch(batch_size, max_robots, out_wh)
+        batch = _empty_batch(batch_size, max_robots, crop_wh if (augment and crop_wh) else out_wh)
         for row, (idx, ex) in enumerate(zip(indices, examples)):
             k = ex["keypoints"].shape[0]
             if k > max_robots and not warned:

@@ -23,16 +23,11 @@ DEFAULT_MODELS = ("iol_t30", "iol_t10", "il", "ol", "kalman")
 
 
 def default_weights() -> dict:
-    """Where each model's weights are looked for: bundled files, else the experiment runs."""
+    """The bundled weights of each model (fishjax/weights; retrained by experiments/iol/run_all.sh)."""
     from fishjax.iol.predictor import WEIGHTS_DIR
 
-    runs = Path(__file__).resolve().parents[2] / "experiments" / "iol" / "runs"
-    return {
-        "iol_t30": WEIGHTS_DIR / "iol_t30.msgpack",
-        "iol_t10": WEIGHTS_DIR / "iol_t10.msgpack",
-        "il": runs / "il_t30" / "weights.msgpack",
-        "ol": runs / "ol_t30" / "weights.msgpack",
-    }
+    return {name: WEIGHTS_DIR / f"{file}.msgpack"
+            for name, file in (("iol_t30", "iol_t30"), ("iol_t10", "iol_t10"), ("il", "il_t30"), ("ol", "ol_t30"))}
 
 
 def run_predictor(predictor, xy_px, visible):
@@ -175,8 +170,7 @@ def evaluate_iol(gt_video_json, weights: dict | None = None, models=DEFAULT_MODE
 
     Args:
       gt_video_json: a COCO video file (fishjax synthetic testVideos.json, or the real one).
-      weights: name -> weights file, overriding `default_weights()` (bundled iol_t30 / iol_t10,
-        experiments/iol/runs/{il,ol}_t30/weights.msgpack).
+      weights: name -> weights file, overriding `default_weights()` (the bundled files).
       models: which of "iol_t30", "iol_t10", "il", "ol", "kalman".
       mode: "window" (the paper's: a fresh scan over the last T frames) or "stream" for the IOLs.
       start_frame: first scored target frame.

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import importlib.util
 import json
 import time
 from pathlib import Path
@@ -32,7 +31,7 @@ from fishjax.iol.data import IMAGE_WH
 
 @dataclasses.dataclass(frozen=True)
 class IOLConfig:
-    """Everything a run depends on.  Override fields with `override(config, ["steps=100", ...])`."""
+    """Everything a run depends on.  Experiment files under experiments/iol/ build one."""
 
     name: str = "iol_t30"
     model: str = "iol"  # fishjax.models.iol.SIZES: iol, il, ol, tiny, tiny_il, tiny_ol
@@ -66,32 +65,6 @@ class IOLConfig:
     log_every: int = 25
     eval_every: int = 250
     checkpoint_every: int = 250
-
-
-def override(config: IOLConfig, items) -> IOLConfig:
-    """Config with "field=value" items applied (values parsed as JSON when they parse, else strings)."""
-    changes = {}
-    fields = {f.name: f for f in dataclasses.fields(config)}
-    for item in items or ():
-        key, sep, text = item.partition("=")
-        if not sep or key not in fields:
-            raise ValueError(f"bad override {item!r}: expected field=value with field in {sorted(fields)}")
-        try:
-            value = json.loads(text)
-        except json.JSONDecodeError:
-            value = text
-        default = getattr(config, key)
-        changes[key] = type(default)(value) if isinstance(default, (int, float)) and not isinstance(default, bool) else value
-    return dataclasses.replace(config, **changes)
-
-
-def load_config(path) -> IOLConfig:
-    """Import a config file (e.g. experiments/iol/iol_t30.py) and return its `get_config()`."""
-    path = Path(path)
-    spec = importlib.util.spec_from_file_location(f"_iol_config_{path.stem}", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module.get_config()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -350,8 +323,13 @@ def _warm_start(state, init_from, trainer_tx):
 
 
 def main(argv=None) -> int:
-    """python -m fishjax.iol.train --config experiments/iol/iol_t30.py --workdir DIR [field=value ...]"""
+    """python -m fishjax.iol.train --config experiments/iol/iol_t30.py --workdir DIR [field=value ...]
+
+    The same as `fishjax train iol --config ... --workdir ... --set field=value ...`.
+    """
     import argparse
+
+    from fishjax.config import load_config
 
     p = argparse.ArgumentParser(description=main.__doc__)
     p.add_argument("--config", required=True)
@@ -361,7 +339,7 @@ def main(argv=None) -> int:
     from fishjax.runtime import enable_compilation_cache
 
     enable_compilation_cache()
-    metrics = train_iol(override(load_config(args.config), args.overrides), args.workdir)
+    metrics = train_iol(load_config(args.config, args.overrides), args.workdir)
     print(json.dumps(metrics))
     return 0
 

@@ -33,6 +33,7 @@ class Predictor:
 
         self.model_cfg = model_cfg
         self.model = make_tab(model_cfg)
+        check_variables(self.model, model_cfg, variables)
         self.variables = variables
         self.parse_cfg = parse
         self._forward = jax.jit(lambda v, x: self.model.apply(v, x.astype("float32") / 255.0, train=False)[0])
@@ -146,6 +147,27 @@ class Predictor:
         return results
 
 
+def check_variables(model, model_cfg, variables) -> None:
+    """Raise ValueError naming the first parameter whose presence or shape differs from `model_cfg`'s."""
+    import jax
+    import jax.numpy as jnp
+
+    h, w = model_cfg.input_hw
+    expected = jax.eval_shape(model.init, jax.random.key(0), jnp.zeros((1, h, w, 3), jnp.float32))
+    want = {jax.tree_util.keystr(k): v.shape for k, v in jax.tree_util.tree_flatten_with_path(expected)[0]}
+    got = {jax.tree_util.keystr(k): np.shape(v) for k, v in jax.tree_util.tree_flatten_with_path(dict(variables))[0]}
+    for name in sorted(want.keys() | got.keys()):
+        if name not in got:
+            raise ValueError(f"these weights do not fit the model config (backbone {model_cfg.backbone!r}): "
+                             f"{name} {tuple(want[name])} is missing")
+        if name not in want:
+            raise ValueError(f"these weights do not fit the model config (backbone {model_cfg.backbone!r}): "
+                             f"{name} {tuple(got[name])} is not part of it")
+        if tuple(want[name]) != tuple(got[name]):
+            raise ValueError(f"these weights do not fit the model config (backbone {model_cfg.backbone!r}): "
+                             f"{name} has shape {tuple(got[name])}, the config needs {tuple(want[name])}")
+
+
 def to_coco_results(image_id, robots: list[dict]) -> list[dict]:
     return [{"image_id": image_id, "category_id": 1,
              "keypoints": [round(float(v), 2) for v in r["keypoints"].reshape(-1)],
@@ -162,14 +184,21 @@ def load_weights(path=None):
     from fishjax.tab.train import model_config_from_json
 
     path = Path(path) if path else BUNDLED
-    if path.is_dir():  # a training workdir
-        path = path / "tab_weights.msgpack"
+    if path.is_dir():  # a training workdir: its final weights, else its newest checkpoint
+        if not (path / "tab_weights.msgpack").is_file() and (path / "checkpoints").is_dir():
+            import tempfile
+
+            from fishjax.tab.train import export_checkpoint
+
+            path = export_checkpoint(path, Path(tempfile.mkdtemp()) / "tab_weights.msgpack")
+        else:
+            path = path / "tab_weights.msgpack"
     if not path.is_file():
         raise FileNotFoundError(f"no TAB weights at {path}" + (" (no bundled weights yet: train with "
                                 "`fishjax train tab` and pass --checkpoint)" if path == BUNDLED else ""))
-    payload = serialization.msgpack_restore(path.read_bytes())
     try:
+        payload = serialization.msgpack_restore(path.read_bytes())
         model_cfg = model_config_from_json(json.loads(payload["config"]))
-    except (KeyError, TypeError) as e:
-        raise ValueError(f"{path}: not a fishjax TAB weights file ({e})") from e
+    except (KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"{path}: not a fishjax TAB weights file ({type(e).__name__}: {e})") from e
     return model_cfg, {"params": payload["params"], "batch_stats": payload["batch_stats"]}

@@ -39,6 +39,8 @@ class TrainConfig:
     grad_clip: float = 10.0
     freeze: tuple[str, ...] = ()  # subset of ("backbone", "detector", "estimator")
     max_robots: int = 8
+    crop_hw: tuple[int, int] | None = None  # train on (h, w) windows of the input (multiples of 32)
+    scale_range: tuple[float, float] = (1.0, 1.0)  # zoom drawn per training image
     seed: int = 0
     log_every: int = 20
     checkpoint_every: int = 250
@@ -67,12 +69,16 @@ class _Batches:
         from fishjax.ops.boxes import STRIDES, yolo_targets_batch
 
         h, w = self.model_cfg.input_hw
-        grids = tuple((h // s, w // s) for s in STRIDES)
+        th, tw = self.cfg.crop_hw or (h, w)
+        if th % 32 or tw % 32:
+            raise ValueError(f"crop_hw must be multiples of 32, got {self.cfg.crop_hw}")
+        grids = tuple((th // s, tw // s) for s in STRIDES)
+        crop = (tw, th) if self.cfg.crop_hw else None
         epoch, start = divmod(step, self.per_epoch)
         while True:
             for batch in make_batches(self.coco, self.cfg.batch_size, seed=self.cfg.seed, epoch=epoch,
                                       max_robots=self.cfg.max_robots, out_wh=(w, h), augment=True,
-                                      start_batch=start):
+                                      start_batch=start, crop_wh=crop, scale_range=self.cfg.scale_range):
                 out = {k: batch[k] for k in ("image", "keypoints", "boxes", "mask")}
                 if self.model_cfg.detector:
                     for s, t in enumerate(yolo_targets_batch(batch["boxes"], batch["mask"], self.model_cfg.anchors,
@@ -266,6 +272,24 @@ def export_weights(state, model_cfg: TABConfig, path) -> Path:
     path = Path(path)
     path.write_bytes(serialization.msgpack_serialize(payload))
     return path
+
+
+def export_checkpoint(workdir, out=None) -> Path:
+    """Inference weights from the newest checkpoint of a (running or killed) run in `workdir`.
+
+    Writes `out` (default workdir/tab_weights_<step>.msgpack) without touching the run.
+    """
+    import orbax.checkpoint as ocp
+
+    workdir = Path(workdir).absolute()
+    model_cfg = model_config_from_json(json.loads((workdir / "model_config.json").read_text()))
+    with ocp.CheckpointManager(workdir / "checkpoints", options=ocp.CheckpointManagerOptions(read_only=True)) as m:
+        step = m.latest_step()
+        if step is None:
+            raise FileNotFoundError(f"no checkpoint under {workdir / 'checkpoints'}")
+        raw = m.restore(step, args=ocp.args.StandardRestore())
+    state = dataclasses.make_dataclass("Exported", ["params", "batch_stats"])(raw["params"], raw["batch_stats"])
+    return export_weights(state, model_cfg, out or workdir / f"tab_weights_{step}.msgpack")
 
 
 def evaluate_checkpoint(model, state, cfg: TrainConfig, model_cfg: TABConfig) -> dict:
