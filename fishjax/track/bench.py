@@ -7,7 +7,8 @@ The video (seed 101, a seed no training set uses) is rendered once into ~/.cache
 is measured apart; the loop then runs over every frame, reading and decoding the JPEGs as
 `fishjax track` does, and the first `warmup` frames are left out of the medians.  Reported:
 per-frame median ms of decode (+ letterbox), TAB whole frame (over frames that took that path),
-TAB ROI batch (over ROI frames), parsing, IOL, association, the median per-frame total
+TAB ROI batch (over ROI frames), parsing, IOL (the loop's wait for it: its compute overlaps the next
+frame's decoding; `iol_step_ms` is one step alone, awaited), association, the median per-frame total
 (pipeline_ms, all frames, whichever path) and its rate, plus the tracking scores on that video.
 """
 
@@ -59,6 +60,13 @@ def bench_track(checkpoint=None, data=None, frames: int = 200, robots: int = 5, 
     _, (mean, _) = tracker.iol.step(state, obs, np.ones((tracker.capacity, 3), bool))
     np.asarray(mean)
     compile_s["iol_s"] = time.perf_counter() - t1
+    # the IOL step on its own, awaited (in the loop its compute overlaps the next frame's decoding)
+    steps = []
+    for _ in range(30):
+        t = time.perf_counter()
+        state, (mean, cov) = tracker.iol.step(state, obs, np.ones((tracker.capacity, 3), bool))
+        np.asarray(mean), np.asarray(cov)
+        steps.append(time.perf_counter() - t)
     compile_s["total_s"] = time.perf_counter() - t0
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "tracks.csv"
@@ -77,12 +85,14 @@ def bench_track(checkpoint=None, data=None, frames: int = 200, robots: int = 5, 
         "crop_net_px": tracker.detector.crop,
         "pipeline_ms": pipeline_ms, "pipeline_fps": round(1e3 / pipeline_ms, 2) if pipeline_ms else None,
         "decode_ms": _median_ms(t.get("decode", 0) + t.get("prepare", 0) for t in per),
+        "letterbox_ms": _median_ms(t.get("prepare", 0) for t in per),
         "tab_frame_ms": _median_ms(t["tab_frame"] for t in full),
         "roi_ms": _median_ms(t["tab_roi"] for t in roi),
         "parse_ms": _median_ms(t.get("parse", 0) for t in per),
         "parse_roi_ms": _median_ms(t.get("parse", 0) for t in roi),
         "parse_full_ms": _median_ms(t.get("parse", 0) for t in full),
         "iol_ms": _median_ms(t["iol"] for t in per),
+        "iol_step_ms": _median_ms(steps[5:]),
         "assoc_ms": _median_ms(t["assoc"] for t in per),
         "roi_frame_ms": _median_ms(tt for tt, p in zip(total, paths) if p == "roi"),
         "full_frame_ms": _median_ms(tt for tt, p in zip(total, paths) if p == "full"),
@@ -104,7 +114,7 @@ def format_bench(r: dict) -> str:
         f"pipeline {r['pipeline_ms']:.1f} ms per frame median = {r['pipeline_fps']:.1f} fps "
         f"(ROI frames {r['roi_frame_ms']}, whole frames {r['full_frame_ms']} ms)",
         f"  decode {r['decode_ms']}  TAB whole frame {r['tab_frame_ms']}  TAB ROI batch {r['roi_ms']}  "
-        f"parsing {r['parse_ms']}  IOL {r['iol_ms']}  association {r['assoc_ms']} (ms)",
+        f"parsing {r['parse_ms']}  IOL {r['iol_ms']} (step alone {r['iol_step_ms']})  association {r['assoc_ms']} (ms)",
         f"compile {r['compile_s']}",
         f"MOTA {r['mota']}  IDF1 {r['idf1']}  ID switches {r['id_switches']}  RMSE head/body/tail "
         f"{r['rmse_head']}/{r['rmse_body']}/{r['rmse_tail']} px; load average {r['load_avg_1min']}",

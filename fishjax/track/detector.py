@@ -58,17 +58,23 @@ class Detections:
                           np.concatenate([p.truncated for p in parts]))
 
 
-def dedupe(det: Detections, radius_px: float) -> Detections:
+def dedupe(det: Detections, radius_px: float, max_keep: int = 64) -> Detections:
     """One detection per robot: of detections whose body points lie within `radius_px`, keep the
-    untruncated one with the highest score (robots seen by several crops)."""
+    untruncated one with the highest score (robots seen by several crops); at most `max_keep`
+    (the best), so a badly trained network's hundreds of candidates cost nothing downstream."""
     if len(det) < 2:
         return det
     order = np.lexsort((-det.score, det.truncated))  # untruncated first, then by score
-    body = det.kps[:, 1, :2]
+    body = det.kps[order, 1, :2]
+    near = np.linalg.norm(body[:, None] - body[None], axis=-1) <= radius_px  # (D, D), in order
+    alive = np.ones(len(order), bool)
     keep: list[int] = []
-    for i in order:
-        if all(np.hypot(*(body[i] - body[j])) > radius_px for j in keep):
-            keep.append(int(i))
+    for i in range(len(order)):
+        if alive[i]:
+            keep.append(int(order[i]))
+            if len(keep) >= max_keep:
+                break
+            alive &= ~near[i]
     return det.select(np.array(sorted(keep), int))
 
 
@@ -132,13 +138,24 @@ class TABDetector:
         self.times = {}
         return out
 
-    def whole(self, image: np.ndarray) -> Detections:
+    def _forward_whole(self, net: np.ndarray) -> dict:
+        """(h, w, 3) uint8 network image -> outputs of batch 1 (numpy)."""
         import jax
+
+        return jax.device_get(self.predictor._forward(self.predictor.variables, net[None]))
+
+    def _forward_rois(self, net: np.ndarray, offsets: np.ndarray) -> dict:
+        """Network image, (slots, 2) int32 crop offsets -> outputs of batch `slots` (numpy)."""
+        import jax
+
+        return jax.device_get(self._roi_forward(self.predictor.variables, net, offsets))
+
+    def whole(self, image: np.ndarray) -> Detections:
 
         t0 = time.perf_counter()
         net, lb = self.predictor.preprocess(image)
         t0 = self._tick("prepare", t0)
-        out = jax.device_get(self.predictor._forward(self.predictor.variables, net[None]))
+        out = self._forward_whole(net)
         t0 = self._tick("tab_frame", t0)
         det = _robots_to_detections(self.predictor.parse(out, 0, lb))
         self._tick("parse", t0)
@@ -147,8 +164,6 @@ class TABDetector:
     def rois(self, image: np.ndarray, centres_px: np.ndarray) -> Detections:
         """Robots in crops centred on `centres_px` (S' <= slots, 2) native px (pooled, deduplicated
         by the caller)."""
-        import jax
-
         from fishjax.data.pipeline import Letterbox
 
         n = len(centres_px)
@@ -163,7 +178,7 @@ class TABDetector:
         padded = np.zeros((self.slots, 2), np.int32)
         padded[:n] = offsets
         t0 = self._tick("prepare", t0)
-        out = jax.device_get(self._roi_forward(self.predictor.variables, net, padded))
+        out = self._forward_rois(net, padded)
         t0 = self._tick("tab_roi", t0)
         parts = []
         c, e = self.crop, EDGE_NET_PX
@@ -249,3 +264,49 @@ class LabelDetector:
             det.truncated = (det.kps[..., 2] == 0).any(1)
             parts.append(det)
         return Detections.concat(parts)
+
+
+class OracleTABDetector(TABDetector):
+    """TABDetector whose network is replaced by the ideal outputs for the frame's labels (the
+    training targets: keypoint Gaussians and part affinity fields; no boxes, so parsing keeps
+    unboxed robots): the real crop geometry and parsing, without a trained network.  Used to
+    check the ROI mapping and to time parsing with a network that finds every robot."""
+
+    def __init__(self, predictor, coco_set, slots: int = 5, crop: int = 96, sigma_px: float = 3.0):
+        super().__init__(predictor, slots, crop)
+        self.by_name = {s.file_name: s for s in coco_set.samples}
+        self.sigma_px = sigma_px
+        self.file_name = None
+        self._lb = None
+
+    def _targets(self, offset_xy, hw) -> dict:
+        from fishjax.ops import heatmaps as hm_ops
+
+        s = self.by_name.get(self.file_name)
+        stride = self.predictor.model_cfg.heatmap_stride
+        out_hw = (hw[0] // stride, hw[1] // stride)
+        if s is None or not len(s.keypoints):
+            return {"heatmaps": np.zeros(out_hw + (3,), np.float32), "pafs": np.zeros(out_hw + (4,), np.float32)}
+        kps = s.keypoints.astype(np.float64).copy()
+        kps[..., :2] = self._lb.to_net(kps[..., :2]) - np.asarray(offset_xy, np.float64)
+        mask = np.ones(len(kps), bool)
+        return {"heatmaps": hm_ops.keypoint_heatmaps(kps, mask, out_hw, stride, self.sigma_px),
+                "pafs": hm_ops.paf_targets(kps, mask, out_hw, stride)}
+
+    @staticmethod
+    def _stack(outs: list[dict]) -> dict:
+        return {k: np.stack([o[k] for o in outs]) for k in outs[0]}
+
+    def _forward_whole(self, net):
+        return self._stack([self._targets((0, 0), net.shape[:2])])
+
+    def _forward_rois(self, net, offsets):
+        return self._stack([self._targets(o, (self.crop, self.crop)) for o in offsets])
+
+    def whole(self, image):
+        self._lb = self.predictor.preprocess(image)[1]
+        return super().whole(image)
+
+    def rois(self, image, centres_px):
+        self._lb = self.predictor.preprocess(image)[1]
+        return super().rois(image, centres_px)
