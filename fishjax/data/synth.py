@@ -70,28 +70,22 @@ _CHUNK_STEPS = 50
 _WORLD_BATCH = 16
 
 
-@functools.lru_cache(maxsize=None)
-def _simulator(n_robots: int):
-    """Jitted (init, advance) for batches of _WORLD_BATCH worlds with n_robots slots each."""
+def _geometry(traj, params):
+    """Drawing geometry (metres) of every step of a trajectory."""
     import jax
 
     from fishjax.render.geometry import geometry_m
-    from fishjax.sim import behaviour, world
+    from fishjax.sim import world
 
-    params, bparams = world.EnvParams(), behaviour.BehaviourParams()
-    policy = behaviour.make_scripted_policy(bparams)
+    pos, head, q = jax.vmap(lambda st: world.pose(st, params))(traj)
+    return geometry_m(pos, head, q)
 
-    def init_one(key, n_alive):
-        key_env, key_beh = jax.random.split(key)
-        s = world.reset(key_env, params, n_robots, n_alive)
-        return s, behaviour.init_behaviour(key_beh, s, bparams)
 
-    def advance_one(key, s, b):
-        (s, b), states = world.rollout(key, s, policy, b, params, _CHUNK_STEPS)
-        pos, head, q = jax.vmap(lambda st: world.pose(st, params))(states)
-        return s, b, geometry_m(pos, head, q)
+def _simulator(n_robots: int):
+    """Jitted (init, advance) for worlds of n_robots slots; advance returns drawing geometry."""
+    from fishjax.sim.behaviour import scripted_simulator
 
-    return jax.jit(jax.vmap(init_one)), jax.jit(jax.vmap(advance_one))
+    return scripted_simulator(n_robots, _CHUNK_STEPS, _geometry)
 
 
 def simulate(seed_seq: np.random.SeedSequence, n_alive: np.ndarray, n_steps: int, keep, n_robots: int):

@@ -11,7 +11,6 @@ against ~50 rendered frames per second.
 
 from __future__ import annotations
 
-import functools
 from pathlib import Path
 
 import numpy as np
@@ -21,26 +20,20 @@ _CHUNK_STEPS = 100
 _WORLD_BATCH = 32
 
 
-@functools.lru_cache(maxsize=None)
-def _simulator(n_slots: int):
-    """Jitted (init, advance) for _WORLD_BATCH worlds of n_slots robots; advance returns keypoints (m)."""
+def _keypoints(traj, params):
+    """(steps, R, 3, 2) head/body/tail metres of every step of a trajectory."""
     import jax
 
-    from fishjax.sim import behaviour, world
+    from fishjax.sim import world
 
-    params, bparams = world.EnvParams(), behaviour.BehaviourParams()
-    policy = behaviour.make_scripted_policy(bparams)
+    return jax.vmap(lambda st: world.keypoints(st, params))(traj)
 
-    def init_one(key, n_alive):
-        key_env, key_beh = jax.random.split(key)
-        s = world.reset(key_env, params, n_slots, n_alive)
-        return s, behaviour.init_behaviour(key_beh, s, bparams)
 
-    def advance_one(key, s, b):
-        (s, b), states = world.rollout(key, s, policy, b, params, _CHUNK_STEPS)
-        return s, b, jax.vmap(lambda st: world.keypoints(st, params))(states)  # (chunk, R, 3, 2) m
+def _simulator(n_slots: int):
+    """Jitted (init, advance) for worlds of n_slots robots; advance returns keypoints (m)."""
+    from fishjax.sim.behaviour import scripted_simulator
 
-    return jax.jit(jax.vmap(init_one)), jax.jit(jax.vmap(advance_one))
+    return scripted_simulator(n_slots, _CHUNK_STEPS, _keypoints)
 
 
 def simulate_tracks(seed: int, n_worlds: int, n_frames: int, robots=(1, 7), n_slots: int = 7,

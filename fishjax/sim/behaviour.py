@@ -7,6 +7,8 @@ robots touch, press against each other and cross, as they do in the real videos.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from flax import struct
@@ -105,3 +107,30 @@ def make_scripted_policy(bp: BehaviourParams = BehaviourParams()):
                                  gather_left_s=gather_left)
 
     return policy
+
+
+@functools.lru_cache(maxsize=None)
+def scripted_simulator(n_slots: int, chunk_steps: int, observe):
+    """Jitted, world-vmapped (init, advance) for scripted swimmers: what `fishjax synth` and the
+    IOL training tracks both simulate.  Cached per arguments, so each compiles once.
+
+      init(keys (W,), n_alive (W,)) -> (states, behaviour states), n_slots robot slots per world
+      advance(keys (W,), states, behaviours) -> (states, behaviours, observe(traj, params)) after
+        chunk_steps control steps, traj = the EnvState of every step (leading axis chunk_steps);
+        `observe` must be a hashable (module-level) function.
+    """
+    from fishjax.sim import world
+
+    params, bparams = EnvParams(), BehaviourParams()
+    policy = make_scripted_policy(bparams)
+
+    def init_one(key, n_alive):
+        key_env, key_beh = jax.random.split(key)
+        s = world.reset(key_env, params, n_slots, n_alive)
+        return s, init_behaviour(key_beh, s, bparams)
+
+    def advance_one(key, s, b):
+        (s, b), traj = world.rollout(key, s, policy, b, params, chunk_steps)
+        return s, b, observe(traj, params)
+
+    return jax.jit(jax.vmap(init_one)), jax.jit(jax.vmap(advance_one))
