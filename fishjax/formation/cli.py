@@ -1,0 +1,143 @@
+"""`fishjax formation train | eval | demo | bench`: circle-formation control (issue 5).
+
+Wired into the main CLI by `formation_cli.add_parser(sub)`; until then `python -m fishjax.formation.cli ...`.
+Each subcommand parses its arguments and calls one library function.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+BUNDLED = Path(__file__).resolve().parent.parent / "weights" / "formation_policy.msgpack"
+
+
+def _train(args) -> int:
+    from fishjax.config import load_config
+    from fishjax.formation.ppo import train_and_evaluate
+
+    cfg = load_config(args.config, args.set)
+    last = train_and_evaluate(cfg, args.workdir, progress=not args.quiet)
+    print(json.dumps(last) if args.json else
+          f"{last['updates']} updates, {last['env_steps'] / 1e6:.1f} M world steps in {last['wall_s'] / 60:.1f} min: "
+          f"reward {last['reward']:.3f}, |radius error| {100 * last['radius_err_m']:.1f} cm, |gap error| "
+          f"{last['gap_err_deg']:.1f} deg (rollout means); weights, log.jsonl and curve.png in {args.workdir}")
+    return 0
+
+
+def _controllers(names, weights):
+    from fishjax.formation import evaluate as V
+
+    out = {}
+    for name in names:
+        if name == "policy":
+            from fishjax.formation.ppo import load_weights
+
+            net, params = load_weights(weights or BUNDLED)
+            out[name] = V.controller_fn("policy", params, net)
+        else:
+            out[name] = V.controller_fn(name)
+    return out
+
+
+def _eval(args) -> int:
+    from fishjax.formation.evaluate import evaluate, format_rows
+
+    rows = evaluate(_controllers(args.controller, args.weights), noises=args.noise, n_starts=args.starts,
+                    seed=args.seed, chunk=min(args.chunk, args.starts))
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(rows, indent=1))
+    print(json.dumps(rows) if args.json else format_rows(rows) + f"\n({args.starts} random starts per row)")
+    return 0
+
+
+def _demo(args) -> int:
+    from fishjax.formation.demo import write_demo
+
+    (act, ctrl), = _controllers([args.controller], args.weights).values()
+    res = write_demo(args.out, act, ctrl, noise=args.noise, seed=args.seed, frame_step=args.frame_step,
+                     title=args.controller)
+    print(f"{res['frames']} frames ({res['seconds']:.0f} s) -> {res['video']}; errors over time -> {res['errors_png']}")
+    return 0
+
+
+def _bench(args) -> int:
+    from fishjax.formation.bench import bench
+
+    res = bench(n_worlds=args.worlds, n_steps=args.steps, repeats=args.repeats)
+    print(json.dumps(res) if args.json else "\n".join(f"{k}: {v}" for k, v in res.items()))
+    return 0
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    """Add the `formation` command (train / eval / demo / bench) to an argparse subparsers object."""
+    p = subparsers.add_parser("formation", help="circle-formation control: train | eval | demo | bench",
+                              description="Three robots swim clockwise on a circle around a target and hold, in "
+                                          "turn, an equilateral, an isosceles right and a 30-60-90 triangle.")
+    sub = p.add_subparsers(dest="formation_cmd", metavar="WHAT", required=True)
+
+    q = sub.add_parser("train", help="train the PPO policy from a config file",
+                       description="PPO in pure JAX; a rerun in the same workdir resumes from its checkpoint.")
+    q.add_argument("--config", required=True, help="experiment file, e.g. experiments/formation/ppo_mix.py")
+    q.add_argument("--workdir", required=True, help="checkpoints, log.jsonl, curve.png and weights go here")
+    q.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="override config fields, e.g. num_updates=10")
+    q.add_argument("--json", action="store_true", help="print the last update's metrics as one JSON object")
+    q.add_argument("--quiet", action="store_true", help="no progress bar")
+    q.set_defaults(func=_train)
+
+    q = sub.add_parser("eval", help="errors of the policy and the baseline over many random starts",
+                       description="Every start runs equilateral (40 s) -> isosceles right (25 s) -> 30-60-90 (25 s). "
+                                   "Per phase: worst robot's radius and gap RMSE over the settled part (the last 10 s), "
+                                   "mean over starts; time to converge (all robots within 5 cm and 5 deg until the "
+                                   "phase ends), median over starts; contact onsets per start.")
+    q.add_argument("--controller", nargs="+", default=["policy", "baseline"], choices=["policy", "baseline"])
+    q.add_argument("--noise", nargs="+", default=["none", "full"], choices=["none", "full"])
+    q.add_argument("--starts", type=int, default=64, help="random starts per row (default 64)")
+    q.add_argument("--seed", type=int, default=0)
+    q.add_argument("--weights", default=None, help="policy weights .msgpack or a training workdir (default: bundled)")
+    q.add_argument("--chunk", type=int, default=64, help="worlds simulated at once")
+    q.add_argument("--out", default=None, help="also write the rows to this JSON file")
+    q.add_argument("--json", action="store_true", help="print one JSON list of rows")
+    q.set_defaults(func=_eval)
+
+    q = sub.add_parser("demo", help="mp4 of the robots forming the three triangles, and an errors plot",
+                       description="One start of the evaluation schedule rendered with the simulator's renderer, "
+                                   "circle and target drawn; writes OUT.mp4 and OUT_errors.png.")
+    q.add_argument("--out", required=True, help="mp4 path")
+    q.add_argument("--controller", default="policy", choices=["policy", "baseline"])
+    q.add_argument("--noise", default="none", choices=["none", "full"])
+    q.add_argument("--seed", type=int, default=0)
+    q.add_argument("--weights", default=None, help="policy weights (default: bundled)")
+    q.add_argument("--frame-step", type=int, default=1, help="render every n-th control step (default 1: 25 fps)")
+    q.set_defaults(func=_demo)
+
+    q = sub.add_parser("bench", help="env_steps_per_s and ppo_steps_per_s",
+                       description="Vmapped worlds of 3 robots (full noise, auto-reset) and whole PPO updates; "
+                                   "compile time apart, median of repeats.")
+    q.add_argument("--worlds", type=int, default=1024)
+    q.add_argument("--steps", type=int, default=100)
+    q.add_argument("--repeats", type=int, default=3)
+    q.add_argument("--json", action="store_true", help="print one JSON object")
+    q.set_defaults(func=_bench)
+    return p
+
+
+def main(args) -> int:
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(prog="fishjax")
+    add_parser(parser.add_subparsers(dest="command", required=True))
+    ns = parser.parse_args()
+    from fishjax.runtime import enable_compilation_cache
+
+    enable_compilation_cache()
+    try:
+        sys.exit(main(ns))
+    except (ValueError, FileNotFoundError) as e:
+        print(f"fishjax formation: error: {e}", file=sys.stderr)
+        sys.exit(2)

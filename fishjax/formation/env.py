@@ -1,0 +1,407 @@
+"""Circle-formation environment on the pool simulator: pure gymnax-style `reset` / `step`.
+
+N robots (3 by default) swim clockwise in the image (increasing polar angle: the pool frame is
+y-down) on a circle of radius `radius_m` around `centre_m`, and hold the central-angle gaps of a
+formation.  An episode is `N_PHASES` phases; each phase names a formation (FORMATIONS), so the
+desired gaps switch part-way (equilateral -> isosceles right -> 30-60-90 in evaluation).
+
+Per robot and step (40 ms):
+- action (R, 2) in [-1, 1]: tail-beat frequency (0 .. 2.5 Hz at 0.5 rad amplitude) and turning offset
+  (+-0.6 rad), what the real robots accept; held for the control period;
+- observation (R, OBS_DIM), local to the robot, so one shared policy serves every robot and every
+  formation: own radial error, heading relative to the clockwise tangent, velocity over ground (forward, sideways), the estimated drift (currents) in its frame, the angular gaps to the
+  robot ahead and behind on the circle and their desired values, the nearest neighbour in the robot's
+  own frame, the previous action, and what the analytic baseline (baseline.py) would do from the same
+  local quantities (a residual policy adds its action to that).  Built from *observed* poses only (noise, latency, dropped frames);
+- reward (R,): radius error, gap error, heading, smoothness, collisions, walls (`FormationParams.w_*`).
+
+Desired gaps are handed out by the coordinator that watches the pool (the camera): robots are ranked by
+polar angle from robot 0, and of the cyclic shifts and mirror images of the formation's gap sequence the
+one nearest the current gaps is kept (with hysteresis, so it does not chatter).
+
+Noise (`make_params(noise="none" | "full")`): water currents and per-robot speed/turn noise of the
+simulator, 1-3 steps of actuation delay, a per-robot spread of speed (tail-beat amplitude gain), and for
+the observation: pose noise, 1-2 frames of latency and dropped frames (the pose is held), as a vision
+tracker gives them.
+
+`terminated` (a robot lost far off the circle: an absorbing failure, penalised) and `truncated` (time
+limit) are kept apart; `step_auto` resets finished worlds and hands back the final observation for
+bootstrapping a truncated episode.  Everything is per world; vmap over keys (and params) for many worlds.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from fishjax.sim import kinematics as kin
+from fishjax.sim import world
+
+FORMATIONS = ("equilateral", "isosceles_right", "right_30_60")
+GAPS_DEG = np.array([[120.0, 120.0, 120.0], [180.0, 90.0, 90.0], [180.0, 120.0, 60.0]])
+N_PHASES = 3
+OBS_DIM = 20  # the last two: the analytic baseline's action (a residual policy adds to it)
+ACT_DIM = 2
+_HIST = 4  # ring buffers: actuation delay and observation latency up to 3 steps
+_VHIST = 10  # observed poses kept for the velocity-over-ground estimate (0.36 s chord)
+_DRIFT_RATE = 0.02  # per step: the drift estimate averages over ~2 s (currents change over ~8 s)
+
+# Action scaling: a in [-1, 1]^2 -> tail-beat frequency and turning offset at a fixed amplitude.
+FREQ_MID_HZ, FREQ_HALF_HZ = 1.25, 1.25
+AMP_RAD = 0.5
+OFFSET_MAX_RAD = 0.6
+
+
+def _candidates(n):
+    """Gap sequences a formation may take, (F, 2n, n) radians: n cyclic shifts of the sequence and n of its mirror."""
+    out = []
+    for g in np.deg2rad(GAPS_DEG):
+        seqs = [np.roll(g, s) for s in range(n)] + [np.roll(g[::-1], s) for s in range(n)]
+        out.append(seqs)
+    return np.asarray(out, np.float32)
+
+
+@struct.dataclass
+class FormationParams:
+    """Task, noise and reward settings of one world (every float field may be batched for a vmap)."""
+
+    world: world.EnvParams = world.EnvParams()
+    n_robots: int = struct.field(pytree_node=False, default=3)
+    centre_m: tuple = (1.5, 1.0)
+    radius_m: float = 0.6
+    # Phase lengths (s): the first phase starts from a random placement, the others from a switch.
+    # Training draws lengths in [lo, hi] and random formations; evaluation (`eval_schedule`) uses the
+    # fixed order equilateral -> isosceles right -> 30-60-90 and the `*_hi` lengths.
+    first_phase_s: tuple = (20.0, 40.0)
+    next_phase_s: tuple = (12.0, 25.0)
+    eval_schedule: bool = struct.field(pytree_node=False, default=False)
+    # Actuation noise: delay drawn per episode in [delay_min, delay_max] steps; amplitude gain per robot.
+    delay_min: int = 0
+    delay_max: int = 0
+    speed_spread: float = 0.0  # gain uniform in [1 - s, 1 + s]
+    # Observation noise (what a vision tracker gives).
+    pos_noise_m: float = 0.0
+    heading_noise_rad: float = 0.0
+    latency_min: int = 0
+    latency_max: int = 0
+    drop_prob: float = 0.0
+    # Reward weights.
+    w_radius: float = 1.0
+    w_gap: float = 1.0
+    w_heading: float = 0.5
+    w_smooth: float = 0.05
+    w_collision: float = 2.0
+    w_wall: float = 1.0
+    w_lost: float = 20.0
+    lost_m: float = 1.0  # terminated when a robot is this far off the circle
+    wall_margin_m: float = 0.25
+    assign_margin: float = 0.05  # rad^2: hysteresis of the gap assignment
+
+
+def make_params(noise: str = "none", eval_schedule: bool = False, n_robots: int = 3, **kw) -> FormationParams:
+    """Params for noise "none" (a deterministic world) or "full" (the real platform's disturbances)."""
+    # Two contact iterations (the simulator's default is 6, for piles of robots): three robots on a
+    # circle touch in pairs at most, and the step costs 1.6-2x less.
+    if noise == "none":
+        w = world.EnvParams(current_sigma_mps=0.0, noise_speed_mps=0.0, noise_turn_radps=0.0, collide_iters=2)
+        p = FormationParams(world=w)
+    elif noise == "full":
+        w = world.EnvParams(current_sigma_mps=0.02, noise_speed_mps=0.02, noise_turn_radps=0.08, collide_iters=2)
+        p = FormationParams(world=w, delay_min=1, delay_max=3, speed_spread=0.1, pos_noise_m=0.008,
+                            heading_noise_rad=0.05, latency_min=1, latency_max=2, drop_prob=0.05)
+    else:
+        raise ValueError(f"noise {noise!r}: expected 'none' or 'full'")
+    return p.replace(eval_schedule=eval_schedule, n_robots=n_robots, **kw)
+
+
+@struct.dataclass
+class FormationState:
+    world: world.EnvState
+    t: jax.Array  # () int, steps since reset
+    formation: jax.Array  # (N_PHASES,) int, formation of each phase
+    phase_start: jax.Array  # (N_PHASES + 1,) int, first step of each phase; last = episode length
+    assign: jax.Array  # () int, chosen gap sequence (index into _candidates)
+    act_hist: jax.Array  # (_HIST, R, 2) last commanded actions, newest first
+    delay: jax.Array  # () int, actuation delay in steps
+    gain: jax.Array  # (R,) tail-beat amplitude gain (speed spread)
+    pose_hist: jax.Array  # (_HIST, R, 3) true (x, y, heading), newest first
+    latency: jax.Array  # () int, observation latency in steps
+    obs_pose: jax.Array  # (R, 3) last observed (x, y, heading)
+    obs_hist: jax.Array  # (_VHIST, R, 3) observed poses, newest first
+    vel_est: jax.Array  # (R, 2) m/s velocity over ground from observed positions, in the robot's frame (fwd, left)
+    model_speed: jax.Array  # (R,) m/s the robot's own model of its speed through water, from its commands
+    drift_est: jax.Array  # (R, 2) m/s pool frame: velocity over ground minus the modelled swimming velocity
+    contact: jax.Array  # (R,) bool, touching another robot after the last step
+
+
+def wrap(a):
+    return jnp.mod(a + jnp.pi, 2 * jnp.pi) - jnp.pi
+
+
+def phase_index(state: FormationState):
+    """Index of the current phase () int."""
+    return jnp.clip(jnp.sum(state.t >= state.phase_start[1:N_PHASES]), 0, N_PHASES - 1)
+
+
+def to_action(a, gain, params: FormationParams):
+    """Policy actions (R, 2) in [-1, 1] -> simulator actions (R, 3) (freq Hz, amp rad, offset rad)."""
+    a = jnp.clip(a, -1.0, 1.0)
+    freq = FREQ_MID_HZ + FREQ_HALF_HZ * a[:, 0]
+    return jnp.stack([freq, AMP_RAD * gain, OFFSET_MAX_RAD * a[:, 1]], axis=-1)
+
+
+def from_command(speed_mps, turn_radps, params: FormationParams):
+    """Desired speed and turn rate per robot -> policy-space actions (R, 2) (inverse of `to_action`)."""
+    act = world.command_to_action(speed_mps, turn_radps, params.world, amp_rad=AMP_RAD)
+    return jnp.stack([(act[:, 0] - FREQ_MID_HZ) / FREQ_HALF_HZ, act[:, 2] / OFFSET_MAX_RAD], axis=-1)
+
+
+# ------------------------------------------------------------------------------------------------
+# Geometry on the circle
+# ------------------------------------------------------------------------------------------------
+def circle_geometry(pose, params: FormationParams):
+    """Polar coordinates and neighbours on the circle from poses (R, 3) = (x, y, heading).
+
+    Returns dict: rho (R,) m, theta (R,), psi (R,) heading minus the clockwise tangent, gap_ahead (R,)
+    and gap_behind (R,) rad (to the next robot in the swimming direction / the previous one),
+    rank (R,) int (order by polar angle from robot 0).
+    """
+    d = pose[:, :2] - jnp.asarray(params.centre_m)
+    rho = jnp.sqrt(jnp.sum(d * d, -1) + 1e-12)
+    theta = jnp.arctan2(d[:, 1], d[:, 0])
+    psi = wrap(pose[:, 2] - theta - jnp.pi / 2)
+    n = pose.shape[0]
+    diff = jnp.mod(theta[None, :] - theta[:, None], 2 * jnp.pi)  # (i, j): how far j is ahead of i
+    eye = jnp.eye(n, dtype=bool)
+    gap_ahead = jnp.min(jnp.where(eye, 2 * jnp.pi, diff), axis=1)
+    gap_behind = 2 * jnp.pi - jnp.max(jnp.where(eye, 0.0, diff), axis=1)
+    rel0 = jnp.mod(theta - theta[0], 2 * jnp.pi)
+    rank = jnp.sum(rel0[None, :] < rel0[:, None], axis=1)
+    return dict(rho=rho, theta=theta, psi=psi, gap_ahead=gap_ahead, gap_behind=gap_behind, rank=rank)
+
+
+def desired_gaps(geo, formation, assign, n):
+    """Desired (ahead, behind) gaps (R,), (R,) of the chosen sequence `assign` of `formation`."""
+    seq = jnp.asarray(_candidates(n))[formation, assign]  # (n,) gap ahead of the robot of rank k
+    return seq[geo["rank"]], seq[jnp.mod(geo["rank"] - 1, n)]
+
+
+def best_assignment(geo, formation, assign, params: FormationParams):
+    """Keep `assign` unless another sequence of the formation fits the current gaps clearly better."""
+    n = params.n_robots
+    cand = jnp.asarray(_candidates(n))[formation]  # (2n, n)
+    order_gaps = jnp.zeros(n).at[geo["rank"]].set(geo["gap_ahead"])  # gap ahead of rank k
+    cost = jnp.sum(wrap(order_gaps[None, :] - cand) ** 2, axis=1)  # (2n,)
+    best = jnp.argmin(cost)
+    return jnp.where(cost[best] < cost[assign] - params.assign_margin, best, assign)
+
+
+def ground_velocity(obs_hist, params: FormationParams):
+    """Velocity over ground (R, 2) = (forward, left) in m/s from a chord of observed positions, and the
+    mid-window heading (R,) it is expressed in.
+
+    The chord over the window is parallel to the path at its middle, so it is expressed in the frame
+    of the mid-window heading: on a circle that removes the lag of the chord behind the heading.
+    The sideways part is what currents do to a robot (its drift).
+    """
+    k = obs_hist.shape[0] - 1
+    d = (obs_hist[0, :, :2] - obs_hist[k, :, :2]) / (k * params.world.dt_s)
+    a, b = obs_hist[k // 2, :, 2], obs_hist[(k + 1) // 2, :, 2]
+    h = a + 0.5 * wrap(b - a)
+    c, s = jnp.cos(h), jnp.sin(h)
+    return jnp.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], -1), h
+
+
+def contacts(world_state, params: FormationParams):
+    """(R,) bool: the robot's collision discs touch another robot's (the simulator's contact model)."""
+    p, a, q = world.pose(world_state, params.world)
+    c = kin.midline_points(p, a, q, kin.COLLIDE_S)  # (R, K, 2)
+    r = jnp.asarray(kin.COLLIDE_R)
+    d = jnp.sqrt(jnp.sum((c[:, None, :, None] - c[None, :, None, :]) ** 2, -1) + 1e-12)  # (R, R, K, K)
+    touch = jnp.any(d < (r[:, None] + r[None, :]) + 1e-3, axis=(2, 3))
+    n = c.shape[0]
+    touch = touch & ~jnp.eye(n, dtype=bool) & world_state.alive[:, None] & world_state.alive[None, :]
+    return jnp.any(touch, axis=1)
+
+
+# ------------------------------------------------------------------------------------------------
+# Observation, reward
+# ------------------------------------------------------------------------------------------------
+def observe(state: FormationState, params: FormationParams):
+    """Local observations (R, OBS_DIM) from the observed poses (what the controller may use)."""
+    pose = state.obs_pose
+    geo = circle_geometry(pose, params)
+    formation = state.formation[phase_index(state)]
+    des_a, des_b = desired_gaps(geo, formation, state.assign, params.n_robots)
+    e_r = (geo["rho"] - params.radius_m) / params.radius_m
+    # Nearest neighbour (joint 1 positions) in the robot's own frame.
+    d = pose[None, :, :2] - pose[:, None, :2]  # (i, j) j relative to i
+    dist = jnp.sqrt(jnp.sum(d * d, -1) + 1e-12) + jnp.eye(pose.shape[0]) * 1e3
+    j = jnp.argmin(dist, axis=1)
+    dn = jnp.take_along_axis(d, j[:, None, None], 1)[:, 0]
+    c, s = jnp.cos(pose[:, 2]), jnp.sin(pose[:, 2])
+    nn_fwd, nn_left = c * dn[:, 0] + s * dn[:, 1], -s * dn[:, 0] + c * dn[:, 1]
+    nn_d = jnp.min(dist, axis=1)
+    prev = state.act_hist[0]
+    obs = jnp.stack([
+        jnp.clip(e_r, -2.0, 2.0) * 5.0,  # 1 unit = 12 cm at R = 0.6 m
+        jnp.sin(geo["psi"]), jnp.cos(geo["psi"]),
+        state.vel_est[:, 0] / 0.2, state.vel_est[:, 1] / 0.05,
+        (c * state.drift_est[:, 0] + s * state.drift_est[:, 1]) / 0.03,
+        (-s * state.drift_est[:, 0] + c * state.drift_est[:, 1]) / 0.03,
+        wrap(geo["gap_ahead"] - des_a) / 0.5, wrap(geo["gap_behind"] - des_b) / 0.5,
+        des_a / jnp.pi - 0.67, des_b / jnp.pi - 0.67,
+        geo["gap_ahead"] / jnp.pi - 0.67,
+        jnp.clip(nn_fwd, -1.0, 1.0), jnp.clip(nn_left, -1.0, 1.0), jnp.clip(nn_d, 0.0, 1.0) * 2 - 1,
+        jnp.clip(geo["rho"], 0.0, 2.0) - 0.6,
+        prev[:, 0], prev[:, 1],
+    ], axis=-1)
+    from fishjax.formation import baseline  # the baseline reads this module: import at trace time
+
+    return jnp.concatenate([obs, baseline.act(state, params)], axis=-1)
+
+
+def errors(state: FormationState, params: FormationParams):
+    """True (not observed) per-robot errors: radius error (R,) m and gap-ahead error (R,) rad."""
+    pose = jnp.concatenate([state.world.pos, state.world.heading[:, None]], -1)
+    geo = circle_geometry(pose, params)
+    formation = state.formation[phase_index(state)]
+    n = params.n_robots
+    cand = jnp.asarray(_candidates(n))[formation]  # score against the best-fitting sequence
+    order_gaps = jnp.zeros(n).at[geo["rank"]].set(geo["gap_ahead"])
+    err = wrap(order_gaps[None, :] - cand)  # (2n, n)
+    best = jnp.argmin(jnp.sum(err ** 2, 1))
+    gap_err = err[best][geo["rank"]]
+    return geo["rho"] - params.radius_m, gap_err
+
+
+def reward(state: FormationState, action, prev_action, contact, params: FormationParams):
+    """Per-robot reward (R,) from the true state: every term is what the task asks of one robot."""
+    pose = jnp.concatenate([state.world.pos, state.world.heading[:, None]], -1)
+    geo = circle_geometry(pose, params)
+    formation = state.formation[phase_index(state)]
+    des_a, des_b = desired_gaps(geo, formation, state.assign, params.n_robots)
+    e_r = geo["rho"] - params.radius_m
+    e_g = 0.5 * (jnp.abs(wrap(geo["gap_ahead"] - des_a)) + jnp.abs(wrap(geo["gap_behind"] - des_b)))
+    # A linear slope everywhere plus a narrow bonus: gradient far away, precision near the goal.
+    r_radius = -jnp.minimum(jnp.abs(e_r), 1.0) / 0.1 + jnp.exp(-(e_r / 0.02) ** 2)
+    r_gap = -e_g / 0.35 + jnp.exp(-(e_g / 0.035) ** 2)
+    r_heading = jnp.cos(geo["psi"]) - 1.0
+    r_smooth = -jnp.sum((action - prev_action) ** 2, -1)
+    edge = jnp.minimum(jnp.minimum(pose[:, 0], params.world.pool_w_m - pose[:, 0]),
+                       jnp.minimum(pose[:, 1], params.world.pool_h_m - pose[:, 1]))
+    r_wall = -jnp.maximum(params.wall_margin_m - edge, 0.0) / params.wall_margin_m
+    return (params.w_radius * r_radius + params.w_gap * r_gap + params.w_heading * r_heading
+            + params.w_smooth * r_smooth - params.w_collision * contact + params.w_wall * r_wall)
+
+
+# ------------------------------------------------------------------------------------------------
+# reset / step
+# ------------------------------------------------------------------------------------------------
+def _schedule(key, params: FormationParams):
+    dt = params.world.dt_s
+    key_len, key_f0, key_f = jax.random.split(key, 3)
+    if params.eval_schedule:
+        lengths = jnp.array([params.first_phase_s[1]] + [params.next_phase_s[1]] * (N_PHASES - 1))
+        formation = jnp.arange(N_PHASES) % len(FORMATIONS)
+    else:
+        u = jax.random.uniform(key_len, (N_PHASES,))
+        lo = jnp.array([params.first_phase_s[0]] + [params.next_phase_s[0]] * (N_PHASES - 1))
+        hi = jnp.array([params.first_phase_s[1]] + [params.next_phase_s[1]] * (N_PHASES - 1))
+        lengths = lo + u * (hi - lo)
+        # Every switch changes the formation (a phase never repeats the one before it).
+        f0 = jax.random.randint(key_f0, (), 0, len(FORMATIONS))
+        steps = jax.random.randint(key_f, (N_PHASES - 1,), 1, len(FORMATIONS))
+        formation = jnp.mod(f0 + jnp.concatenate([jnp.zeros(1, int), jnp.cumsum(steps)]), len(FORMATIONS))
+    starts = jnp.concatenate([jnp.zeros(1, int), jnp.cumsum(jnp.round(lengths / dt).astype(int))])
+    return formation.astype(jnp.int32), starts.astype(jnp.int32)
+
+
+def reset(key, params: FormationParams):
+    """Random start -> (obs (R, OBS_DIM), state)."""
+    n = params.n_robots
+    key_w, key_s, key_d, key_g, key_l = jax.random.split(key, 5)
+    ws = world.reset(key_w, params.world, n_robots=n)
+    formation, starts = _schedule(key_s, params)
+    pose = jnp.concatenate([ws.pos, ws.heading[:, None]], -1)
+    state = FormationState(
+        world=ws, t=jnp.zeros((), jnp.int32), formation=formation, phase_start=starts,
+        assign=jnp.zeros((), jnp.int32), act_hist=jnp.zeros((_HIST, n, ACT_DIM)),
+        delay=jax.random.randint(key_d, (), params.delay_min, params.delay_max + 1),
+        gain=1.0 + params.speed_spread * jax.random.uniform(key_g, (n,), minval=-1.0, maxval=1.0),
+        pose_hist=jnp.tile(pose[None], (_HIST, 1, 1)),
+        latency=jax.random.randint(key_l, (), params.latency_min, params.latency_max + 1),
+        obs_pose=pose, obs_hist=jnp.tile(pose[None], (_VHIST, 1, 1)), vel_est=jnp.zeros((n, 2)),
+        model_speed=jnp.zeros(n), drift_est=jnp.zeros((n, 2)),
+        contact=jnp.zeros(n, bool),
+    )
+    geo = circle_geometry(pose, params)
+    state = state.replace(assign=best_assignment(geo, formation[0], state.assign, params.replace(assign_margin=0.0)))
+    return observe(state, params), state
+
+
+def step(key, state: FormationState, action, params: FormationParams):
+    """One control period.  action (R, 2) in [-1, 1].
+
+    Returns (obs (R, OBS_DIM), state, reward (R,), terminated (), truncated (), info dict).
+    """
+    key_w, key_obs = jax.random.split(key)
+    action = jnp.clip(action, -1.0, 1.0)
+    act_hist = jnp.concatenate([action[None], state.act_hist[:-1]], 0)
+    applied = act_hist[state.delay]  # what reaches the fins after the radio/CPG delay
+    ws = world.step(key_w, state.world, to_action(applied, state.gain, params), params.world)
+
+    # Observation: the tracker sees the pose `latency` steps late, with noise, and sometimes not at all.
+    pose = jnp.concatenate([ws.pos, ws.heading[:, None]], -1)
+    pose_hist = jnp.concatenate([pose[None], state.pose_hist[:-1]], 0)
+    z = jax.random.normal(key_obs, (params.n_robots, 4))
+    seen = pose_hist[state.latency] + jnp.concatenate(
+        [params.pos_noise_m * z[:, :2], params.heading_noise_rad * z[:, 2:3]], -1)
+    dropped = jax.random.uniform(jax.random.fold_in(key_obs, 1), (params.n_robots,)) < params.drop_prob
+    dropped = dropped & (params.drop_prob > 0)
+    obs_pose = jnp.where(dropped[:, None], state.obs_pose, seen)
+    obs_hist = jnp.concatenate([obs_pose[None], state.obs_hist[:-1]], 0)
+    vg, h_mid = ground_velocity(obs_hist, params)
+    vel_est = jnp.where(dropped[:, None], state.vel_est, 0.85 * state.vel_est + 0.15 * vg)
+    # Drift (currents, and the robot's own speed error, which turns with it and averages out in the pool
+    # frame): ground velocity minus the swimming velocity the robot expects from what it commanded.
+    w = params.world
+    f_cmd = FREQ_MID_HZ + FREQ_HALF_HZ * action[:, 0]
+    model_speed = state.model_speed + (jnp.minimum(w.k_speed * f_cmd * AMP_RAD, w.max_speed_mps) - state.model_speed) * (
+        w.dt_s / (w.speed_tau_s + w.cpg_tau_s))
+    c, s_ = jnp.cos(h_mid), jnp.sin(h_mid)
+    vg_pool = jnp.stack([c * vg[:, 0] - s_ * vg[:, 1], s_ * vg[:, 0] + c * vg[:, 1]], -1)
+    drift_inst = vg_pool - model_speed[:, None] * jnp.stack([c, s_], -1)
+    drift_est = jnp.where(dropped[:, None], state.drift_est, state.drift_est + (drift_inst - state.drift_est) * _DRIFT_RATE)
+
+    contact = contacts(ws, params)
+    new = state.replace(world=ws, t=state.t + 1, act_hist=act_hist, pose_hist=pose_hist,
+                        obs_pose=obs_pose, obs_hist=obs_hist, vel_est=vel_est, model_speed=model_speed,
+                        drift_est=drift_est, contact=contact)
+    geo_obs = circle_geometry(obs_pose, params)
+    new = new.replace(assign=best_assignment(geo_obs, new.formation[phase_index(new)], new.assign, params))
+
+    r = reward(new, action, state.act_hist[0], contact, params)
+    rho = jnp.linalg.norm(ws.pos - jnp.asarray(params.centre_m), axis=-1)
+    terminated = jnp.any(jnp.abs(rho - params.radius_m) > params.lost_m)
+    r = r - params.w_lost * terminated
+    truncated = (new.t >= new.phase_start[N_PHASES]) & ~terminated
+    e_r, e_g = errors(new, params)
+    info = dict(radius_err_m=e_r, gap_err_rad=e_g, contact=contact, phase=phase_index(new))
+    return observe(new, params), new, r, terminated, truncated, info
+
+
+def step_auto(key, state: FormationState, action, params: FormationParams):
+    """`step`, and a finished world (terminated or truncated) starts again from a fresh `reset`.
+
+    info["final_obs"] (R, OBS_DIM) is the observation before the reset (bootstrap a truncation on it).
+    """
+    key_step, key_reset = jax.random.split(key)
+    obs, new, r, terminated, truncated, info = step(key_step, state, action, params)
+    obs_r, state_r = reset(key_reset, params)
+    done = terminated | truncated
+    info = dict(info, final_obs=obs)
+    state = jax.tree.map(lambda a, b: jnp.where(done, a, b), state_r, new)
+    return jnp.where(done, obs_r, obs), state, r, terminated, truncated, info
