@@ -276,3 +276,24 @@ def test_roi_detections_agree_with_whole_frame(video):
     for d in (roi, whole):
         dist = np.linalg.norm(d.kps[:, 1, :2][:, None] - gt_body[None], axis=-1).min(0)
         assert (dist < 4.0).mean() >= 0.75  # most robots found, where they are, in frame pixels
+
+
+def test_roi_geometry_maps_crops_back_to_frame_pixels(video, tiny_tab):
+    """Ideal network outputs (the training targets) through the real crops and parsing: every
+    robot comes back where it is, in frame pixels, whatever its crop's offset or clamping."""
+    from fishjax.data.coco import read_image, video_frames
+    from fishjax.tab.predict import Predictor
+    from fishjax.track.detector import OracleTABDetector
+
+    coco = load_coco(video)
+    det = OracleTABDetector(Predictor.from_file(tiny_tab), coco, slots=4)
+    for s in video_frames(coco)[:3]:
+        det.file_name = s.file_name
+        img = read_image(s)
+        gt = s.keypoints
+        found = dedupe(det.rois(img, gt[:, 1, :2] + np.array([7.0, -5.0])), 12)
+        d = np.linalg.norm(found.kps[:, None, :, :2] - gt[None, :, :, :2], axis=-1)  # (D, G, 3)
+        best = d[:, :, 1].argmin(0)
+        err = d[best, np.arange(len(gt))]  # (G, 3)
+        seen = gt[..., 2] > 0
+        assert np.all(err[seen] < 1.0)

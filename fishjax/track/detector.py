@@ -112,12 +112,63 @@ class TABDetector:
         model = predictor.model
         c = self.crop
 
+        reduce = self._make_reduce()
+
         def roi_forward(variables, image_net, offsets):  # (h, w, 3) uint8, (S, 2) int32 [x, y]
             cut = lambda o: jax.lax.dynamic_slice(image_net, (o[1], o[0], 0), (c, c, 3))  # noqa: E731
             crops = jax.vmap(cut)(offsets)  # (S, c, c, 3)
-            return model.apply(variables, crops.astype("float32") / 255.0, train=False)[0]
+            return reduce(model.apply(variables, crops.astype("float32") / 255.0, train=False)[0])
 
         self._roi_forward = jax.jit(roi_forward)
+        self._reduce = jax.jit(reduce)
+
+    def _make_reduce(self, k_peaks: int = 6, k_boxes: int = 16):
+        """Network outputs of a crop batch -> what parsing needs, computed inside the jitted call:
+        the top `k_peaks` sub-pixel peaks per keypoint (S, 3, k, 3), the `k_boxes` best decoded
+        boxes (S, k_boxes, 5) [x0, y0, x1, y1, score] and the PAFs (S, h, w, 4).  On the host that
+        leaves NMS over a few boxes and grouping a few peaks per crop (parsing the raw maps on
+        the host cost ~2x the network's time for 5 crops)."""
+        import jax
+
+        from fishjax.ops import boxes as box_ops
+        from fishjax.ops.heatmaps import top_k_peaks
+
+        mc = self.predictor.model_cfg
+        anchors = np.asarray(mc.anchors, np.float32)
+
+        def reduce(out):
+            red = {"peaks": top_k_peaks(out["heatmaps"], k_peaks, mc.heatmap_stride), "pafs": out["pafs"]}
+            if "yolo" in out:
+                dec = box_ops.decode_yolo(list(out["yolo"]), anchors, box_ops.STRIDES)  # (S, N, 5)
+                _, idx = jax.lax.top_k(dec[..., 4], k_boxes)
+                red["boxes"] = jax.numpy.take_along_axis(dec, idx[..., None], axis=1)
+            return red
+
+        return reduce
+
+    def _parse_crop(self, red: dict, b: int, lb) -> list[dict]:
+        """Robots of crop b of a reduced ROI batch, in native px (as `Predictor.parse`)."""
+        from fishjax.ops import boxes as box_ops
+        from fishjax.ops.grouping import group_robots
+
+        pc, mc = self.predictor.parse_cfg, self.predictor.model_cfg
+        boxes = np.zeros((0, 5))
+        if "boxes" in red:
+            dec = np.asarray(red["boxes"][b], np.float64)
+            dec = dec[dec[:, 4] > pc.box_score]
+            boxes = dec[box_ops.nms(dec[:, :4], dec[:, 4], pc.nms_iou, pc.max_boxes)] if len(dec) else dec
+        peaks = [np.asarray(p, np.float64)[np.asarray(p)[:, 2] > pc.peak_threshold] for p in red["peaks"][b]]
+        robots = group_robots(peaks, red["pafs"][b], boxes, mc.heatmap_stride, keep_unboxed="boxes" not in red)
+        out = []
+        for r in robots:
+            if r["score"] < pc.min_robot_score:
+                continue
+            kp = r["keypoints"].copy()
+            missing = ~np.isfinite(kp[:, 0])
+            kp[missing, :2] = kp[1, :2]  # as Predictor.parse: a missing part at the body, score 0
+            kp[:, :2] = lb.to_native(kp[:, :2])
+            out.append({"keypoints": kp, "score": float(r["score"])})
+        return out
 
     def _tick(self, stage: str, t0: float) -> float:
         t1 = time.perf_counter()
@@ -185,7 +236,7 @@ class TABDetector:
         for b in range(n):
             ox, oy = offsets[b]
             lb_crop = Letterbox(scale=lb.scale, pad=(lb.pad[0] - ox, lb.pad[1] - oy), in_wh=lb.in_wh, out_wh=(c, c))
-            robots = self.predictor.parse(out, b, lb_crop)
+            robots = self._parse_crop(out, b, lb_crop)
             trunc = []
             for r in robots:
                 xy = lb_crop.to_net(r["keypoints"][:, :2])[r["keypoints"][:, 2] > 0]  # crop px
@@ -301,7 +352,9 @@ class OracleTABDetector(TABDetector):
         return self._stack([self._targets((0, 0), net.shape[:2])])
 
     def _forward_rois(self, net, offsets):
-        return self._stack([self._targets(o, (self.crop, self.crop)) for o in offsets])
+        import jax
+
+        return jax.device_get(self._reduce(self._stack([self._targets(o, (self.crop, self.crop)) for o in offsets])))
 
     def whole(self, image):
         self._lb = self.predictor.preprocess(image)[1]
