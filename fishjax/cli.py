@@ -145,6 +145,9 @@ def _predict(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from fishjax.formation.cli import add_parser as add_formation_parser
+    from fishjax.track.cli import add_bench_track_parser, add_eval_track_parser, add_track_parser
+
     parser = argparse.ArgumentParser(prog="fishjax", description=__doc__.splitlines()[0])
     from fishjax import __version__
 
@@ -205,7 +208,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_predict)
 
-    p = sub.add_parser("eval", help="score predictions: pose (OKS AP, PCK, RMSE), iol (next-frame error)",
+    p = sub.add_parser("eval", help="score predictions: pose (OKS AP, PCK), iol (next-frame error), track (MOTA, IDF1)",
                        description="Score predictions by the evaluation protocol of DESIGN.md.")
     ev = p.add_subparsers(dest="what", metavar="WHAT", required=True)
     q = ev.add_parser("pose", help="OKS AP / AP50 / AP75 (pycocotools, sigma 0.063), PCK at 2/5/10 px, RMSE",
@@ -232,8 +235,9 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--start-frame", type=int, default=30, help="first scored frame (default 30)")
     q.add_argument("--json", action="store_true", help='one object {"iol_t30": {"head", "body", "tail", "fps"}, ...}')
     q.set_defaults(func=_eval_iol)
+    add_eval_track_parser(ev)
 
-    p = sub.add_parser("bench", help="time the pipeline on this machine: tab",
+    p = sub.add_parser("bench", help="time the pipeline on this machine: tab, track",
                        description="Median per-frame times after warm-up, compile time apart.")
     bn = p.add_subparsers(dest="what", metavar="WHAT", required=True)
     q = bn.add_parser("tab", help="decode + resize + network + parsing of one 752x480 frame",
@@ -244,6 +248,10 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--reps", type=int, default=3, help="passes over the frames (default 3)")
     q.add_argument("--json", action="store_true", help="print one JSON object (tab_full_ms, compile_s, ...)")
     q.set_defaults(func=_bench_tab)
+    add_bench_track_parser(bn)
+
+    add_track_parser(sub)
+    add_formation_parser(sub)
     return parser
 
 
