@@ -38,17 +38,35 @@ def test_association_cost_gates_and_swaps_flips():
     ready, cfg = np.ones(2, bool), TrackerConfig()
     ref = np.array([[1.0, 0.0], [1.0, 0.0]])
     det = np.stack([_robot(302, 101), _robot(101, 99)[::-1], _robot(200, 300)])  # near t1, flipped t0, far
-    cost, swap = association_cost(det, np.ones((3, 3), bool), mean, cov, ready, ref, np.ones(2, bool), cfg)
+    cost, swap, keep = association_cost(det, np.ones((3, 3), bool), mean, cov, ready, ref, np.ones(2, bool), cfg)
     assert cost[0, 1] < 1 and cost[0, 0] >= BIG  # near track 1 only
-    assert swap[1, 0] and cost[1, 0] < 1  # the flipped robot matches track 0 with head and tail swapped
+    assert swap[1, 0] and cost[1, 0] < 1 and keep[1, 0].all()  # flipped: matched with head and tail swapped
     assert (cost[2] >= BIG).all()  # nobody is 200 px away
     assert hungarian(cost) == [(0, 1), (1, 0)]
-    # a "flip" whose head and tail do not fit the prediction when swapped is rejected, not accepted
-    bent = _robot(100, 100, (-1.0, 0.2))  # points backwards and off axis: swapped it still does not fit
+    # a "flip" whose head and tail do not fit the prediction when swapped is not taken: the
+    # match keeps the body only (never the flipped ends)
+    bent = _robot(100, 100, (-1.0, 0.2))
     bent[0] = [60, 160]
-    cost2, _ = association_cost(bent[None], np.ones((1, 3), bool), mean[:1], cov[:1], ready[:1], ref[:1],
-                                np.ones(1, bool), cfg)
-    assert cost2[0, 0] >= BIG
+    cost2, swap2, keep2 = association_cost(bent[None], np.ones((1, 3), bool), mean[:1], cov[:1], ready[:1],
+                                           ref[:1], np.ones(1, bool), cfg)
+    assert not swap2[0, 0] and keep2[0, 0].tolist() == [False, True, False] and cost2[0, 0] < BIG
+    # a wrong head (20 px off) is dropped from the match, the rest kept
+    wrong = _robot(100, 100)
+    wrong[0] += [0, 20]
+    _, _, keep3 = association_cost(wrong[None], np.ones((1, 3), bool), mean[:1], cov[:1], ready[:1], ref[:1],
+                                   np.ones(1, bool), cfg)
+    assert keep3[0, 0].tolist() == [False, True, True]
+
+
+def test_sanitize_hides_impossible_parts():
+    from fishjax.track.tracker import sanitize
+
+    k = np.ones((2, 3, 3))
+    k[0, :, :2] = _robot(100, 100)
+    k[1, :, :2] = [[120, 100], [100, 100], [118, 104]]  # head and tail on one spot
+    k[1, 0, 2], k[1, 2, 2] = 0.6, 0.4
+    assert sanitize(Detections(k, np.ones(2), np.zeros(2, bool))) == 1
+    assert k[0, :, 2].tolist() == [1, 1, 1] and k[1, :, 2].tolist() == [0.6, 1, 0]
 
 
 def test_crop_offsets_clamp_like_dynamic_slice_and_dedupe():

@@ -90,41 +90,82 @@ def _direction(kps_xy: np.ndarray, vis: np.ndarray) -> tuple[np.ndarray, np.ndar
 
 
 def association_cost(det_xy, det_vis, mean, cov, ready, ref_dir, ref_ok, cfg: TrackerConfig):
-    """Cost of explaining detection d by track t, flip-aware and gated.
+    """Cost of explaining detection d by track t: flip-aware, gated, robust to a wrong part.
 
     det_xy (D, 3, 2), det_vis (D, 3) bool, mean (T, 3, 2) px, cov (T, 3, 2, 2) px^2, ready (T,),
     ref_dir (T, 2) unit head - tail direction, ref_ok (T,).
-    Returns cost (D, T) (BIG = not allowed), swap (D, T) bool (match with head and tail swapped).
+
+    Orientation: the head->tail heading decides (against the track's = head and tail swapped);
+    without one (an end not seen), the better-fitting orientation.  A part whose squared
+    Mahalanobis distance exceeds `gate_d2` is not used (dropped from the match); a swap whose
+    swapped ends do not both fit is refused, and the match keeps the body only.  The cost is the
+    mean over the detected parts of min(d^2, gate_d2) (a dropped part costs the cap), and the
+    body gates the pair (d^2 < gate_d2 and < max_jump_px).
+    Returns cost (D, T) (BIG = not allowed), swap (D, T) bool, keep (D, T, 3) bool (parts to use,
+    in the chosen orientation).
     """
     floor = cfg.floor_px ** 2 * np.eye(2)
     loose = (cfg.max_jump_px / 2) ** 2 * np.eye(2)
     cov_eff = np.where(ready[:, None, None, None], cov, loose) + floor  # (T, 3, 2, 2)
     inv = np.linalg.inv(cov_eff)
+    cap = cfg.gate_d2
 
-    def d2_of(xy, vis):  # (D, T, 3)
+    def d2_of(xy):  # (D, T, 3)
         diff = xy[:, None] - mean[None]  # (D, T, 3, 2)
-        d2 = np.einsum("dtki,tkij,dtkj->dtk", diff, inv, diff)
-        return np.where(vis[:, None], d2, 0.0), np.linalg.norm(diff, axis=-1)
+        return np.einsum("dtki,tkij,dtkj->dtk", diff, inv, diff), np.linalg.norm(diff, axis=-1)
 
-    d2_o, px_o = d2_of(det_xy, det_vis)
-    d2_s, px_s = d2_of(det_xy[:, SWAP], det_vis[:, SWAP])
+    vis_o, vis_s = det_vis[:, None], det_vis[:, SWAP][:, None]  # (D, 1, 3)
+    d2_o, px_o = d2_of(det_xy)
+    d2_s, _ = d2_of(det_xy[:, SWAP])
     nvis = np.maximum(det_vis.sum(1), 1)[:, None]  # (D, 1)
-    cost_o, cost_s = d2_o.sum(-1) / nvis, d2_s.sum(-1) / nvis
+    cost_o = np.where(vis_o, np.minimum(d2_o, cap), 0.0).sum(-1) / nvis
+    cost_s = np.where(vis_s, np.minimum(d2_s, cap), 0.0).sum(-1) / nvis
     ddir, dok = _direction(det_xy, det_vis)
     cos = ddir @ ref_dir.T  # (D, T)
     dir_known = dok[:, None] & ref_ok[None]
-    # heading decides when both directions are known; otherwise the better-fitting orientation
     swap = np.where(dir_known, cos < 0, cost_s < cost_o)
-    cost = np.where(swap, cost_s, cost_o)
+    fit_s = vis_s & (d2_s < cap)  # (D, T, 3)
+    ends_fit = np.where(vis_s[..., 0], fit_s[..., 0], True) & np.where(vis_s[..., 2], fit_s[..., 2], True)
+    refused = swap & ~ends_fit  # a flip we will not take: the match keeps the body only
+    swap &= ends_fit
+    keep = np.where(swap[..., None], fit_s, vis_o & (d2_o < cap))
+    keep[..., 1] = vis_o[..., 1]  # the body is what the gate below judges
+    keep[refused] = [False, True, False]
+    cost = np.where(swap, cost_s, np.where(refused, cap, cost_o))
     # the body gate: the body is where head-tail swaps do not move it
-    bd2, bpx = d2_o[..., 1], px_o[..., 1]
     body_seen = det_vis[:, 1][:, None]
-    gd2 = np.where(body_seen, bd2, cost)
-    gpx = np.where(body_seen, bpx, np.where(swap[..., None], px_s, px_o).mean(-1))
-    ok = (gd2 < cfg.gate_d2) & (gpx < cfg.max_jump_px)
-    # a swapped robot must fit the prediction as a whole, head and tail too
-    ok &= ~swap | (cost_s < cfg.gate_d2)
-    return np.where(ok, cost, BIG), swap
+    gd2 = np.where(body_seen, d2_o[..., 1], cost)
+    gpx = np.where(body_seen, px_o[..., 1], px_o.mean(-1))
+    ok = (gd2 < cfg.gate_d2) & (gpx < cfg.max_jump_px) & keep.any(-1)
+    return np.where(ok, cost, BIG), swap, keep
+
+
+def sanitize(det: Detections, min_span_px: float = 40.0, min_head_px: float = 15.0, min_tail_px: float = 12.0):
+    """Hide parts that cannot be right: head and tail closer than `min_span_px` (a robot is ~97
+    px long; one physical end detected as both: the weaker one goes), a head or a tail almost on
+    the body.  Returns the number of parts hidden (det.kps edited)."""
+    k = det.kps
+    hidden = 0
+    if not len(det):
+        return 0
+    vis = k[..., 2] > 0
+    span = np.linalg.norm(k[:, 0, :2] - k[:, 2, :2], axis=-1)
+    both = vis[:, 0] & vis[:, 2] & (span < min_span_px)
+    weaker = np.where(k[:, 0, 2] < k[:, 2, 2], 0, 2)
+    for d in np.flatnonzero(both):
+        k[d, weaker[d], 2] = 0.0
+        hidden += 1
+    for part, limit in ((0, min_head_px), (2, min_tail_px)):
+        short = (k[:, part, 2] > 0) & (k[:, 1, 2] > 0) & (np.linalg.norm(k[:, part, :2] - k[:, 1, :2], axis=-1) < limit)
+        k[short, part, 2] = 0.0
+        hidden += int(short.sum())
+    return hidden
+
+
+def dok_against(xy, ref_dir, ref_ok) -> bool:
+    """A detection (3, 2) with head and tail pointing against a known heading (2,)."""
+    d = xy[0] - xy[2]
+    return bool(ref_ok and np.linalg.norm(d) > 1e-3 and float(d @ ref_dir) < 0)
 
 
 def hungarian(cost: np.ndarray) -> list[tuple[int, int]]:
@@ -198,7 +239,7 @@ class Tracker:
         self.last_full = -10**9
         self.need_full = True
         self.stats = {"frames": 0, "full_frames": 0, "roi_frames": 0, "flips_corrected": 0,
-                      "flips_rejected": 0, "track_flips": 0, "new_tracks": 0, "reacquired": 0, "lost_events": 0, "expired": 0}
+                      "flips_rejected": 0, "track_flips": 0, "parts_dropped": 0, "parts_hidden": 0, "new_tracks": 0, "reacquired": 0, "lost_events": 0, "expired": 0}
 
     # -- helpers ----------------------------------------------------------------------------------
     def sync(self) -> float:
@@ -256,6 +297,7 @@ class Tracker:
             det = self.detector.rois(image, self._roi_centres())
             self.stats["roi_frames"] += 1
         t0 = time.perf_counter()
+        self.stats["parts_hidden"] += sanitize(det)
         det = dedupe(det, cfg.dedupe_px)
         matches, unexplained = self._associate(det, path)
         t1 = time.perf_counter()
@@ -266,8 +308,10 @@ class Tracker:
         vis = np.zeros((c, 3), bool)
         new_slots = np.zeros(c, bool)
         ids, kps_out, scores = [], [], []
-        for slot, d, swap, is_new in matches:
-            kp = det.kps[d][SWAP] if swap else det.kps[d]
+        for slot, d, swap, is_new, kept in matches:
+            kp = (det.kps[d][SWAP] if swap else det.kps[d]).copy()
+            if kept is not None:
+                kp[~kept, 2] = 0.0  # parts the match did not use
             self.stats["flips_corrected"] += int(swap)
             if self._moving_backwards(slot, kp, is_new):
                 kp = kp[SWAP]  # the track itself was flipped: turn it round, restart its history
@@ -339,10 +383,15 @@ class Tracker:
             last_dir, last_ok = _direction(self.last[seen, :, :2], self.last[seen, :, 2] > 0)
             ref_dir = np.where(ref_ok[:, None], ref_dir, last_dir)
             ref_ok = ref_ok | last_ok
-            cost, swap = association_cost(det_xy, det_vis, self.mean[seen], self.cov[seen], self._ready()[seen],
-                                          ref_dir, ref_ok, cfg)
+            cost, swap, keep = association_cost(det_xy, det_vis, self.mean[seen], self.cov[seen],
+                                                self._ready()[seen], ref_dir, ref_ok, cfg)
             for d, j in hungarian(cost):
-                matches.append((int(seen[j]), d, bool(swap[d, j]), False))
+                kept = keep[d, j]
+                dropped = det_vis[d][SWAP if swap[d, j] else slice(None)] & ~kept
+                self.stats["parts_dropped"] += int(dropped.sum())
+                if not kept[0] and not kept[2] and det_vis[d, 0] and det_vis[d, 2]:
+                    self.stats["flips_rejected"] += int(dok_against(det_xy[d], ref_dir[j], ref_ok[j]))
+                matches.append((int(seen[j]), d, bool(swap[d, j]), False, kept))
                 free_det[d] = False
         # b. tracks missing for a few frames: growing radius around the k-step prediction
         lost = np.flatnonzero(self.alive & (self.missed > 0))
@@ -351,7 +400,7 @@ class Tracker:
             cost, swap = self._reacquire_cost(det, cand, lost)
             for a, j in hungarian(cost):
                 d = int(cand[a])
-                matches.append((int(lost[j]), d, bool(swap[a, j]), False))
+                matches.append((int(lost[j]), d, bool(swap[a, j]), False, None))
                 free_det[d] = False
                 self.stats["reacquired"] += 1
         # c. exactly N: the missing robot re-entered somewhere else
@@ -364,7 +413,7 @@ class Tracker:
             dist = np.linalg.norm(det_xy[cand, 1][:, None] - self.last[lost, 1, :2][None], axis=-1)
             for a, j in hungarian(dist):
                 d = int(cand[a])
-                matches.append((int(lost[j]), d, False, True))
+                matches.append((int(lost[j]), d, False, True, None))
                 free_det[d] = False
                 confident[d] = False
                 self.stats["reacquired"] += 1
@@ -381,9 +430,8 @@ class Tracker:
             self.track_id[slot] = self.next_id
             self.next_id += 1
             self.missed[slot] = 0
-            matches.append((slot, int(d), False, True))
+            matches.append((slot, int(d), False, True, None))
             self.stats["new_tracks"] += 1
-        self._count_rejected_flips(det, free_det)
         return matches, unexplained
 
     def _moving_backwards(self, slot: int, kp: np.ndarray, is_new: bool) -> bool:
@@ -433,20 +481,6 @@ class Tracker:
         swap = (ddir @ ldir.T < 0) & dok[:, None] & lok[None]
         ok = (dist < radius[None]) & vis[:, 1][:, None]
         return np.where(ok, dist / radius[None], BIG), swap
-
-    def _count_rejected_flips(self, det: Detections, free_det: np.ndarray) -> None:
-        """Unmatched detections on a seen track's body, pointing against its heading: flips the
-        gates refused (counted, never used)."""
-        seen = np.flatnonzero(self.alive & (self.missed == 0))
-        idx = np.flatnonzero(free_det)
-        if not len(seen) or not len(idx):
-            return
-        xy, vis = det.kps[idx, :, :2], det.kps[idx, :, 2] > 0
-        ddir, dok = _direction(xy, vis)
-        tdir, tok = _direction(self.mean[seen], np.ones((len(seen), 3), bool))
-        near = np.linalg.norm(xy[:, 1][:, None] - self.mean[seen, 1][None], axis=-1) < self.cfg.max_jump_px
-        against = (ddir @ tdir.T < 0) & dok[:, None] & tok[None] & near
-        self.stats["flips_rejected"] += int(against.any(1).sum())
 
     def summary(self) -> dict:
         s = dict(self.stats)
