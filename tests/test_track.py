@@ -63,10 +63,12 @@ def test_sanitize_hides_impossible_parts():
 
     k = np.ones((2, 3, 3))
     k[0, :, :2] = _robot(100, 100)
-    k[1, :, :2] = [[120, 100], [100, 100], [118, 104]]  # head and tail on one spot
+    k[1, :, :2] = [[150, 100], [100, 100], [146, 104]]  # head and tail on one spot
     k[1, 0, 2], k[1, 2, 2] = 0.6, 0.4
     assert sanitize(Detections(k, np.ones(2), np.zeros(2, bool))) == 1
     assert k[0, :, 2].tolist() == [1, 1, 1] and k[1, :, 2].tolist() == [0.6, 1, 0]
+    k[0, 0, :2] = [101, 100]  # a head on the body
+    assert sanitize(Detections(k, np.ones(2), np.zeros(2, bool))) == 1 and k[0, 0, 2] == 0
 
 
 def test_crop_offsets_clamp_like_dynamic_slice_and_dedupe():

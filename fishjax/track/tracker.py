@@ -68,6 +68,8 @@ class TrackerConfig:
     back_frames: int = 10
     back_px: float = 12.0  # simulated robots: at most 9.4 px backwards in 10 frames (collisions)
     back_checks: int = 3
+    robot_px: float = 97.0  # robot length head to tail in frame px (parts implying another size are hidden)
+    complete_after: int = 2  # a part unseen for more frames is completed from the body (see _complete_parts)
 
 
 @dataclass
@@ -140,25 +142,28 @@ def association_cost(det_xy, det_vis, mean, cov, ready, ref_dir, ref_ok, cfg: Tr
     return np.where(ok, cost, BIG), swap, keep
 
 
-def sanitize(det: Detections, min_span_px: float = 40.0, min_head_px: float = 15.0, min_tail_px: float = 12.0):
-    """Hide parts that cannot be right: head and tail closer than `min_span_px` (a robot is ~97
-    px long; one physical end detected as both: the weaker one goes), a head or a tail almost on
-    the body.  Returns the number of parts hidden (det.kps edited)."""
+def sanitize(det: Detections, robot_px: float = 97.0) -> int:
+    """Hide parts that cannot be right for a robot `robot_px` long (head to tail along the midline;
+    DESIGN.md: 95-100 px in the 752x480 frames): head and tail closer than 0.45 L (one physical
+    end found as both; the weaker one goes), a head not 0.35-0.8 L from the body (the body point
+    is 0.55 L behind the snout), a tail not 0.25-0.7 L from it.  Edits det.kps; returns the
+    number of parts hidden."""
     k = det.kps
-    hidden = 0
     if not len(det):
         return 0
+    hidden = 0
     vis = k[..., 2] > 0
     span = np.linalg.norm(k[:, 0, :2] - k[:, 2, :2], axis=-1)
-    both = vis[:, 0] & vis[:, 2] & (span < min_span_px)
+    both = vis[:, 0] & vis[:, 2] & (span < 0.45 * robot_px)
     weaker = np.where(k[:, 0, 2] < k[:, 2, 2], 0, 2)
     for d in np.flatnonzero(both):
         k[d, weaker[d], 2] = 0.0
         hidden += 1
-    for part, limit in ((0, min_head_px), (2, min_tail_px)):
-        short = (k[:, part, 2] > 0) & (k[:, 1, 2] > 0) & (np.linalg.norm(k[:, part, :2] - k[:, 1, :2], axis=-1) < limit)
-        k[short, part, 2] = 0.0
-        hidden += int(short.sum())
+    for part, lo, hi in ((0, 0.35, 0.8), (2, 0.25, 0.7)):
+        dist = np.linalg.norm(k[:, part, :2] - k[:, 1, :2], axis=-1)
+        bad = (k[:, part, 2] > 0) & (k[:, 1, 2] > 0) & ((dist < lo * robot_px) | (dist > hi * robot_px))
+        k[bad, part, 2] = 0.0
+        hidden += int(bad.sum())
     return hidden
 
 
@@ -234,6 +239,8 @@ class Tracker:
         self.hist_t = np.zeros((c, cfg.back_frames + 1), int)  # (C, F + 1) their frame numbers
         self.hist_n = np.zeros(c, int)  # records so far
         self.backwards = np.zeros(c, int)  # consecutive frames the track moved backwards
+        self.part_gap = np.zeros((c, 3), int)  # (C, 3) matched frames since each part was seen
+        self.part_ref = np.zeros((c, 3, 4))  # (C, 3, 4) [dx, dy from body, other limb's angle, has angle]
         self.next_id = 0
         self.frames = 0
         self.last_full = -10**9
@@ -297,7 +304,7 @@ class Tracker:
             det = self.detector.rois(image, self._roi_centres())
             self.stats["roi_frames"] += 1
         t0 = time.perf_counter()
-        self.stats["parts_hidden"] += sanitize(det)
+        self.stats["parts_hidden"] += sanitize(det, cfg.robot_px)
         det = dedupe(det, cfg.dedupe_px)
         matches, unexplained = self._associate(det, path)
         t1 = time.perf_counter()
@@ -318,15 +325,17 @@ class Tracker:
                 is_new = True
                 self.stats["track_flips"] += 1
             v = kp[:, 2] > 0
+            fill, fed = self._complete_parts(slot, kp, v, is_new)
             obs[slot, v] = kp[v, :2]
-            vis[slot] = v
+            obs[slot, fed] = fill[fed]
+            vis[slot] = v | fed
             self.last[slot, v] = kp[v]
             self.last[slot, ~v, 2] = 0.0
             self.missed[slot] = 0
             new_slots[slot] = is_new
             ids.append(int(self.track_id[slot]))
             kp = kp.copy()
-            kp[~v, :2] = self.mean[slot, ~v]  # a part not found: where the track predicted it
+            kp[~v, :2] = fill[~v]  # a part not found: predicted, or completed from the others
             kp[~v, 2] = 0.0
             kps_out.append(kp)
             scores.append(float(det.score[d]))
@@ -433,6 +442,42 @@ class Tracker:
             matches.append((slot, int(d), False, True, None))
             self.stats["new_tracks"] += 1
         return matches, unexplained
+
+    def _complete_parts(self, slot: int, kp: np.ndarray, v: np.ndarray, is_new: bool):
+        """Positions for the parts of a matched track that were not seen (v False).
+
+        For a gap of up to `complete_after` frames: IOL's prediction.  Longer: the part's last
+        seen offset from the body, turned with the other limb (the head is rigid; a robot bends
+        little over a few frames), placed on the seen body; those are also fed to IOL as
+        observations, so that a long-hidden head cannot drift off the body and turn the track's
+        heading round.  Returns (fill (3, 2) px, fed (3,) bool)."""
+        cfg = self.cfg
+        fill = self.mean[slot].copy()
+        fed = np.zeros(3, bool)
+        if is_new:
+            self.part_gap[slot] = 0
+            self.part_ref[slot] = 0.0
+        self.part_gap[slot] = np.where(v, 0, self.part_gap[slot] + 1)
+        if not v[1]:
+            return fill, fed
+        body = kp[1, :2]
+        for k, other in ((0, 2), (2, 0)):
+            limb_other = (body - kp[other, :2]) if k == 0 else (kp[other, :2] - body)
+            ang_now = float(np.arctan2(limb_other[1], limb_other[0]))
+            if v[k]:
+                if v[other]:
+                    self.part_ref[slot, k] = [*(kp[k, :2] - body), ang_now, 1.0]
+                else:
+                    self.part_ref[slot, k] = [*(kp[k, :2] - body), 0.0, 0.0]
+                continue
+            ref = self.part_ref[slot, k]
+            if self.part_gap[slot, k] <= cfg.complete_after or not np.any(ref[:2]):
+                continue
+            turn = ang_now - ref[2] if (v[other] and ref[3] > 0) else 0.0
+            c, s_ = np.cos(turn), np.sin(turn)
+            fill[k] = body + np.array([[c, -s_], [s_, c]]) @ ref[:2]
+            fed[k] = True
+        return fill, fed
 
     def _moving_backwards(self, slot: int, kp: np.ndarray, is_new: bool) -> bool:
         """Record the body point of a matched track; True when the track moves tail first.
