@@ -34,6 +34,8 @@ class TrainConfig:
     steps: int = 20000
     lr: float = 8e-3  # the paper's base lr
     warmup_steps: int = 200
+    decay_steps: tuple[int, ...] = ()  # at each of these steps the lr is multiplied by decay_factor
+    decay_factor: float = 0.25
     plateau_every: int = 200  # steps averaged into one plateau check
     plateau_patience: int = 5  # checks without improvement before the lr halves
     grad_clip: float = 10.0
@@ -93,7 +95,11 @@ def make_optimizer(cfg: TrainConfig, params):
 
     from fishjax.models.tab import param_groups
 
-    schedule = optax.linear_schedule(cfg.lr * 0.01, cfg.lr, max(cfg.warmup_steps, 1))
+    warmup = max(cfg.warmup_steps, 1)
+    schedule = optax.join_schedules(
+        [optax.linear_schedule(cfg.lr * 0.01, cfg.lr, warmup),
+         optax.piecewise_constant_schedule(cfg.lr, {int(s) - warmup: cfg.decay_factor for s in cfg.decay_steps})],
+        [warmup])  # the step count lives in adam's state either way: checkpoints stay compatible
     adam = optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(schedule))
     if cfg.freeze:
         labels = {k: jax_tree_labels(v, "frozen" if k in cfg.freeze else "train") for k, v in param_groups(params).items()}
