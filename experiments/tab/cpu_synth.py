@@ -21,9 +21,9 @@ def get_config() -> TrainConfig:
         batch_size=8,
         crop_hw=(192, 256),
         scale_range=(0.85, 1.2),
-        steps=6500,
+        steps=5750,
         lr=8e-3,  # the paper's base lr, halved when the loss stops falling ...
-        decay_steps=(5000, 6000),  # ... and cut 4x twice towards the end of this short run
+        decay_steps=(4750, 5400),  # ... and cut 4x twice towards the end of this short run
         warmup_steps=300,
         plateau_every=200,
         plateau_patience=3,
