@@ -320,12 +320,17 @@ class Tracker:
             if kept is not None:
                 kp[~kept, 2] = 0.0  # parts the match did not use
             self.stats["flips_corrected"] += int(swap)
-            if self._moving_backwards(slot, kp, is_new):
-                kp = kp[SWAP]  # the track itself was flipped: turn it round, restart its history
-                is_new = True
-                self.stats["track_flips"] += 1
             v = kp[:, 2] > 0
             fill, fed = self._complete_parts(slot, kp, v, is_new)
+            full = np.where(v[:, None], kp[:, :2], fill)  # the track's whole pose this frame
+            if self._moving_backwards(slot, full, bool(v[1]), is_new):
+                # the track itself is flipped: turn it round, restart its IOL history
+                kp, v, fill, fed = kp[SWAP], v[SWAP], fill[SWAP], fed[SWAP]
+                self.part_gap[slot] = self.part_gap[slot][SWAP]
+                self.part_ref[slot] = self.part_ref[slot][SWAP]
+                self.part_ref[slot, :, 3] = 0.0  # the reference angles belonged to the other limbs
+                is_new = True
+                self.stats["track_flips"] += 1
             obs[slot, v] = kp[v, :2]
             obs[slot, fed] = fill[fed]
             vis[slot] = v | fed
@@ -479,30 +484,34 @@ class Tracker:
             fed[k] = True
         return fill, fed
 
-    def _moving_backwards(self, slot: int, kp: np.ndarray, is_new: bool) -> bool:
+    def _moving_backwards(self, slot: int, xy: np.ndarray, body_seen: bool, is_new: bool) -> bool:
         """Record the body point of a matched track; True when the track moves tail first.
 
-        Compares the body now with the body about `back_frames` frames ago (frames where the
-        track was missed are simply absent from the record, so misses do not restart it)."""
+        xy (3, 2): the track's pose this frame (seen parts, the others as completed): its
+        head->tail axis is what the track believes, whatever the detections said.  The body now
+        is compared with the body about `back_frames` frames ago (frames where the track was
+        missed are simply absent from the record, so misses do not restart it)."""
         cfg = self.cfg
         f = cfg.back_frames + 1
         if is_new:
             self.hist_n[slot] = 0
             self.backwards[slot] = 0
-        if kp[1, 2] <= 0:
+        if not body_seen:
             return False
         n = self.hist_n[slot]
-        self.hist[slot, n % f] = kp[1, :2]
+        self.hist[slot, n % f] = xy[1]
         self.hist_t[slot, n % f] = self.frames
         self.hist_n[slot] = n = n + 1
-        if n < 2 or kp[0, 2] <= 0 or kp[2, 2] <= 0:
+        if n < 2:
             return False
         old = n % f if n >= f else 0  # the oldest record
         if self.frames - self.hist_t[slot, old] < cfg.back_frames:
             return False
-        disp = kp[1, :2] - self.hist[slot, old]
-        axis = kp[0, :2] - kp[2, :2]
-        fwd = float(disp @ axis) / max(float(np.linalg.norm(axis)), 1e-6)
+        disp = xy[1] - self.hist[slot, old]
+        axis = xy[0] - xy[2]
+        if np.linalg.norm(axis) < 1e-3:
+            return False
+        fwd = float(disp @ axis) / float(np.linalg.norm(axis))
         back = fwd < -cfg.back_px and fwd < -0.8 * float(np.linalg.norm(disp))
         self.backwards[slot] = self.backwards[slot] + 1 if back else 0
         if self.backwards[slot] >= cfg.back_checks:
