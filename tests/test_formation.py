@@ -1,5 +1,5 @@
 """Circle formation: geometry with known answers, env contract, baseline holds a formation, PPO runs,
-the CLI commands end to end on tiny settings."""
+`formation eval` end to end on two starts."""
 
 import json
 
@@ -44,7 +44,7 @@ def test_reset_step_contract_and_vmap():
     keys = jax.random.split(jax.random.key(0), 4)
     obs, s = jax.vmap(E.reset, in_axes=(0, None))(keys, p)
     assert obs.shape == (4, 3, E.OBS_DIM)
-    step = jax.jit(jax.vmap(E.step_auto, in_axes=(0, 0, 0, None)))
+    step = jax.vmap(E.step_auto, in_axes=(0, 0, 0, None))  # eager: no compile to wait for
     obs2, s2, r, term, trunc, info = step(keys, s, jnp.zeros((4, 3, 2)), p)
     assert obs2.shape == obs.shape and r.shape == (4, 3) and term.shape == (4,) and trunc.shape == (4,)
     assert term.dtype == bool and trunc.dtype == bool and info["final_obs"].shape == obs.shape
@@ -59,23 +59,23 @@ def test_reset_step_contract_and_vmap():
     assert np.all(f[:, 1:] != f[:, :-1])
 
 
-def test_baseline_holds_a_formation_without_noise():
-    from fishjax.formation import baseline as B
+def test_cli_eval_baseline_reaches_the_noise_free_targets_after_a_switch(capsys):
+    """End to end: `formation eval --json` on 2 random starts; after a switch the baseline holds the
+    noise-free targets (2 cm, 2 deg) in the settled part."""
+    import argparse
 
-    p = E.make_params("none", eval_schedule=True)
-    _, s = E.reset(jax.random.key(1), p)
-    pose = _on_circle([0.0, 120.0, 240.0], p)
-    s = s.replace(world=s.world.replace(pos=pose[:, :2], heading=pose[:, 2], speed=jnp.full(3, 0.18)),
-                  obs_pose=pose, obs_hist=jnp.tile(pose[None], (s.obs_hist.shape[0], 1, 1)),
-                  pose_hist=jnp.tile(pose[None], (s.pose_hist.shape[0], 1, 1)))
+    from fishjax.formation import cli
 
-    def body(s, k):
-        _, s, _, _, _, info = E.step(k, s, B.act(s, p), p)
-        return s, (info["radius_err_m"], info["gap_err_rad"])
-
-    _, (er, eg) = jax.lax.scan(body, s, jax.random.split(jax.random.key(2), 150))
-    assert float(jnp.abs(er[-50:]).max()) < 0.02
-    assert float(jnp.rad2deg(jnp.abs(eg[-50:])).max()) < 2.0
+    parser = argparse.ArgumentParser()
+    cli.add_parser(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["formation", "eval", "--json", "--starts", "2", "--controller", "baseline",
+                              "--noise", "none"])
+    assert cli.main(args) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [r["formation"] for r in rows] == list(E.FORMATIONS)
+    assert {"controller", "noise", "radius_rmse_m", "gap_rmse_deg", "converge_s", "collisions"} <= set(rows[0])
+    for r in rows[1:]:
+        assert r["radius_rmse_m"] < 0.02 and r["gap_rmse_deg"] < 2.0 and r["converge_s"] < 15.0, r
 
 
 def test_phase_metrics_known_answer():
@@ -97,23 +97,19 @@ def test_phase_metrics_known_answer():
     assert rows[0]["converged_frac"] == 1.0 or rows[0]["converged_frac"] == 0.5
 
 
-def test_ppo_tiny_run_and_cli(tmp_path, capsys):
-    from fishjax.formation import cli, ppo
+def test_ppo_tiny_run_and_weights_roundtrip(tmp_path):
+    from fishjax.formation import ppo
 
     cfg = ppo.PPOConfig(num_envs=2, num_steps=8, num_updates=2, num_minibatches=2, update_epochs=1, hidden=(8,),
-                        chunk_updates=2)
+                        residual_scale=0.5)
     runner, metrics = ppo.make_train(cfg)(jax.random.key(0))
     assert metrics["loss"].shape == (2,) and np.all(np.isfinite(np.asarray(metrics["loss"])))
     assert int(runner["update"]) == 2
-    weights = ppo.save_weights(runner["params"], tmp_path / "w.msgpack", cfg)
-
-    import argparse
-
-    parser = argparse.ArgumentParser()
-    cli.add_parser(parser.add_subparsers(dest="command"))
-    args = parser.parse_args(["formation", "eval", "--json", "--starts", "2", "--controller", "policy",
-                              "--noise", "none", "--weights", str(weights)])
-    assert cli.main(args) == 0
-    rows = json.loads(capsys.readouterr().out)
-    assert [r["formation"] for r in rows] == list(E.FORMATIONS)
-    assert {"controller", "noise", "radius_rmse_m", "gap_rmse_deg", "converge_s", "collisions"} <= set(rows[0])
+    path = ppo.save_weights(runner["params"], tmp_path / "w.msgpack", cfg)
+    net, params = ppo.load_weights(path)
+    assert net.residual_scale == 0.5 and net.hidden == (8,)
+    obs = jnp.zeros((3, E.OBS_DIM)).at[:, -2:].set(0.3)
+    a = net.apply(params, obs, method=net.mean_action)
+    assert a.shape == (3, 2) and np.all(np.abs(np.asarray(a)) <= 1.0)
+    chex = jax.tree.map(lambda x, y: np.allclose(x, y), params, runner["params"])
+    assert all(jax.tree.leaves(chex))

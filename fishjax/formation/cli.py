@@ -27,6 +27,18 @@ def _train(args) -> int:
     return 0
 
 
+def _export(args) -> int:
+    from fishjax.config import load_config
+    from fishjax.formation.ppo import _curve, export_weights
+    from fishjax.training.metrics import RunLog
+
+    cfg = load_config(args.config, args.set)
+    path, step = export_weights(cfg, args.workdir, args.out)
+    _curve(RunLog(args.workdir), Path(args.workdir) / "curve.png", cfg)
+    print(f"update {step} of {args.workdir} -> {path}")
+    return 0
+
+
 def _controllers(names, weights):
     from fishjax.formation import evaluate as V
 
@@ -87,6 +99,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     q.add_argument("--json", action="store_true", help="print the last update's metrics as one JSON object")
     q.add_argument("--quiet", action="store_true", help="no progress bar")
     q.set_defaults(func=_train)
+
+    q = sub.add_parser("export", help="policy weights from a run's newest checkpoint",
+                       description="Write the policy of the newest checkpoint of a (running or stopped) training run.")
+    q.add_argument("--config", required=True)
+    q.add_argument("--workdir", required=True)
+    q.add_argument("--out", required=True, help="weights .msgpack (a .json with the architecture is written beside it)")
+    q.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
+    q.set_defaults(func=_export)
 
     q = sub.add_parser("eval", help="errors of the policy and the baseline over many random starts",
                        description="Every start runs equilateral (40 s) -> isosceles right (25 s) -> 30-60-90 (25 s). "

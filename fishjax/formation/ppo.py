@@ -327,6 +327,20 @@ def train_and_evaluate(config: PPOConfig, workdir, progress: bool = True) -> dic
                 wall_s=time.perf_counter() - t_start, first_chunk_s=compile_s)
 
 
+def export_weights(config: PPOConfig, workdir, out) -> tuple[Path, int]:
+    """Policy weights of the newest checkpoint in `workdir` (a run still going, or stopped) -> `out`."""
+    from fishjax.training.checkpoint import Checkpointer
+
+    init, _ = make_runner(config)
+    abstract = jax.eval_shape(init, jax.random.key(config.seed))
+    ckpt = Checkpointer(workdir, every=1)
+    if ckpt.latest_step() is None:
+        raise FileNotFoundError(f"no checkpoint in {workdir}")
+    runner, step = ckpt.restore_or(abstract)
+    ckpt.close()
+    return save_weights(runner["params"], out, config), step
+
+
 def _curve(log, out_png, config: PPOConfig):
     """Learning curve: reward, radius and gap error (rollout means) against environment steps."""
     import matplotlib
