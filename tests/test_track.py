@@ -245,27 +245,38 @@ def tiny_tab(tmp_path_factory):
     return path
 
 
-def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "fishjax.track.cli", *map(str, args)], capture_output=True,
-                          text=True, timeout=300)
+def _cli(capsys, *args):
+    """`python -m fishjax.track.cli ARGS` in this process (the JIT caches stay warm): (code, out, err)."""
+    from fishjax.track.cli import main
+
+    capsys.readouterr()
+    code = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return code, out, err
 
 
-def test_track_and_eval_commands(video, tiny_tab, tmp_path):
+def test_track_and_eval_commands(video, tiny_tab, tmp_path, capsys):
     out, mp4 = tmp_path / "tracks.csv", tmp_path / "overlay.mp4"
-    p = _cli("track", video, "--out", out, "--render", mp4, "--robots", 4, "--checkpoint", tiny_tab,
-             "--iol", "kalman", "--max-frames", 6, "--quiet", "--json")
-    assert p.returncode == 0, p.stderr
-    summary = json.loads(p.stdout)
+    code, stdout, err = _cli(capsys, "track", video, "--out", out, "--render", mp4, "--robots", 4, "--checkpoint",
+                             tiny_tab, "--iol", "kalman", "--max-frames", 6, "--quiet", "--json")
+    assert code == 0, err
+    summary = json.loads(stdout)
     assert summary["frames"] == 6 and summary["skipped"] == 0
     with out.open() as f:
         assert next(csv.reader(f)) == CSV_HEADER
     assert mp4.stat().st_size > 0 and (tmp_path / "tracks.summary.json").is_file()
-    p = _cli("eval", "track", "--gt", video, "--tracks", out, "--json")
-    assert p.returncode == 0, p.stderr
-    r = json.loads(p.stdout)
+    code, stdout, err = _cli(capsys, "eval", "track", "--gt", video, "--tracks", out, "--json")
+    assert code == 0, err
+    r = json.loads(stdout)
     assert {"mota", "idf1", "id_switches", "rmse_head", "rmse_body", "rmse_tail", "roi_share"} <= set(r)
-    p = _cli("track", tmp_path / "missing.avi", "--out", out, "--quiet")
-    assert p.returncode == 2 and "error" in p.stderr
+    code, _, err = _cli(capsys, "track", tmp_path / "missing.avi", "--out", out, "--quiet")
+    assert code == 2 and "error" in err
+
+
+def test_module_entry_point_runs():
+    p = subprocess.run([sys.executable, "-m", "fishjax.track.cli", "eval", "track", "-h"], capture_output=True,
+                       text=True, timeout=120)
+    assert p.returncode == 0 and "--tracks" in p.stdout
 
 
 def test_bench_track_keys(video, tiny_tab):
