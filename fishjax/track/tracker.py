@@ -91,7 +91,7 @@ def _direction(kps_xy: np.ndarray, vis: np.ndarray) -> tuple[np.ndarray, np.ndar
     return d / np.maximum(n, 1e-3)[:, None], ok
 
 
-def association_cost(det_xy, det_vis, mean, cov, ready, ref_dir, ref_ok, cfg: TrackerConfig):
+def association_cost(det_xy, det_vis, mean, cov, ready, ref_dir, ref_ok, cfg: TrackerConfig, trusted=None):
     """Cost of explaining detection d by track t: flip-aware, gated, robust to a wrong part.
 
     det_xy (D, 3, 2), det_vis (D, 3) bool, mean (T, 3, 2) px, cov (T, 3, 2, 2) px^2, ready (T,),
@@ -103,9 +103,13 @@ def association_cost(det_xy, det_vis, mean, cov, ready, ref_dir, ref_ok, cfg: Tr
     swapped ends do not both fit is refused, and the match keeps the body only.  The cost is the
     mean over the detected parts of min(d^2, gate_d2) (a dropped part costs the cap), and the
     body gates the pair (d^2 < gate_d2 and < max_jump_px).
+    trusted (T, 3) bool, default all: parts whose prediction rests on a recent sighting; only those
+    can drop a detected part (a prediction that rests on completion must not lock itself in by
+    refusing the part that would correct it).
     Returns cost (D, T) (BIG = not allowed), swap (D, T) bool, keep (D, T, 3) bool (parts to use,
     in the chosen orientation).
     """
+    trusted = np.ones(mean.shape[:2], bool) if trusted is None else np.asarray(trusted, bool)
     floor = cfg.floor_px ** 2 * np.eye(2)
     loose = (cfg.max_jump_px / 2) ** 2 * np.eye(2)
     cov_eff = np.where(ready[:, None, None, None], cov, loose) + floor  # (T, 3, 2, 2)
@@ -126,11 +130,11 @@ def association_cost(det_xy, det_vis, mean, cov, ready, ref_dir, ref_ok, cfg: Tr
     cos = ddir @ ref_dir.T  # (D, T)
     dir_known = dok[:, None] & ref_ok[None]
     swap = np.where(dir_known, cos < 0, cost_s < cost_o)
-    fit_s = vis_s & (d2_s < cap)  # (D, T, 3)
+    fit_s = vis_s & ((d2_s < cap) | ~trusted[None])  # (D, T, 3)
     ends_fit = np.where(vis_s[..., 0], fit_s[..., 0], True) & np.where(vis_s[..., 2], fit_s[..., 2], True)
     refused = swap & ~ends_fit  # a flip we will not take: the match keeps the body only
     swap &= ends_fit
-    keep = np.where(swap[..., None], fit_s, vis_o & (d2_o < cap))
+    keep = np.where(swap[..., None], fit_s, vis_o & ((d2_o < cap) | ~trusted[None]))
     keep[..., 1] = vis_o[..., 1]  # the body is what the gate below judges
     keep[refused] = [False, True, False]
     cost = np.where(swap, cost_s, np.where(refused, cap, cost_o))
@@ -398,7 +402,8 @@ class Tracker:
             ref_dir = np.where(ref_ok[:, None], ref_dir, last_dir)
             ref_ok = ref_ok | last_ok
             cost, swap, keep = association_cost(det_xy, det_vis, self.mean[seen], self.cov[seen],
-                                                self._ready()[seen], ref_dir, ref_ok, cfg)
+                                                self._ready()[seen], ref_dir, ref_ok, cfg,
+                                                trusted=self.part_gap[seen] == 0)
             for d, j in hungarian(cost):
                 kept = keep[d, j]
                 dropped = det_vis[d][SWAP if swap[d, j] else slice(None)] & ~kept
