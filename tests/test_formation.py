@@ -20,7 +20,7 @@ def _on_circle(angles_deg, params, psi=0.0):
 
 def test_circle_geometry_known_answer():
     p = E.make_params("none")
-    geo = E.circle_geometry(_on_circle([10.0, 190.0, 100.0], p), p)
+    geo = jax.jit(E.circle_geometry)(_on_circle([10.0, 190.0, 100.0], p), p)  # one compile beats op-by-op
     # Swimming direction = increasing angle: robot 0 (10 deg) has robot 2 (100 deg) ahead, robot 1 behind.
     np.testing.assert_allclose(np.rad2deg(geo["gap_ahead"]), [90.0, 180.0, 90.0], atol=1e-3)
     np.testing.assert_allclose(np.rad2deg(geo["gap_behind"]), [180.0, 90.0, 90.0], atol=1e-3)
@@ -32,9 +32,14 @@ def test_circle_geometry_known_answer():
 def test_assignment_picks_the_fitting_sequence_and_errors_vanish():
     p = E.make_params("none")
     pose = _on_circle([10.0, 190.0, 100.0], p)  # gaps ahead by rank: 90, 90, 180: isosceles right
-    geo = E.circle_geometry(pose, p)
-    assign = E.best_assignment(geo, 1, jnp.int32(0), p.replace(assign_margin=0.0))
-    des_a, des_b = E.desired_gaps(geo, 1, assign, 3)
+
+    @jax.jit
+    def run(pose):
+        geo = E.circle_geometry(pose, p)
+        assign = E.best_assignment(geo, 1, jnp.int32(0), p.replace(assign_margin=0.0))
+        return geo, E.desired_gaps(geo, 1, assign, 3)
+
+    geo, (des_a, des_b) = run(pose)
     np.testing.assert_allclose(des_a, geo["gap_ahead"], atol=1e-5)
     np.testing.assert_allclose(des_b, geo["gap_behind"], atol=1e-5)
 
@@ -42,9 +47,9 @@ def test_assignment_picks_the_fitting_sequence_and_errors_vanish():
 def test_reset_step_contract_and_vmap():
     p = E.make_params("full")
     keys = jax.random.split(jax.random.key(0), 4)
-    obs, s = jax.vmap(E.reset, in_axes=(0, None))(keys, p)
+    obs, s = jax.jit(jax.vmap(E.reset, in_axes=(0, None)))(keys, p)
     assert obs.shape == (4, 3, E.OBS_DIM)
-    step = jax.vmap(E.step_auto, in_axes=(0, 0, 0, None))  # eager: no compile to wait for
+    step = jax.jit(jax.vmap(E.step_auto, in_axes=(0, 0, 0, None)))
     obs2, s2, r, term, trunc, info = step(keys, s, jnp.zeros((4, 3, 2)), p)
     assert obs2.shape == obs.shape and r.shape == (4, 3) and term.shape == (4,) and trunc.shape == (4,)
     assert term.dtype == bool and trunc.dtype == bool and info["final_obs"].shape == obs.shape

@@ -21,7 +21,8 @@ def _timed(fn, arg_fn, repeats):
     return compile_s, times[len(times) // 2]
 
 
-def bench(n_worlds: int = 1024, n_steps: int = 100, repeats: int = 3, ppo_config=None, ppo_updates: int = 2) -> dict:
+def bench(n_worlds: int = 1024, n_steps: int = 100, repeats: int = 3, ppo_config=None, ppo_updates: int = 2,
+          with_ppo: bool = True) -> dict:
     """{"env_steps_per_s", "robot_steps_per_s", "ppo_steps_per_s", ...}: env = vmapped worlds of 3 robots
     stepped by `lax.scan` (full noise, auto-reset, zero actions); ppo = world steps per second of whole PPO
     updates (rollout + GAE + epochs) of `ppo_config` (default PPOConfig())."""
@@ -45,14 +46,16 @@ def bench(n_worlds: int = 1024, n_steps: int = 100, repeats: int = 3, ppo_config
         return jax.lax.scan(body, s, jax.random.split(key, n_steps))[1]
 
     env_compile, env_s = _timed(run_env, jax.random.key, repeats)
+    env = dict(env_steps_per_s=n_worlds * n_steps / env_s, robot_steps_per_s=3 * n_worlds * n_steps / env_s,
+               env_compile_s=env_compile, env_worlds=n_worlds, device=str(jax.devices()[0].platform),
+               cpu_count=__import__("os").cpu_count())
+    if not with_ppo:
+        return env
     cfg = ppo_config or ppo.PPOConfig()
     init, run = ppo.make_runner(cfg)
     runner = jax.jit(init)(jax.random.key(0))
     run_j = jax.jit(lambda r: run(r, ppo_updates)[1]["reward"])
     ppo_compile, ppo_s = _timed(run_j, lambda i: runner, repeats)
     world_steps = cfg.num_envs * cfg.num_steps * ppo_updates
-    return dict(env_steps_per_s=n_worlds * n_steps / env_s, robot_steps_per_s=3 * n_worlds * n_steps / env_s,
-                env_compile_s=env_compile, env_worlds=n_worlds,
-                ppo_steps_per_s=world_steps / ppo_s, ppo_robot_steps_per_s=3 * world_steps / ppo_s,
-                ppo_compile_s=ppo_compile, ppo_num_envs=cfg.num_envs, ppo_num_steps=cfg.num_steps,
-                device=str(jax.devices()[0].platform), cpu_count=__import__("os").cpu_count())
+    return dict(env, ppo_steps_per_s=world_steps / ppo_s, ppo_robot_steps_per_s=3 * world_steps / ppo_s,
+                ppo_compile_s=ppo_compile, ppo_num_envs=cfg.num_envs, ppo_num_steps=cfg.num_steps)

@@ -79,7 +79,7 @@ def _demo(args) -> int:
 def _bench(args) -> int:
     from fishjax.formation.bench import bench
 
-    res = bench(n_worlds=args.worlds, n_steps=args.steps, repeats=args.repeats)
+    res = bench(n_worlds=args.worlds, n_steps=args.steps, repeats=args.repeats, with_ppo=not args.no_ppo)
     print(json.dumps(res) if args.json else "\n".join(f"{k}: {v}" for k, v in res.items()))
     return 0
 
@@ -140,6 +140,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     q.add_argument("--worlds", type=int, default=1024)
     q.add_argument("--steps", type=int, default=100)
     q.add_argument("--repeats", type=int, default=3)
+    q.add_argument("--no-ppo", action="store_true", help="only the environment")
     q.add_argument("--json", action="store_true", help="print one JSON object")
     q.set_defaults(func=_bench)
     return p
