@@ -90,16 +90,23 @@ class _Batches:
             epoch, start = epoch + 1, 0
 
 
+def lr_schedule(cfg: TrainConfig):
+    """step -> lr before the plateau factor: linear warm-up, then cfg.lr cut at cfg.decay_steps."""
+    import optax
+
+    warmup = max(cfg.warmup_steps, 1)
+    return optax.join_schedules(
+        [optax.linear_schedule(cfg.lr * 0.01, cfg.lr, warmup),
+         optax.piecewise_constant_schedule(cfg.lr, {int(s) - warmup: cfg.decay_factor for s in cfg.decay_steps})],
+        [warmup])  # the step count lives in adam's state either way: checkpoints stay compatible
+
+
 def make_optimizer(cfg: TrainConfig, params):
     import optax
 
     from fishjax.models.tab import param_groups
 
-    warmup = max(cfg.warmup_steps, 1)
-    schedule = optax.join_schedules(
-        [optax.linear_schedule(cfg.lr * 0.01, cfg.lr, warmup),
-         optax.piecewise_constant_schedule(cfg.lr, {int(s) - warmup: cfg.decay_factor for s in cfg.decay_steps})],
-        [warmup])  # the step count lives in adam's state either way: checkpoints stay compatible
+    schedule = lr_schedule(cfg)
     adam = optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(schedule))
     if cfg.freeze:
         labels = {k: jax_tree_labels(v, "frozen" if k in cfg.freeze else "train") for k, v in param_groups(params).items()}
@@ -211,6 +218,7 @@ def train_and_evaluate(cfg: TrainConfig, workdir, progress: bool = True) -> dict
     batches = _Batches(coco, cfg, model_cfg).from_step(start)
     last, t_last, n_last = {}, time.perf_counter(), 0
     bar = progress_bar(cfg.steps, start, "train tab", disable=not progress)
+    schedule = lr_schedule(cfg)
     try:
         for step in range(start, cfg.steps):
             batch = parallel.shard_batch(next(batches), mesh)
@@ -223,7 +231,7 @@ def train_and_evaluate(cfg: TrainConfig, workdir, progress: bool = True) -> dict
                 t_last, n_last = now, 0
                 last = {"step": step + 1, **metrics, "images_per_s": rate}
                 log.write(kind="train", **last)
-                bar.set_postfix(loss=f"{metrics['loss']:.3f}", img_s=f"{rate:.1f}", lr=f"{cfg.lr * metrics['lr_scale']:.1e}")
+                bar.set_postfix(loss=f"{metrics['loss']:.3f}", img_s=f"{rate:.1f}", lr=f"{float(schedule(step)) * metrics['lr_scale']:.1e}")
             bar.update(1)
             if ckpt.save(step + 1, state):
                 plot_curves(log, workdir / "loss.png", keys=("loss", "heatmap", "paf", "obj"), title="TAB")
