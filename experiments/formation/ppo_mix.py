@@ -1,6 +1,6 @@
 """PPO for circle formation: one shared policy for the three robots, half the worlds with full noise.
 
-    python -m fishjax.formation.cli train --config experiments/formation/ppo_mix.py --workdir experiments/formation/runs/ppo_mix
+    python -m fishjax.formation.cli formation train --config experiments/formation/ppo_mix.py --workdir experiments/formation/runs/ppo_mix
     (wired: fishjax formation train --config experiments/formation/ppo_mix.py --workdir experiments/formation/runs/ppo_mix)
 
 64 worlds x 128 steps per update, 600 updates = 4.9 M world steps (14.7 M robot steps).
