@@ -21,7 +21,7 @@ def get_config() -> TrainConfig:
         batch_size=8,
         crop_hw=(192, 256),
         scale_range=(0.85, 1.2),
-        steps=5750,
+        steps=7000,
         lr=8e-3,  # the paper's base lr, halved when the loss stops falling ...
         decay_steps=(4750, 5400),  # ... and cut 4x twice towards the end of this short run
         warmup_steps=300,
