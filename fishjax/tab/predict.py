@@ -80,10 +80,7 @@ class Predictor:
         for r in robots:
             if r["score"] < pc.min_robot_score:
                 continue
-            kp = r["keypoints"].copy()
-            missing = ~np.isfinite(kp[:, 0])
-            kp[missing, :2] = kp[1, :2]  # a missing part is reported at the body, with score 0
-            kp[:, :2] = lb.to_native(kp[:, :2])
+            kp = native_keypoints(r["keypoints"], lb)
             if r["box"] >= 0:
                 x0y0 = lb.to_native(boxes[r["box"], :2])
                 x1y1 = lb.to_native(boxes[r["box"], 2:4])
@@ -145,6 +142,16 @@ class Predictor:
             bar.update(len(items[i0:i0 + batch_size]))
         bar.close()
         return results
+
+
+def native_keypoints(kp_net: np.ndarray, lb) -> np.ndarray:
+    """A grouped robot's (3, 3) [x, y, score] in network px -> native px; a missing part (NaN) is
+    reported at the body, with score 0."""
+    kp = kp_net.copy()
+    missing = ~np.isfinite(kp[:, 0])
+    kp[missing, :2] = kp[1, :2]
+    kp[:, :2] = lb.to_native(kp[:, :2])
+    return kp
 
 
 def check_variables(model, model_cfg, variables) -> None:

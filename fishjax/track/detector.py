@@ -150,6 +150,7 @@ class TABDetector:
         """Robots of crop b of a reduced ROI batch, in native px (as `Predictor.parse`)."""
         from fishjax.ops import boxes as box_ops
         from fishjax.ops.grouping import group_robots
+        from fishjax.tab.predict import native_keypoints
 
         pc, mc = self.predictor.parse_cfg, self.predictor.model_cfg
         boxes = np.zeros((0, 5))
@@ -163,11 +164,7 @@ class TABDetector:
         for r in robots:
             if r["score"] < pc.min_robot_score:
                 continue
-            kp = r["keypoints"].copy()
-            missing = ~np.isfinite(kp[:, 0])
-            kp[missing, :2] = kp[1, :2]  # as Predictor.parse: a missing part at the body, score 0
-            kp[:, :2] = lb.to_native(kp[:, :2])
-            out.append({"keypoints": kp, "score": float(r["score"])})
+            out.append({"keypoints": native_keypoints(r["keypoints"], lb), "score": float(r["score"])})
         return out
 
     def _tick(self, stage: str, t0: float) -> float:
