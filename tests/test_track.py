@@ -328,3 +328,32 @@ def test_roi_geometry_maps_crops_back_to_frame_pixels(video, tiny_tab):
         err = d[best, np.arange(len(gt))]  # (G, 3)
         seen = gt[..., 2] > 0
         assert np.all(err[seen] < 1.0)
+
+
+def test_device_limb_scores_parse_like_group_robots(video, tiny_tab):
+    """The ROI path's PAF line integrals computed in the jitted call (track/grouping.py) give the
+    robots that host-side `group_robots` gives, on ideal maps and (when bundled) on TAB's own."""
+    from fishjax.data.coco import read_image, video_frames
+    from fishjax.tab.predict import Predictor
+    from fishjax.track.detector import OracleTABDetector, TABDetector
+
+    coco = load_coco(video)
+    pairs = [(OracleTABDetector(Predictor.from_file(tiny_tab), coco, slots=4),
+              OracleTABDetector(Predictor.from_file(tiny_tab), coco, slots=4))]
+    if BUNDLED_TAB.is_file():
+        p = Predictor.from_file()
+        pairs.append((TABDetector(p, slots=4), TABDetector(p, slots=4, device_limbs=False)))
+    pairs[0][1].device_limbs = False
+    pairs[0][1]._reduce = __import__("jax").jit(pairs[0][1]._make_reduce())
+    for new, old in pairs:
+        n = 0
+        for s in video_frames(coco)[:4]:
+            new.file_name = old.file_name = s.file_name
+            img = read_image(s)
+            centres = s.keypoints[:, 1, :2] + np.array([6.0, -4.0])
+            a, b = new.rois(img, centres), old.rois(img, centres)
+            assert len(a) == len(b)
+            np.testing.assert_allclose(a.kps, b.kps, atol=1e-4)
+            np.testing.assert_allclose(a.score, b.score, atol=1e-4)
+            n += len(a)
+        assert n >= 8

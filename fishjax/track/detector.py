@@ -98,7 +98,7 @@ def crop_offsets(centres_net: np.ndarray, crop: int, net_wh: tuple[int, int]) ->
 class TABDetector:
     """TAB (a `fishjax.tab.predict.Predictor`) on whole frames and on `slots` ROI crops per call."""
 
-    def __init__(self, predictor, slots: int = 5, crop: int = 96):
+    def __init__(self, predictor, slots: int = 5, crop: int = 96, device_limbs: bool = True):
         import jax
 
         if crop % 32:
@@ -109,6 +109,7 @@ class TABDetector:
         if crop > min(self.net_hw):
             raise ValueError(f"crop {crop} is larger than the network image {self.net_hw}")
         self.times: dict[str, float] = {}
+        self.device_limbs = bool(device_limbs)  # PAF line integrals in the jitted call (track/grouping.py)
         model = predictor.model
         c = self.crop
 
@@ -125,19 +126,24 @@ class TABDetector:
     def _make_reduce(self, k_peaks: int = 6, k_boxes: int = 16):
         """Network outputs of a crop batch -> what parsing needs, computed inside the jitted call:
         the top `k_peaks` sub-pixel peaks per keypoint (S, 3, k, 3), the `k_boxes` best decoded
-        boxes (S, k_boxes, 5) [x0, y0, x1, y1, score] and the PAFs (S, h, w, 4).  On the host that
-        leaves NMS over a few boxes and grouping a few peaks per crop (parsing the raw maps on
-        the host cost ~2x the network's time for 5 crops)."""
+        boxes (S, k_boxes, 5) [x0, y0, x1, y1, score], the PAFs (S, h, w, 4) and (device_limbs)
+        the PAF support of every candidate limb, "limb_mean" / "limb_frac" (S, 2, k, k)
+        (`grouping.limb_stats`).  On the host that leaves NMS over a few boxes and matching a
+        few peaks per crop (parsing the raw maps on the host cost ~2x the network's time for 5
+        crops; sampling the PAFs there, ~2 ms per crop, was most of what remained)."""
         import jax
 
         from fishjax.ops import boxes as box_ops
         from fishjax.ops.heatmaps import top_k_peaks
+        from fishjax.track.grouping import limb_stats
 
         mc = self.predictor.model_cfg
         anchors = np.asarray(mc.anchors, np.float32)
 
         def reduce(out):
             red = {"peaks": top_k_peaks(out["heatmaps"], k_peaks, mc.heatmap_stride), "pafs": out["pafs"]}
+            if self.device_limbs:
+                red["limb_mean"], red["limb_frac"] = limb_stats(red["peaks"], out["pafs"], mc.heatmap_stride)
             if "yolo" in out:
                 dec = box_ops.decode_yolo(list(out["yolo"]), anchors, box_ops.STRIDES)  # (S, N, 5)
                 _, idx = jax.lax.top_k(dec[..., 4], k_boxes)
@@ -151,6 +157,7 @@ class TABDetector:
         from fishjax.ops import boxes as box_ops
         from fishjax.ops.grouping import group_robots
         from fishjax.tab.predict import native_keypoints
+        from fishjax.track.grouping import group_scored
 
         pc, mc = self.predictor.parse_cfg, self.predictor.model_cfg
         boxes = np.zeros((0, 5))
@@ -158,8 +165,14 @@ class TABDetector:
             dec = np.asarray(red["boxes"][b], np.float64)
             dec = dec[dec[:, 4] > pc.box_score]
             boxes = dec[box_ops.nms(dec[:, :4], dec[:, 4], pc.nms_iou, pc.max_boxes)] if len(dec) else dec
-        peaks = [np.asarray(p, np.float64)[np.asarray(p)[:, 2] > pc.peak_threshold] for p in red["peaks"][b]]
-        robots = group_robots(peaks, red["pafs"][b], boxes, mc.heatmap_stride, keep_unboxed="boxes" not in red)
+        # top_k_peaks sorts by score, so the peaks above threshold are a prefix of the k slots
+        peaks = [np.asarray(p, np.float64)[:int(np.sum(np.asarray(p)[:, 2] > pc.peak_threshold))]
+                 for p in red["peaks"][b]]
+        if "limb_mean" in red:
+            robots = group_scored(peaks, red["limb_mean"][b], red["limb_frac"][b], boxes,
+                                  keep_unboxed="boxes" not in red)
+        else:
+            robots = group_robots(peaks, red["pafs"][b], boxes, mc.heatmap_stride, keep_unboxed="boxes" not in red)
         out = []
         for r in robots:
             if r["score"] < pc.min_robot_score:
