@@ -8,7 +8,7 @@ robots back.
 import numpy as np
 import pytest
 
-from fishjax.ops.grouping import MAX_LIMB_PX, group_robots, limb_scores, match_pairs, points_in_boxes
+from fishjax.ops.grouping import MAX_LIMB_PX, fill_missing_parts, group_robots, limb_scores, match_pairs, points_in_boxes
 from fishjax.ops.heatmaps import find_peaks, keypoint_heatmaps, paf_targets
 
 S = 4
@@ -266,3 +266,51 @@ def test_no_peaks_no_robots():
 
 def test_max_limb_defaults():
     np.testing.assert_allclose(MAX_LIMB_PX, [1.5 * 0.55 * 53, 1.5 * 0.45 * 53])
+
+
+# --------------------------------------------------------------------------------------------
+# Filling a missing head or tail
+# --------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("part", [0, 2])
+@pytest.mark.parametrize("weak", [0.06, 0.0])  # a weak peak under the threshold / no peak at all
+def test_fill_missing_part(part, weak):
+    """A part whose peak is too weak to be found is recovered from the weak peak (exactly) or,
+    with none, placed at limb length along the robot's field (bent robot: its own PAF, not the
+    other limb's direction)."""
+    truth = [robot((120, 100), 20.0, bend_deg=30.0), robot((250, 150), 200.0)]
+    hm, paf = render(truth)
+    hm = hm.copy()
+    ys, xs = np.mgrid[: OUT_HW[0], : OUT_HW[1]]
+    near = np.hypot(xs * S + S / 2 - 0.5 - truth[0][part, 0], ys * S + S / 2 - 0.5 - truth[0][part, 1]) < 12
+    hm[..., part] = np.where(near, hm[..., part] * weak, hm[..., part])
+    found = group_robots(peaks_of(hm), paf, np.stack([box_of(truth[0]), box_of(truth[1])]), S)
+    mine = min(found, key=lambda r: np.linalg.norm(r["keypoints"][1, :2] - truth[0][1, :2]))
+    assert not np.isfinite(mine["keypoints"][part, 0])  # grouping alone leaves it out
+    filled = fill_missing_parts(found, hm, paf, S)
+    mine = min(filled, key=lambda r: np.linalg.norm(r["keypoints"][1, :2] - truth[0][1, :2]))
+    err = np.linalg.norm(mine["keypoints"][part, :2] - truth[0][part, :2])
+    assert mine["filled"] == [part]
+    assert err < (0.5 if weak else 3.0), err
+    assert (mine["keypoints"][part, 2] > 0) == (weak > 0)
+    other = max(filled, key=lambda r: np.linalg.norm(r["keypoints"][1, :2] - truth[0][1, :2]))
+    assert other["filled"] == [] and np.allclose(other["keypoints"][:, :2], truth[1][:, :2], atol=0.1)
+
+
+def test_fill_missing_does_not_take_another_robots_part():
+    """A's head peak is gone and B's head lies 7 px from where A's should be: A's head is placed
+    by geometry (score 0), not on B's head."""
+    a = robot((150, 100), 0.0)
+    b = robot((150, 107), 90.0)
+    hm, paf = render([a, b])
+    hm = hm.copy()
+    ys, xs = np.mgrid[: OUT_HW[0], : OUT_HW[1]]
+    hm[..., 0] *= np.hypot(xs * S + S / 2 - 0.5 - a[0, 0], ys * S + S / 2 - 0.5 - a[0, 1]) > 3
+    found = group_robots(peaks_of(hm), paf, np.stack([box_of(a), box_of(b)]), S)
+    for r in found:  # as if A's head limb had failed
+        if np.linalg.norm(r["keypoints"][1, :2] - a[1, :2]) < 1:
+            r["keypoints"][0] = (np.nan, np.nan, 0.0)
+    filled = fill_missing_parts(found, hm, paf, S)
+    mine = min(filled, key=lambda r: np.linalg.norm(r["keypoints"][1, :2] - a[1, :2]))
+    assert mine["filled"] == [0] and mine["keypoints"][0, 2] == 0.0
+    assert np.linalg.norm(mine["keypoints"][0, :2] - a[0, :2]) < 3.0
+    assert np.linalg.norm(mine["keypoints"][0, :2] - b[0, :2]) > 5.0

@@ -75,6 +75,15 @@ def _check_weights_files(data, work, tmp_path):
     with pytest.raises(ValueError, match="not a fishjax TAB weights file"):
         Predictor.from_file(not_tab)
 
+    # init_from: a new run starts from these weights (and their anchors); other shapes are refused.
+    src = work / "tab_weights.msgpack"
+    assert _train(data, tmp_path / "ft", 0, [f"init_from='{src}'"]) == 0
+    init_cfg, started = load_weights(tmp_path / "ft" / "tab_weights.msgpack")
+    jax.tree.map(np.testing.assert_array_equal, started, final)
+    assert init_cfg.anchors == load_weights(src)[0].anchors
+    with pytest.raises(ValueError, match="init_from.*differs"):
+        _train(data, tmp_path / "ft2", 1, [f"init_from='{src}'", "model.estimator_features=(32, 16, 16)"])
+
     jpegs = [p.read_bytes() for p in sorted((data / "testing" / "testImages").glob("*.jpg"))[:2]]
     r = bench_tab(work, frames=jpegs, reps=1)
     assert r["frames"] == 2 and r["compile_s"] > 0

@@ -48,6 +48,7 @@ __all__ = [
     "points_in_boxes",
     "match_pairs",
     "group_robots",
+    "fill_missing_parts",
 ]
 
 ROBOT_LENGTH_PX = 53.0  # head-to-tail midline in network px (95-100 native px x 416/752)
@@ -250,6 +251,76 @@ def group_robots(
         robots.append({"keypoints": kps, "score": float(box_score * pose), "box": int(box)})
     robots.sort(key=lambda r: -r["score"])
     return robots
+
+
+def fill_missing_parts(
+    robots: list[dict],
+    heatmaps,
+    pafs,
+    stride: float = 4,
+    *,
+    robot_length: float = ROBOT_LENGTH_PX,
+    search_px: float = 8.0,
+    min_peak: float = 0.02,
+    min_field: float = 0.2,
+) -> list[dict]:
+    """Place the missing head or tail of grouped robots instead of leaving it unknown.
+
+    Where a robot touches another its head or tail peak is often weak (under the peak threshold)
+    or its limb fails, so grouping leaves the part out. Every robot has both, and each limb's
+    length is nearly fixed (synthetic labels: 0.98-1.04x), so the part is estimated at
+    ``LIMB_FRACTIONS[l] * robot_length`` from the body, along the robot's own PAF there (the mean
+    field of that limb in the 3x3 cells around the body), or, with no field (``< min_field``),
+    straight on from the robot's other limb. The nearest heatmap maximum of at least ``min_peak``
+    within ``search_px`` of the estimate, not held by another robot, replaces the estimate.
+
+    Args:
+      robots: from :func:`group_robots` (keypoints in input px, NaN for a missing part).
+      heatmaps: (H, W, 3), pafs: (H, W, 4) at output stride ``stride``.
+    Returns:
+      The robots, each with a new "keypoints" (3, 3) where a part was filled (its score: the
+      peak's height if one was found, else 0) and "filled" (list of filled keypoint types).
+      Robot scores are unchanged; robots without a body are left alone.
+    """
+    from fishjax.ops.heatmaps import find_peaks
+
+    hm = np.asarray(heatmaps)
+    taken = [np.array([r["keypoints"][k, :2] for r in robots if np.isfinite(r["keypoints"][k, 0])]).reshape(-1, 2)
+             for k in range(3)]
+    cands: dict[int, np.ndarray] = {}
+    out = []
+    for r in robots:
+        kp = r["keypoints"].copy()
+        filled = []
+        body = kp[1, :2]
+        for k, limb, sign in ((0, 0, -1.0), (2, 1, 1.0)):  # head = body - L u(head->body); tail = body + L u
+            if np.isfinite(kp[k, 0]) or not np.isfinite(body[0]):
+                continue
+            other = kp[2 - k, :2]
+            ring = body + stride * np.array([(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)], np.float64)
+            field = sample_bilinear(pafs[..., 2 * limb : 2 * limb + 2], ring, stride).mean(axis=0)
+            if np.linalg.norm(field) >= min_field:
+                u = sign * _unit(field)
+            elif np.isfinite(other[0]):
+                u = _unit(body - other)
+            else:
+                continue
+            est = body + LIMB_FRACTIONS[limb] * robot_length * u
+            if k not in cands:
+                cands[k] = find_peaks(hm[..., k], min_peak, 1, stride)
+            c = cands[k]
+            d = np.linalg.norm(c[:, :2] - est, axis=1) if len(c) else np.zeros(0)
+            free = np.all(np.linalg.norm(c[:, None, :2] - taken[k][None], axis=-1) > 2.0, axis=1) if len(taken[k]) else np.ones(len(c), bool)
+            ok = np.flatnonzero((d <= search_px) & free)
+            if len(ok):
+                i = ok[np.argmin(d[ok])]
+                kp[k] = c[i]
+                taken[k] = np.vstack([taken[k], c[i, :2]])
+            else:
+                kp[k] = (est[0], est[1], 0.0)
+            filled.append(k)
+        out.append({**r, "keypoints": kp, "filled": filled})
+    return out
 
 
 def _complete_limbs(links, parts, weak, min_lengths, max_lengths, max_bend_deg: float) -> None:

@@ -17,10 +17,11 @@ IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp")
 @dataclass(frozen=True)
 class ParseConfig:
     box_score: float = 0.3  # objectness to keep a box
-    nms_iou: float = 0.45
+    nms_iou: float = 0.6  # chosen on the validation stills (seed 100): AP50 0.95 -> 0.96 over 0.45
     max_boxes: int = 20
     peak_threshold: float = 0.15  # heatmap value of a keypoint peak
     min_robot_score: float = 0.05
+    fill_missing: bool = True  # place a missing head/tail at limb length along the PAF (grouping.fill_missing_parts)
 
 
 class Predictor:
@@ -63,7 +64,7 @@ class Predictor:
         "score", "bbox" [x, y, w, h]}], best first."""
         from fishjax.ops import boxes as box_ops
         from fishjax.ops import heatmaps as hm_ops
-        from fishjax.ops.grouping import group_robots
+        from fishjax.ops.grouping import fill_missing_parts, group_robots
 
         pc, mc = self.parse_cfg, self.model_cfg
         boxes = np.zeros((0, 5))
@@ -76,6 +77,8 @@ class Predictor:
         hm, paf = outputs["heatmaps"][b], outputs["pafs"][b]
         peaks = [hm_ops.find_peaks(hm[..., k], pc.peak_threshold, 1, mc.heatmap_stride) for k in range(3)]
         robots = group_robots(peaks, paf, boxes, mc.heatmap_stride, keep_unboxed="yolo" not in outputs)
+        if pc.fill_missing:
+            robots = fill_missing_parts(robots, hm, paf, mc.heatmap_stride)
         out = []
         for r in robots:
             if r["score"] < pc.min_robot_score:

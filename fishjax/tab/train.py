@@ -49,6 +49,7 @@ class TrainConfig:
     eval_every: int = 2000
     eval_images: int = 100
     fit_anchors: bool = True  # k-means the 9 anchors on the training boxes before step 0
+    init_from: str | None = None  # start from these weights (export_weights file; anchors kept from it)
 
     def replace(self, **kw) -> "TrainConfig":
         return dataclasses.replace(self, **kw)
@@ -207,7 +208,10 @@ def train_and_evaluate(cfg: TrainConfig, workdir, progress: bool = True) -> dict
     ckpt = Checkpointer(workdir, cfg.checkpoint_every)
     abstract = jax.eval_shape(init_state, jax.random.key(cfg.seed))
     if ckpt.latest_step() is None:
-        state = parallel.replicate(init_state(jax.random.key(cfg.seed)), mesh)
+        state = init_state(jax.random.key(cfg.seed))
+        if cfg.init_from:
+            state = _load_initial_weights(state, model, model_cfg, cfg.init_from)
+        state = parallel.replicate(state, mesh)
         start = 0
     else:
         state, start = ckpt.restore_or(jax.tree.map(
@@ -253,9 +257,29 @@ def _resolve_model_config(cfg: TrainConfig, coco, workdir: Path) -> TABConfig:
     path = workdir / "model_config.json"
     if path.exists():
         return model_config_from_json(json.loads(path.read_text()))
-    model_cfg = _fit_anchors(coco, cfg.model) if cfg.fit_anchors and cfg.model.detector else cfg.model
+    if cfg.init_from:
+        from fishjax.tab.predict import load_weights
+
+        model_cfg, _ = load_weights(cfg.init_from)
+        mine, theirs = (dict(model_config_to_json(m), anchors=None) for m in (cfg.model, model_cfg))
+        if mine != theirs:
+            raise ValueError(f"init_from {cfg.init_from}: its model config differs from this run's "
+                             f"beyond the anchors:\n  file: {model_cfg}\n  run:  {cfg.model}")
+    elif cfg.fit_anchors and cfg.model.detector:
+        model_cfg = _fit_anchors(coco, cfg.model)
+    else:
+        model_cfg = cfg.model
     path.write_text(json.dumps(model_config_to_json(model_cfg), indent=1))
     return model_cfg
+
+
+def _load_initial_weights(state, model, model_cfg: TABConfig, path):
+    """state with params and batch stats from an exported weights file (optimizer state fresh)."""
+    from fishjax.tab.predict import check_variables, load_weights
+
+    _, variables = load_weights(path)
+    check_variables(model, model_cfg, variables)
+    return state.replace(params=variables["params"], batch_stats=variables.get("batch_stats", {}))
 
 
 def model_config_to_json(mc: TABConfig) -> dict:
