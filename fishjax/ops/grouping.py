@@ -263,6 +263,7 @@ def fill_missing_parts(
     search_px: float = 8.0,
     min_peak: float = 0.02,
     min_field: float = 0.2,
+    min_support: float = 0.2,
 ) -> list[dict]:
     """Place the missing head or tail of grouped robots instead of leaving it unknown.
 
@@ -272,7 +273,10 @@ def fill_missing_parts(
     ``LIMB_FRACTIONS[l] * robot_length`` from the body, along the robot's own PAF there (the mean
     field of that limb in the 3x3 cells around the body), or, with no field (``< min_field``),
     straight on from the robot's other limb. The nearest heatmap maximum of at least ``min_peak``
-    within ``search_px`` of the estimate, not held by another robot, replaces the estimate.
+    within ``search_px`` of the estimate, not held by another robot, replaces the estimate. The
+    part is left out when the limb's field along the middle of the estimated segment is on
+    average below ``min_support`` (on the real frames, out-of-distribution robots otherwise got
+    parts far off their bodies; on the synthetic validation stills 0.2 costs 0.002 AP).
 
     Args:
       robots: from :func:`group_robots` (keypoints in input px, NaN for a missing part).
@@ -306,6 +310,11 @@ def fill_missing_parts(
             else:
                 continue
             est = body + LIMB_FRACTIONS[limb] * robot_length * u
+            if min_support > 0:
+                seg = body + np.linspace(0.2, 0.8, 7)[:, None] * (est - body)
+                along = sample_bilinear(pafs[..., 2 * limb : 2 * limb + 2], seg, stride) @ (sign * u)  # the field points head->body, body->tail
+                if along.mean() < min_support:
+                    continue
             if k not in cands:
                 cands[k] = find_peaks(hm[..., k], min_peak, 1, stride)
             c = cands[k]
