@@ -178,6 +178,57 @@ def test_robot_leaving_and_reentering_keeps_its_identity(robots):
     assert tracker.summary()["identities"] == 2
 
 
+class _Crossing:
+    """A hand-made video: robot 1 swims under robot 0 at a shallow angle (bodies within 20 px
+    for ~10 frames) while two others swim apart."""
+
+    def __init__(self, n=50, w=752, h=480):
+        self.samples = []
+        vb = 4.5 * np.array([1.0, 0.9]) / np.linalg.norm([1.0, 0.9])
+        for t in range(n):
+            a = _robot(200 + 4.0 * t, 240, (1.0, 0.0))
+            b = _robot(*(np.array([200.0 + 4.0 * 25, 240.0]) + (t - 25) * vb + [0, 3]), tuple(vb))
+            c, d = _robot(150 + 3 * t, 80), _robot(600 - 3 * t, 420, (-1.0, 0.0))
+            kps = np.concatenate([np.stack([a, b, c, d]), np.full((4, 3, 1), 2.0)], axis=2).astype(np.float32)
+            self.samples.append(Sample(image_id=t, file_name=f"{t:03d}.jpg", path=Path(f"{t:03d}.jpg"), width=w,
+                                       height=h, keypoints=kps, boxes=np.zeros((4, 4), np.float32),
+                                       areas=np.ones(4, np.float32), track_ids=np.arange(4)))
+
+
+def _identity_runs(coco, tracker, detector):
+    """Track the hand-made video: -> ({gt robot: [track id nearest its body per frame]}, frames
+    a robot had no row within 10 px)."""
+    img = np.zeros((480, 752, 3), np.uint8)
+    ids, gaps = {}, 0
+    for t, s in enumerate(coco.samples):
+        res = tracker.step(img, t, s.file_name)
+        for g, kp in enumerate(s.keypoints):
+            d = np.linalg.norm(res.kps[:, 1, :2] - kp[1, :2], axis=-1) if len(res.kps) else np.zeros(0)
+            if len(d) and d.min() < 10:
+                ids.setdefault(g, []).append(int(res.track_ids[d.argmin()]))
+            else:
+                gaps += 1
+    return ids, gaps
+
+
+@pytest.mark.parametrize("robots", [4, None])
+def test_two_robots_seen_as_one_detection_keep_their_identities(robots):
+    """TAB returns one detection, pulled between the two bodies, while robot 1 is under robot 0:
+    robot 1's track coasts on its prediction inside the merge, and both identities come out of it
+    uncrossed.  Without the merge rule (merge_px = 0) robot 1's track ends up missing and the
+    nearest row to robot 1 is robot 0's track (identity 0 on robot 1: this test fails)."""
+    coco = _Crossing()
+    det = LabelDetector(coco, merge_px=20.0, merge_pull=0.5)
+    tracker = Tracker(det, FusedIOL(KalmanPredictor()), TrackerConfig(robots=robots))
+    ids, gaps = _identity_runs(coco, tracker, det)
+    assert len(det.merged_frames) >= 8  # the pair really was one detection for a while
+    assert tracker.summary()["merge_events"] >= 1
+    for g in range(4):
+        assert len(set(ids[g])) == 1, (g, ids[g])  # one identity per robot, all along
+    assert len({ids[g][0] for g in range(4)}) == 4
+    assert gaps == 0  # the hidden robot is reported (at its prediction) through the merge
+
+
 # ---------------------------------------------------------------------------------------------
 # sources
 # ---------------------------------------------------------------------------------------------

@@ -6,8 +6,12 @@ crop sees only what lies in its 173-px window).
     python experiments/track/label_driven.py --gt data/track/seed101/testing/testVideos.json \
         --out experiments/track/results/label_driven.json
 
-About 2 minutes on this machine.  Expected: 0 ID switches and MOTA >= 0.99 in every row; body
-RMSE close to the injected noise (sqrt(2) x sigma per point); flips all corrected.
+About 2.5 minutes on this machine.  Expected: 0 ID switches and MOTA >= 0.99 in every row; body
+RMSE close to the injected noise (sqrt(2) x sigma per point); flips all corrected.  The rows with
+merge_px > 0 imitate TAB on overlapping robots: two bodies within merge_px come back as one
+detection, pulled half-way between them (LabelDetector); the merge rule of the tracker
+(TrackerConfig.merge_px) must keep both identities through it, and with it off
+(`tracker_merge_px` 0) the same rows show what it prevents.
 """
 
 from __future__ import annotations
@@ -35,20 +39,28 @@ def main():
     enable_compilation_cache()
     coco = load_coco(args.gt)
     rows = []
-    cases = [  # (noise px, flip prob, miss prob, iol, robots)
-        (0.0, 0.0, 0.0, "iol_t30", 5), (1.0, 0.0, 0.0, "iol_t30", 5), (2.0, 0.0, 0.0, "iol_t30", 5),
-        (1.0, 0.1, 0.1, "iol_t30", 5), (1.0, 0.1, 0.1, "iol_t30", None), (1.0, 0.1, 0.1, "kalman", 5),
-        (2.0, 0.2, 0.2, "iol_t30", 5), (2.0, 0.2, 0.2, "kalman", 5),
+    merge_on = TrackerConfig().merge_px
+    cases = [  # (noise px, flip prob, miss prob, iol, robots, detector merge px, tracker merge px)
+        (0.0, 0.0, 0.0, "iol_t30", 5, 0, merge_on), (1.0, 0.0, 0.0, "iol_t30", 5, 0, merge_on),
+        (2.0, 0.0, 0.0, "iol_t30", 5, 0, merge_on), (1.0, 0.1, 0.1, "iol_t30", 5, 0, merge_on),
+        (1.0, 0.1, 0.1, "iol_t30", None, 0, merge_on), (1.0, 0.1, 0.1, "kalman", 5, 0, merge_on),
+        (2.0, 0.2, 0.2, "iol_t30", 5, 0, merge_on), (2.0, 0.2, 0.2, "kalman", 5, 0, merge_on),
+        (1.0, 0.0, 0.0, "iol_t30", 5, 20, merge_on), (1.0, 0.0, 0.0, "iol_t30", None, 20, merge_on),
+        (1.0, 0.1, 0.1, "iol_t30", 5, 20, merge_on), (1.0, 0.0, 0.0, "iol_t30", 5, 20, 0.0),
     ]
     with tempfile.TemporaryDirectory() as tmp:
-        for noise, flip, miss, iol, robots in cases:
-            det = LabelDetector(coco, noise_px=noise, flip_prob=flip, miss_prob=miss, seed=0)
-            tracker = build_tracker(iol=iol, cfg=TrackerConfig(robots=robots), detector=det)
+        for noise, flip, miss, iol, robots, merge_px, tracker_merge_px in cases:
+            det = LabelDetector(coco, noise_px=noise, flip_prob=flip, miss_prob=miss, seed=0, merge_px=merge_px,
+                                merge_pull=0.5)
+            tracker = build_tracker(iol=iol, cfg=TrackerConfig(robots=robots, merge_px=tracker_merge_px),
+                                    detector=det)
             t0 = time.perf_counter()
             s = track_source(args.gt, Path(tmp) / "t.csv", tracker, progress=False)
             r = evaluate_tracks(args.gt, Path(tmp) / "t.csv")
             row = {"noise_px": noise, "flip_prob": flip, "miss_prob": miss, "iol": iol,
-                   "mode": "exactly-N" if robots else "N unknown",
+                   "mode": "exactly-N" if robots else "N unknown", "merge_px": merge_px,
+                   "tracker_merge_px": tracker_merge_px, "merged_frames": len(det.merged_frames),
+                   "merge_events": s["merge_events"],
                    **{k: r[k] for k in ("mota", "idf1", "id_switches", "num_misses", "num_false_positives",
                                         "rmse_head", "rmse_body", "rmse_tail")},
                    "roi_share": s["roi_share"], "flips_injected": det.flips_injected,

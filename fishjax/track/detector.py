@@ -268,10 +268,16 @@ class LabelDetector:
 
     ROI mode sees what a crop would: robots whose body lies in the (crop / scale)-square window
     around a centre, parts outside the window hidden.
+
+    merge_px > 0 imitates TAB on two overlapping robots: when two bodies are within merge_px,
+    only one detection comes back for the pair (the robot listed first, its body moved
+    `merge_pull` of the way towards the other's: what a detector sees of the pair), the other
+    is not detected at all.  `merged_frames` counts the frames where that happened.
     """
 
     def __init__(self, coco_set, noise_px: float = 0.0, flip_prob: float = 0.0, miss_prob: float = 0.0,
-                 seed: int = 0, crop_native_px: float = 96 / 0.5532, slots: int = 64):
+                 seed: int = 0, crop_native_px: float = 96 / 0.5532, slots: int = 64, merge_px: float = 0.0,
+                 merge_pull: float = 0.3):
         self.by_name = {s.file_name: s for s in coco_set.samples}
         self.by_name.update({str(s.path.name): s for s in coco_set.samples})
         self.noise_px, self.flip_prob, self.miss_prob = noise_px, flip_prob, miss_prob
@@ -281,6 +287,8 @@ class LabelDetector:
         self.times: dict[str, float] = {}
         self.file_name: str | None = None  # set by the tracker before each frame
         self.flips_injected = 0
+        self.merge_px, self.merge_pull = float(merge_px), float(merge_pull)
+        self.merged_frames: set[str] = set()
 
     def compile(self, native_wh=(752, 480)) -> dict:
         return {}
@@ -293,6 +301,17 @@ class LabelDetector:
         h, w = image.shape[:2]
         vis = (kps[..., 2] > 0) & (kps[..., 0] >= 0) & (kps[..., 0] <= w - 1) & (kps[..., 1] >= 0) & (kps[..., 1] <= h - 1)
         kps[..., 2] = vis.astype(np.float64)
+        if self.merge_px > 0 and len(kps) > 1:
+            body = kps[:, 1, :2]
+            dist = np.linalg.norm(body[:, None] - body[None], axis=-1)
+            keep = np.ones(len(kps), bool)
+            for i in range(len(kps)):
+                for j in range(i + 1, len(kps)):
+                    if keep[i] and keep[j] and dist[i, j] < self.merge_px:
+                        kps[i, :, :2] += self.merge_pull * (body[j] - body[i])
+                        keep[j] = False
+                        self.merged_frames.add(self.file_name)
+            kps = kps[keep]
         return kps, np.ones(len(kps))
 
     def _perturb(self, kps: np.ndarray) -> Detections:

@@ -70,6 +70,13 @@ class TrackerConfig:
     back_checks: int = 3
     robot_px: float = 97.0  # robot length head to tail in frame px (parts implying another size are hidden)
     complete_after: int = 2  # a part unseen for more frames is completed from the body (see _complete_parts)
+    # two robots seen as one detection (one slides under the other): a seen track left without a
+    # detection, whose predicted body is within merge_px both of a track that took a detection
+    # and of that detection's body, is inside that detection: it coasts on its IOL k-step
+    # prediction (reported, score 0, identity kept, no whole-frame retry) for up to merge_frames
+    # frames, and takes part in the joint assignment of seen tracks when the pair separates
+    merge_px: float = 40.0  # 0 = no merge rule
+    merge_frames: int = 15
 
 
 @dataclass
@@ -234,6 +241,7 @@ class Tracker:
         c = self.capacity
         self.track_id = np.full(c, -1)  # (C,) identity in the slot, -1 = free
         self.missed = np.zeros(c, int)  # (C,) consecutive frames not seen
+        self.merged = np.zeros(c, int)  # (C,) consecutive frames coasting inside another track's detection
         self.last = np.zeros((c, 3, 3))  # (C, 3, 3) last seen keypoints, native px
         self.mean = np.zeros((c, 3, 2))  # (C, 3, 2) prediction for the next frame, px
         self.cov = np.tile(np.eye(2) * 1e8, (c, 3, 1, 1))  # (C, 3, 2, 2) px^2
@@ -250,7 +258,8 @@ class Tracker:
         self.last_full = -10**9
         self.need_full = True
         self.stats = {"frames": 0, "full_frames": 0, "roi_frames": 0, "flips_corrected": 0,
-                      "flips_rejected": 0, "track_flips": 0, "parts_dropped": 0, "parts_hidden": 0, "new_tracks": 0, "reacquired": 0, "lost_events": 0, "expired": 0}
+                      "flips_rejected": 0, "track_flips": 0, "parts_dropped": 0, "parts_hidden": 0, "new_tracks": 0, "reacquired": 0, "lost_events": 0, "expired": 0,
+                      "merged_frames": 0, "merge_events": 0}
 
     # -- helpers ----------------------------------------------------------------------------------
     def sync(self) -> float:
@@ -310,7 +319,7 @@ class Tracker:
         t0 = time.perf_counter()
         self.stats["parts_hidden"] += sanitize(det, cfg.robot_px)
         det = dedupe(det, cfg.dedupe_px)
-        matches, unexplained = self._associate(det, path)
+        matches, unexplained, merged_now = self._associate(det, path)
         t1 = time.perf_counter()
 
         # observations for the IOL step
@@ -350,16 +359,21 @@ class Tracker:
             scores.append(float(det.score[d]))
         matched = np.zeros(c, bool)
         matched[[m[0] for m in matches]] = True
+        # inside another track's detection: coasting, not missing (a merge that lasts too long is)
+        merged_now &= ~matched & (self.merged < cfg.merge_frames)
+        self.stats["merge_events"] += int((merged_now & (self.merged == 0)).sum())
+        self.stats["merged_frames"] += int(merged_now.sum())
+        self.merged = np.where(merged_now, self.merged + 1, 0)
         # coasting: a robot hidden for a moment (under another, at a crop edge) is where IOL says
         h, w = image.shape[:2]
-        coast = self.alive & ~matched & (self.missed < cfg.coast_frames) & self._ready()
+        coast = self.alive & ~matched & (((self.missed < cfg.coast_frames) & self._ready()) | merged_now)
         for slot in np.flatnonzero(coast):
             bx, by = self.mean[slot, 1]
             if 0 <= bx <= w - 1 and 0 <= by <= h - 1:
                 ids.append(int(self.track_id[slot]))
                 kps_out.append(np.concatenate([self.mean[slot], np.zeros((3, 1))], axis=1))
                 scores.append(0.0)
-        lost_now = self.alive & ~matched
+        lost_now = self.alive & ~matched & ~merged_now
         self.missed[lost_now] += 1
         self.stats["lost_events"] += int((lost_now & (self.missed == 1)).sum())
         if cfg.robots is None:  # an identity that stayed away too long is given up
@@ -388,12 +402,14 @@ class Tracker:
                            scores=np.asarray(scores)[order], times=times)
 
     def _associate(self, det: Detections, path: str):
-        """-> ([(slot, detection, swap, new)], unexplained robot in a crop?)."""
+        """-> ([(slot, detection, swap, new, kept parts)], unexplained robot in a crop?, merged (C,) bool:
+        seen tracks left unmatched inside a detection that another track took)."""
         cfg = self.cfg
         det_xy, det_vis = det.kps[..., :2], det.kps[..., 2] > 0
         free_det = np.ones(len(det), bool)
         matches = []
-        # a. tracks seen in the last frame
+        merged = np.zeros(self.capacity, bool)
+        # a. tracks seen in the last frame (or coasting inside a merged detection)
         seen = np.flatnonzero(self.alive & (self.missed == 0))
         if len(seen) and len(det):
             ref_dir, ref_ok = _direction(self.mean[seen], np.ones((len(seen), 3), bool))
@@ -412,16 +428,32 @@ class Tracker:
                     self.stats["flips_rejected"] += int(dok_against(det_xy[d], ref_dir[j], ref_ok[j]))
                 matches.append((int(seen[j]), d, bool(swap[d, j]), False, kept))
                 free_det[d] = False
-        # b. tracks missing for a few frames: growing radius around the k-step prediction
-        lost = np.flatnonzero(self.alive & (self.missed > 0))
+        taken_a = {m[0]: m[1] for m in matches}
+        # b. tracks missing for a few frames (or coasting in a merge and not matched above):
+        # growing radius around the k-step prediction
+        lost = np.flatnonzero(self.alive & ((self.missed > 0) | (self.merged > 0)))
+        lost = np.array([s for s in lost if s not in taken_a], int)
         cand = np.flatnonzero(free_det)
         if len(lost) and len(cand):
-            cost, swap = self._reacquire_cost(det, cand, lost)
-            for a, j in hungarian(cost):
+            rcost, swap = self._reacquire_cost(det, cand, lost)
+            for a, j in hungarian(rcost):
                 d = int(cand[a])
                 matches.append((int(lost[j]), d, bool(swap[a, j]), False, None))
                 free_det[d] = False
-                self.stats["reacquired"] += 1
+                self.stats["reacquired"] += int(self.missed[lost[j]] > 0)
+        # merged: a seen track still without a detection, close to a track that took one and to
+        # that detection's body, is inside it (two robots overlapping, seen as one).  Not gated on
+        # the detection: the one body TAB reports is the upper robot's, ~15-25 px off the other.
+        taken = {m[0] for m in matches}
+        for slot in seen:
+            if slot in taken:
+                continue
+            for other, d in taken_a.items():
+                near_track = np.linalg.norm(self.mean[slot, 1] - self.mean[other, 1]) < cfg.merge_px
+                near_det = np.linalg.norm(self.mean[slot, 1] - det_xy[d, 1]) < cfg.merge_px
+                if near_track and near_det and det_vis[d, 1]:
+                    merged[slot] = True
+                    break
         # c. exactly N: the missing robot re-entered somewhere else
         confident = free_det & (det.score >= cfg.new_score) & ~det.truncated & (det_vis.sum(1) == 3)
         taken = {m[0] for m in matches}
@@ -451,7 +483,7 @@ class Tracker:
             self.missed[slot] = 0
             matches.append((slot, int(d), False, True, None))
             self.stats["new_tracks"] += 1
-        return matches, unexplained
+        return matches, unexplained, merged
 
     def _complete_parts(self, slot: int, kp: np.ndarray, v: np.ndarray, is_new: bool):
         """Positions for the parts of a matched track that were not seen (v False).
@@ -528,7 +560,8 @@ class Tracker:
     def _reacquire_cost(self, det: Detections, cand: np.ndarray, lost: np.ndarray):
         cfg = self.cfg
         xy, vis = det.kps[cand, :, :2], det.kps[cand, :, 2] > 0
-        radius = np.minimum(cfg.reacquire_px + cfg.grow_px * (self.missed[lost] - 1), cfg.max_reacquire_px)
+        gap = np.maximum(self.missed[lost], self.merged[lost])  # frames since the track was last seen
+        radius = np.minimum(cfg.reacquire_px + cfg.grow_px * (gap - 1), cfg.max_reacquire_px)
         # the k-step prediction, or where it was last seen: a robot that swam out of view comes
         # back near where it left, whatever the extrapolation says
         to_pred = np.linalg.norm(xy[:, 1][:, None] - self.mean[lost, 1][None], axis=-1)  # (A, L)
