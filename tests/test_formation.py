@@ -118,3 +118,79 @@ def test_ppo_tiny_run_and_weights_roundtrip(tmp_path):
     assert a.shape == (3, 2) and np.all(np.abs(np.asarray(a)) <= 1.0)
     chex = jax.tree.map(lambda x, y: np.allclose(x, y), params, runner["params"])
     assert all(jax.tree.leaves(chex))
+
+
+def _reference_step(key, state, action, params):
+    """The environment step as first written (on `world.step` and `E.contacts`), kept to check that the
+    faster physics (fishjax/formation/physics.py) changes no number."""
+    from fishjax.sim import world
+
+    key_w, key_obs = jax.random.split(key)
+    action = jnp.clip(action, -1.0, 1.0)
+    act_hist = jnp.concatenate([action[None], state.act_hist[:-1]], 0)
+    ws = world.step(key_w, state.world, E.to_action(act_hist[state.delay], state.gain, params), params.world)
+    contact = E.contacts(ws, params)
+    pose = jnp.concatenate([ws.pos, ws.heading[:, None]], -1)
+    pose_hist = jnp.concatenate([pose[None], state.pose_hist[:-1]], 0)
+    z = jax.random.normal(key_obs, (params.n_robots, 4))
+    seen = pose_hist[state.latency] + jnp.concatenate(
+        [params.pos_noise_m * z[:, :2], params.heading_noise_rad * z[:, 2:3]], -1)
+    dropped = jax.random.uniform(jax.random.fold_in(key_obs, 1), (params.n_robots,)) < params.drop_prob
+    dropped = dropped & (params.drop_prob > 0)
+    obs_pose = jnp.where(dropped[:, None], state.obs_pose, seen)
+    return ws, contact, obs_pose
+
+
+def test_fast_step_equals_the_reference_on_random_states():
+    p = E.make_params("full")
+    n_worlds = 64
+    k_reset, k_pos, k_act, k_step = jax.random.split(jax.random.key(3), 4)
+    _, s = jax.vmap(E.reset, in_axes=(0, None))(jax.random.split(k_reset, n_worlds), p)
+    # Robots crowded around the centre, at speed: many contacts, some walls.
+    pos = jnp.asarray(p.centre_m) + 0.3 * jax.random.normal(k_pos, (n_worlds, 3, 2))
+    s = s.replace(world=s.world.replace(pos=pos, speed=jnp.full((n_worlds, 3), 0.25)))
+    a = jax.random.uniform(k_act, (n_worlds, 3, 2), minval=-1.0, maxval=1.0)
+    keys = jax.random.split(k_step, n_worlds)
+
+    @jax.jit
+    def both(keys, s, a):
+        ref = jax.vmap(_reference_step, in_axes=(0, 0, 0, None))(keys, s, a, p)
+        new = jax.vmap(E.step, in_axes=(0, 0, 0, None))(keys, s, a, p)[1]
+        return ref, new
+
+    (ws, contact, obs_pose), new = both(keys, s, a)
+    assert int(contact.sum()) > 10  # the test exercises the contact projection
+    for f in ("pos", "heading", "phase", "cpg", "current", "turn_rate"):
+        np.testing.assert_allclose(getattr(new.world, f), getattr(ws, f), atol=1e-5, err_msg=f)
+    np.testing.assert_allclose(new.world.speed, ws.speed, atol=5e-5)  # blocked speed = dpos / dt
+    np.testing.assert_array_equal(new.contact, contact)
+    np.testing.assert_allclose(new.obs_pose, obs_pose, atol=1e-5)
+
+
+def test_step_batch_matches_step_auto_given_the_same_noise_and_resets_finished_worlds():
+    p = E.make_params("full")
+    n_worlds = 6
+    obs, s = jax.vmap(E.reset, in_axes=(0, None))(jax.random.split(jax.random.key(0), n_worlds), p)
+    s = s.replace(t=s.t.at[jnp.array([1, 4])].set(s.phase_start[jnp.array([1, 4]), -1] - 1))  # 2 worlds end now
+    a = jnp.full((n_worlds, 3, 2), 0.2)
+    key = jax.random.key(7)
+    obs2, s2, r, term, trunc, info = jax.jit(E.step_batch, static_argnames="reset_chunk")(key, s, a, p, reset_chunk=1)
+    np.testing.assert_array_equal(np.asarray(trunc), [False, True, False, False, True, False])
+    np.testing.assert_array_equal(np.asarray(s2.t), [1, 0, 1, 1, 0, 1])
+    # The unfinished worlds took exactly `step_from_noise` on the batch's noise.
+    key_noise, key_reset = jax.random.split(key)
+    noise = E.batch_noise(key_noise, n_worlds, 3)
+    ref = jax.jit(jax.vmap(E.step_from_noise, in_axes=(0, 0, 0, None)))(noise, s, a, p)
+    np.testing.assert_allclose(info["final_obs"], ref[0], atol=1e-5)
+    np.testing.assert_allclose(obs2[0], ref[0][0], atol=1e-5)
+    # A finished world restarts from reset(fold_in(key_reset, w)).
+    obs_r, s_r = E.reset(jax.random.fold_in(key_reset, 4), p)
+    np.testing.assert_allclose(obs2[4], obs_r, atol=1e-5)
+    np.testing.assert_allclose(s2.world.pos[4], s_r.world.pos, atol=1e-6)
+
+
+def test_hash_normal_moments():
+    z = np.asarray(jax.jit(lambda k: E.hash_normal(k, (200_000,)))(jax.random.key(0)))
+    assert abs(z.mean()) < 0.01 and abs(z.std() - 1.0) < 0.01 and abs((z ** 4).mean() - 3.0) < 0.05
+    z2 = np.asarray(jax.jit(lambda k: E.hash_normal(k, (200_000,)))(jax.random.key(1)))
+    assert abs(np.corrcoef(z, z2)[0, 1]) < 0.01

@@ -21,34 +21,53 @@ def _timed(fn, arg_fn, repeats):
     return compile_s, times[len(times) // 2]
 
 
-def bench(n_worlds: int = 1024, n_steps: int = 100, repeats: int = 3, ppo_config=None, ppo_updates: int = 2,
-          with_ppo: bool = True) -> dict:
-    """{"env_steps_per_s", "robot_steps_per_s", "ppo_steps_per_s", ...}: env = vmapped worlds of 3 robots
-    stepped by `lax.scan` (full noise, auto-reset, zero actions); ppo = world steps per second of whole PPO
-    updates (rollout + GAE + epochs) of `ppo_config` (default PPOConfig())."""
+def env_bench(n_worlds: int = 4096, n_steps: int = 100, repeats: int = 3, impl: str = "batch") -> dict:
+    """World steps per second of `n_worlds` worlds of 3 robots stepped by a `lax.scan` of n_steps (full
+    noise, auto-reset, zero actions).  impl "batch": `env.step_batch`; "vmap": `vmap(env.step_auto)` (the
+    first implementation).  Episodes start at random times in their schedule, so worlds finish and reset
+    at the steady-state rate (~1 in 1700 per step), as in training, not all at once or never."""
     import jax
     import jax.numpy as jnp
 
     from fishjax.formation import env as E
-    from fishjax.formation import ppo
 
     params = E.make_params("full")
+    if impl == "batch":
+        step = lambda k, s, a: E.step_batch(k, s, a, params)  # noqa: E731
+    elif impl == "vmap":
+        step = lambda k, s, a: jax.vmap(E.step_auto, in_axes=(0, 0, 0, None))(jax.random.split(k, n_worlds), s, a, params)  # noqa: E731
+    else:
+        raise ValueError(f"impl {impl!r}: expected batch or vmap")
 
     @jax.jit
     def run_env(key):
-        _, s = jax.vmap(E.reset, in_axes=(0, None))(jax.random.split(key, n_worlds), params)
+        key_reset, key_t, key_run = jax.random.split(key, 3)
+        _, s = jax.vmap(E.reset, in_axes=(0, None))(jax.random.split(key_reset, n_worlds), params)
+        s = s.replace(t=(jax.random.uniform(key_t, (n_worlds,)) * s.phase_start[:, -1]).astype(jnp.int32))
+        a = jnp.zeros((n_worlds, params.n_robots, 2))
 
         def body(s, k):
-            out = jax.vmap(E.step_auto, in_axes=(0, 0, 0, None))(jax.random.split(k, n_worlds), s,
-                                                                 jnp.zeros((n_worlds, params.n_robots, 2)), params)
-            return out[1], out[2].sum()
+            out = step(k, s, a)
+            return out[1], out[2].sum() + out[4].sum()
 
-        return jax.lax.scan(body, s, jax.random.split(key, n_steps))[1]
+        _, stats = jax.lax.scan(body, s, jax.random.split(key_run, n_steps))
+        return stats
 
-    env_compile, env_s = _timed(run_env, jax.random.key, repeats)
-    env = dict(env_steps_per_s=n_worlds * n_steps / env_s, robot_steps_per_s=3 * n_worlds * n_steps / env_s,
-               env_compile_s=env_compile, env_worlds=n_worlds, device=str(jax.devices()[0].platform),
-               cpu_count=__import__("os").cpu_count())
+    compile_s, sec = _timed(run_env, jax.random.key, repeats)
+    return dict(env_steps_per_s=n_worlds * n_steps / sec, robot_steps_per_s=3 * n_worlds * n_steps / sec,
+                env_compile_s=compile_s, env_worlds=n_worlds, env_impl=impl, device=str(jax.devices()[0].platform),
+                cpu_count=__import__("os").cpu_count())
+
+
+def bench(n_worlds: int = 4096, n_steps: int = 100, repeats: int = 3, ppo_config=None, ppo_updates: int = 2,
+          with_ppo: bool = True, impl: str = "batch") -> dict:
+    """{"env_steps_per_s", "robot_steps_per_s", "ppo_steps_per_s", ...}: env = `env_bench`; ppo = world
+    steps per second of whole PPO updates (rollout + GAE + epochs) of `ppo_config` (default PPOConfig())."""
+    import jax
+
+    from fishjax.formation import ppo
+
+    env = env_bench(n_worlds, n_steps, repeats, impl)
     if not with_ppo:
         return env
     cfg = ppo_config or ppo.PPOConfig()

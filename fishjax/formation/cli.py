@@ -79,8 +79,11 @@ def _demo(args) -> int:
 def _bench(args) -> int:
     from fishjax.formation.bench import bench
 
-    res = bench(n_worlds=args.worlds, n_steps=args.steps, repeats=args.repeats, with_ppo=not args.no_ppo)
-    print(json.dumps(res) if args.json else "\n".join(f"{k}: {v}" for k, v in res.items()))
+    res = [bench(n_worlds=w, n_steps=args.steps, repeats=args.repeats, with_ppo=not args.no_ppo and i == 0,
+                 impl=args.impl) for i, w in enumerate(args.worlds)]
+    res = res[0] if len(res) == 1 else res
+    print(json.dumps(res) if args.json else "\n".join(f"{k}: {v}" for r in (res if isinstance(res, list) else [res])
+                                                      for k, v in r.items()))
     return 0
 
 
@@ -137,7 +140,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     q = sub.add_parser("bench", help="env_steps_per_s and ppo_steps_per_s",
                        description="Vmapped worlds of 3 robots (full noise, auto-reset) and whole PPO updates; "
                                    "compile time apart, median of repeats.")
-    q.add_argument("--worlds", type=int, default=1024)
+    q.add_argument("--worlds", type=int, nargs="+", default=[4096], help="one or more world counts (a sweep)")
+    q.add_argument("--impl", default="batch", choices=["batch", "vmap"],
+                   help="batch: env.step_batch; vmap: vmap(env.step_auto), the first implementation")
     q.add_argument("--steps", type=int, default=100)
     q.add_argument("--repeats", type=int, default=3)
     q.add_argument("--no-ppo", action="store_true", help="only the environment")

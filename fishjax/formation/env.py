@@ -36,6 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from fishjax.formation import physics
 from fishjax.sim import kinematics as kin
 from fishjax.sim import world
 
@@ -342,25 +343,44 @@ def reset(key, params: FormationParams):
     return observe(state, params), state
 
 
-def step(key, state: FormationState, action, params: FormationParams):
-    """One control period.  action (R, 2) in [-1, 1].
+def _noise_dims(n):
+    return 2 + 3 * n, 3 * n  # the simulator's draw (current, speed, turn), pose noise (x, y, heading)
+
+
+def step_noise(key, params: FormationParams):
+    """The noise one `step` uses, drawn from its key: z_world (2 + 3R,), z_obs (R, 3), u_drop (R,)."""
+    n = params.n_robots
+    key_w, key_obs = jax.random.split(key)
+    return dict(z_world=jax.random.normal(key_w, (_noise_dims(n)[0],)),
+                z_obs=jax.random.normal(key_obs, (n, 4))[:, :3],
+                u_drop=jax.random.uniform(jax.random.fold_in(key_obs, 1), (n,)))
+
+
+def step_from_noise(noise, state: FormationState, action, params: FormationParams):
+    """One control period on given noise (`step_noise`).  action (R, 2) in [-1, 1].
 
     Returns (obs (R, OBS_DIM), state, reward (R,), terminated (), truncated (), info dict).
     """
-    key_w, key_obs = jax.random.split(key)
+    action, act_hist, sim_action = _actuate(state, action, params)
+    ws, contact = physics.step(noise["z_world"], state.world, sim_action, params.world)
+    return _after_physics(noise, state, action, act_hist, ws, contact, params)
+
+
+def _actuate(state: FormationState, action, params: FormationParams):
     action = jnp.clip(action, -1.0, 1.0)
     act_hist = jnp.concatenate([action[None], state.act_hist[:-1]], 0)
     applied = act_hist[state.delay]  # what reaches the fins after the radio/CPG delay
-    ws = world.step(key_w, state.world, to_action(applied, state.gain, params), params.world)
+    return action, act_hist, to_action(applied, state.gain, params)
 
+
+def _after_physics(noise, state: FormationState, action, act_hist, ws, contact, params: FormationParams):
     # Observation: the tracker sees the pose `latency` steps late, with noise, and sometimes not at all.
     pose = jnp.concatenate([ws.pos, ws.heading[:, None]], -1)
     pose_hist = jnp.concatenate([pose[None], state.pose_hist[:-1]], 0)
-    z = jax.random.normal(key_obs, (params.n_robots, 4))
+    z = noise["z_obs"]
     seen = pose_hist[state.latency] + jnp.concatenate(
         [params.pos_noise_m * z[:, :2], params.heading_noise_rad * z[:, 2:3]], -1)
-    dropped = jax.random.uniform(jax.random.fold_in(key_obs, 1), (params.n_robots,)) < params.drop_prob
-    dropped = dropped & (params.drop_prob > 0)
+    dropped = (noise["u_drop"] < params.drop_prob) & (params.drop_prob > 0)
     obs_pose = jnp.where(dropped[:, None], state.obs_pose, seen)
     obs_hist = jnp.concatenate([obs_pose[None], state.obs_hist[:-1]], 0)
     vg, h_mid = ground_velocity(obs_hist, params)
@@ -376,7 +396,6 @@ def step(key, state: FormationState, action, params: FormationParams):
     drift_inst = vg_pool - model_speed[:, None] * jnp.stack([c, s_], -1)
     drift_est = jnp.where(dropped[:, None], state.drift_est, state.drift_est + (drift_inst - state.drift_est) * _DRIFT_RATE)
 
-    contact = contacts(ws, params)
     new = state.replace(world=ws, t=state.t + 1, act_hist=act_hist, pose_hist=pose_hist,
                         obs_pose=obs_pose, obs_hist=obs_hist, vel_est=vel_est, model_speed=model_speed,
                         drift_est=drift_est, contact=contact)
@@ -393,6 +412,14 @@ def step(key, state: FormationState, action, params: FormationParams):
     return observe(new, params), new, r, terminated, truncated, info
 
 
+def step(key, state: FormationState, action, params: FormationParams):
+    """One control period.  action (R, 2) in [-1, 1].
+
+    Returns (obs (R, OBS_DIM), state, reward (R,), terminated (), truncated (), info dict).
+    """
+    return step_from_noise(step_noise(key, params), state, action, params)
+
+
 def step_auto(key, state: FormationState, action, params: FormationParams):
     """`step`, and a finished world (terminated or truncated) starts again from a fresh `reset`.
 
@@ -405,3 +432,74 @@ def step_auto(key, state: FormationState, action, params: FormationParams):
     info = dict(info, final_obs=obs)
     state = jax.tree.map(lambda a, b: jnp.where(done, a, b), state_r, new)
     return jnp.where(done, obs_r, obs), state, r, terminated, truncated, info
+
+
+# ------------------------------------------------------------------------------------------------
+# Many worlds at once
+# ------------------------------------------------------------------------------------------------
+def _lowbias32(x):
+    x = x ^ (x >> 16)
+    x = x * jnp.uint32(0x7FEB352D)
+    x = x ^ (x >> 15)
+    x = x * jnp.uint32(0x846CA68B)
+    return x ^ (x >> 16)
+
+
+def hash_uniform(key, shape):
+    """Uniforms in (0, 1) of `shape` from one key: a counter hashed twice (lowbias32) with the key's bits.
+
+    jax.random's threefry costs ~3.5x more per number on XLA:CPU, and a step needs ~30 numbers per world;
+    the key still comes from jax.random, so streams never repeat across steps.
+    """
+    seed = jax.random.bits(key, (2,), jnp.uint32)
+    c = jax.lax.iota(jnp.uint32, int(np.prod(shape))).reshape(shape)
+    bits = _lowbias32(_lowbias32(c * jnp.uint32(0x9E3779B9) ^ seed[0]) + seed[1])
+    return ((bits >> 8).astype(jnp.float32) + 0.5) * (2.0 ** -24)
+
+
+def hash_normal(key, shape):
+    """Standard normals of `shape` from `hash_uniform` (inverse error function)."""
+    return np.float32(np.sqrt(2.0)) * jax.lax.erf_inv(2.0 * hash_uniform(key, shape) - 1.0)
+
+
+def batch_noise(key, n_worlds: int, n: int):
+    """The noise of `step_from_noise` for n_worlds worlds of n robots at once (as `step_noise` draws it)."""
+    dw, do = _noise_dims(n)
+    key_z, key_u = jax.random.split(key)
+    z = hash_normal(key_z, (n_worlds, dw + do))
+    return dict(z_world=z[:, :dw], z_obs=z[:, dw:].reshape(n_worlds, n, 3), u_drop=hash_uniform(key_u, (n_worlds, n)))
+
+
+def step_batch(key, state: FormationState, action, params: FormationParams, params_axis=None, reset_chunk: int = 32):
+    """`vmap(step_auto)` over W worlds, faster: state and action have a leading world axis (W, ...).
+
+    params: one FormationParams for all worlds (params_axis=None) or one per world (params_axis=0).
+    Differs from vmapping `step_auto` in two ways that leave the distribution of everything unchanged:
+    the noise of all worlds is one draw (`batch_noise`), and `reset` is computed only for the worlds that
+    finished, `reset_chunk` at a time (a vmapped `step_auto` resets every world every step and throws
+    most of it away).  The finished world w restarts from `reset(fold_in(key_reset, w))`.
+    Returns (obs (W, R, OBS_DIM), state, reward (W, R), terminated (W,), truncated (W,), info).
+    """
+    n_worlds = action.shape[0]
+    key_noise, key_reset = jax.random.split(key)
+    noise = batch_noise(key_noise, n_worlds, params.n_robots)
+    pa = params_axis
+    action, act_hist, sim_action = jax.vmap(_actuate, in_axes=(0, 0, pa))(state, action, params)
+    ws, contact = physics.step_batch(noise["z_world"], state.world, sim_action, params.world, pa)
+    obs, new, r, terminated, truncated, info = jax.vmap(_after_physics, in_axes=(0, 0, 0, 0, 0, 0, pa))(
+        noise, state, action, act_hist, ws, contact, params)
+    info = dict(info, final_obs=obs)
+    k = min(reset_chunk, n_worlds)
+
+    def body(carry):
+        pending, state, obs = carry
+        idx = jnp.nonzero(pending, size=k, fill_value=n_worlds)[0]  # (k,), n_worlds = none left
+        safe = jnp.minimum(idx, n_worlds - 1)
+        keys = jax.vmap(lambda i: jax.random.fold_in(key_reset, i))(idx)
+        p = params if params_axis is None else jax.tree.map(lambda x: x[safe], params)
+        obs_r, state_r = jax.vmap(reset, in_axes=(0, params_axis))(keys, p)
+        state = jax.tree.map(lambda a, b: a.at[idx].set(b, mode="drop"), state, state_r)
+        return pending.at[idx].set(False, mode="drop"), state, obs.at[idx].set(obs_r, mode="drop")
+
+    _, state, obs = jax.lax.while_loop(lambda c: jnp.any(c[0]), body, (terminated | truncated, new, obs))
+    return obs, state, r, terminated, truncated, info

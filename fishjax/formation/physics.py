@@ -1,0 +1,204 @@
+"""The simulator's world step (fishjax.sim.world.step) rewritten for many small worlds, plus contacts.
+
+Same equations and the same numbers (to float rounding; tests/test_formation.py checks it against
+`world.step` on random states), three things faster on XLA:CPU:
+- the contact projection moves robots rigidly, so the collision discs' offsets from joint 1 (the
+  trigonometry of the midline) are computed once per step, not once per iteration;
+- only the R (R - 1) / 2 robot pairs are compared (the simulator builds the full (R K, R K) matrix,
+  self pairs and both orders included, and reshapes and transposes it), and the deepest disc pair is
+  picked with a one-hot mask instead of gathers;
+- the contact flags the environment reports reuse the step's disc offsets.
+
+`step(z, state, action, params)` takes the step's noise `z` (2 + 3 R,) standard normals, the draw
+`world.step` makes from its key (`jax.random.normal(key, (2 + 3 R,))`), so a caller may draw it
+however it likes (env.step_batch draws all worlds' noise at once).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from fishjax.sim import kinematics as kin
+from fishjax.sim import world
+
+
+def _pairs(n):
+    i, j = np.triu_indices(n, 1)
+    m = np.zeros((n, len(i)), np.float32)  # robot r gets +push of pair p if r = i_p, -push if r = j_p
+    m[i, np.arange(len(i))] = 1.0
+    m[j, np.arange(len(i))] = -1.0
+    return i, j, m
+
+
+def _pair_geometry(pos, off, alive, i, j):
+    """Disc-pair differences of every robot pair: dx, dy, dist (P, K, K) and the radii sums (K, K)."""
+    cx = pos[:, 0:1] + off[..., 0]  # (R, K)
+    cy = pos[:, 1:2] + off[..., 1]
+    dx = cx[i][:, :, None] - cx[j][:, None, :]
+    dy = cy[i][:, :, None] - cy[j][:, None, :]
+    dist = jnp.sqrt(dx * dx + dy * dy + 1e-12)
+    r = np.asarray(kin.COLLIDE_R, np.float32)
+    live = (alive[i] & alive[j])[:, None, None]
+    return dx, dy, dist, r[:, None] + r[None, :], live
+
+
+def collide(pos, off_c, off_w, alive, params: world.EnvParams):
+    """`world._collide` on precomputed disc offsets: off_c (R, K, 2) collision discs, off_w (R, Kw, 2)
+    wall discs, relative to joint 1.  Returns the corrected pos (R, 2)."""
+    n = pos.shape[0]
+    i, j, m = _pairs(n)
+    k2 = off_c.shape[1] ** 2
+    r_w = np.asarray(kin.WALL_R, np.float32)[:, None]
+    size = jnp.stack([jnp.asarray(params.pool_w_m, jnp.float32), jnp.asarray(params.pool_h_m, jnp.float32)])
+
+    def walls(pos):
+        c = pos[:, None, :] + off_w
+        lo = jnp.max(jnp.maximum(r_w - c, 0.0), axis=1)
+        hi = jnp.max(jnp.maximum(c + r_w - size, 0.0), axis=1)
+        return pos + lo - hi
+
+    for _ in range(params.collide_iters):  # static and small (2 in the formation env): unrolled
+        dx, dy, dist, rsum, live = _pair_geometry(pos, off_c, alive, i, j)
+        pen = jnp.where(live, jnp.maximum(rsum - dist, 0.0), 0.0).reshape(-1, k2)  # (P, K*K)
+        hot = jnp.arange(k2) == jnp.argmax(pen, axis=-1)[:, None]  # the deepest disc pair of each robot pair
+        depth = jnp.max(pen, axis=-1)
+        pick = lambda x: jnp.sum(jnp.where(hot, x.reshape(-1, k2), 0.0), -1)  # noqa: E731
+        scale = 0.5 * depth / pick(dist)
+        push = jnp.stack([scale * pick(dx), scale * pick(dy)], -1)  # (P, 2) on robot i_p; -push on j_p
+        pos = walls(pos + jnp.asarray(m) @ push)
+    return pos
+
+
+def contacts_from(pos, off_c, alive):
+    """(R,) bool: a robot's collision discs touch another's (env.contacts), from disc offsets."""
+    n = pos.shape[0]
+    i, j, m = _pairs(n)
+    _, _, dist, rsum, live = _pair_geometry(pos, off_c, alive, i, j)
+    touch = jnp.any(dist < rsum + 1e-3, axis=(1, 2)) & live[:, 0, 0]  # (P,)
+    return (jnp.abs(jnp.asarray(m)) @ touch.astype(jnp.float32)) > 0
+
+
+def integrate(z, state: world.EnvState, action, params: world.EnvParams):
+    """The step up to the contact projection (one world): -> (new state, pos0 (R, 2) before the
+    projection, heading unit vectors (R, 2), collision-disc offsets (R, K, 2), wall-disc offsets (R, Kw, 2))."""
+    dt = params.dt_s
+    cmd = jnp.clip(action, jnp.array([0.0, 0.0, -0.8]), jnp.array([3.0, 0.8, 0.8]))
+    cpg = state.cpg + (cmd - state.cpg) * (dt / params.cpg_tau_s)
+    phase = jnp.mod(state.phase + 2 * jnp.pi * cpg[:, 0] * dt, 2 * jnp.pi)
+    freq, amp, offset = cpg[:, 0], cpg[:, 1], cpg[:, 2]
+    speed_star = jnp.minimum(params.k_speed * freq * amp, params.max_speed_mps)
+    turn_star = params.k_turn * offset * (freq + params.turn_f0_hz)
+    speed = state.speed + (speed_star - state.speed) * (dt / params.speed_tau_s)
+    turn_rate = state.turn_rate + (turn_star - state.turn_rate) * (dt / params.turn_tau_s)
+
+    n = state.pos.shape[0]
+    current = state.current + (-state.current * dt / params.current_tau_s
+                               + params.current_sigma_mps * jnp.sqrt(2 * dt / params.current_tau_s) * z[:2])
+    v_noise = params.noise_speed_mps * z[2:2 + 2 * n].reshape(n, 2)
+    w_noise = params.noise_turn_radps * z[2 + 2 * n:]
+    heading = state.heading + (turn_rate + w_noise) * dt
+    heading = jnp.mod(heading + jnp.pi, 2 * jnp.pi) - jnp.pi
+    u = kin.unit(heading)
+    pos0 = state.pos + (speed[:, None] * u + current + v_noise) * dt
+    new = state.replace(pos=pos0, heading=heading, speed=speed, turn_rate=turn_rate, phase=phase, cpg=cpg,
+                        current=current, time_s=state.time_s + dt)
+    _, a, q = world.pose(new, params)
+    return new, pos0, u, midline_offsets(a, q, kin.COLLIDE_S), midline_offsets(a, q, kin.WALL_S)
+
+
+def finish(state: world.EnvState, new: world.EnvState, pos0, u, pos, params: world.EnvParams):
+    """The step after the projection (one world): parked robots stay, contacts take the surge they oppose."""
+    pos = jnp.where(state.alive[:, None], pos, state.pos)
+    blocked = jnp.sum((pos - pos0) * u, axis=-1) / params.dt_s  # m/s, < 0 when pushed back
+    return new.replace(pos=pos, speed=jnp.maximum(new.speed + jnp.minimum(blocked, 0.0), 0.0))
+
+
+def step_batch(z, state: world.EnvState, action, params: world.EnvParams, params_axis=None):
+    """`world.step` for W worlds with their noise given: z (W, 2 + 3R) standard normals, state and
+    action (W, R, 3) with a leading world axis; params shared (params_axis None) or per world (0).
+    Returns (state, contact (W, R) bool: discs touching after the step, as env.contacts)."""
+    new, pos0, u, off_c, off_w = jax.vmap(integrate, in_axes=(0, 0, 0, params_axis))(z, state, action, params)
+    pool_wh = jnp.stack([jnp.asarray(params.pool_w_m, jnp.float32), jnp.asarray(params.pool_h_m, jnp.float32)], -1)
+    pos, contact = collide_batch(pos0, off_c, off_w, state.alive, pool_wh, params.collide_iters)
+    return jax.vmap(finish, in_axes=(0, 0, 0, 0, 0, params_axis))(state, new, pos0, u, pos, params), contact
+
+
+def step(z, state: world.EnvState, action, params: world.EnvParams):
+    """`world.step` with its noise given: z (2 + 3 R,) standard normals (`jax.random.normal(key, (2 + 3R,))`
+    is what `world.step` draws).  Returns (state, contact (R,) bool)."""
+    ws, contact = step_batch(z[None], jax.tree.map(lambda x: x[None], state), action[None], params)
+    return jax.tree.map(lambda x: x[0], ws), contact[0]
+
+
+# ------------------------------------------------------------------------------------------------
+# The same projection for W worlds at once, worlds on the last axis
+# ------------------------------------------------------------------------------------------------
+def midline_offsets(heading, q, s):
+    """Points on the midline at static arc lengths s (k,) relative to joint 1, for any leading shape:
+    heading (...,), q (..., 3) -> (..., k, 2).  `kin.midline_points(0, heading, q, s)` with static slices
+    in place of its gathers."""
+    a = kin.link_angles(heading, q)
+    u = [kin.unit(a[..., l]) for l in range(4)]  # (..., 2) each
+    j1 = jnp.zeros_like(u[0])
+    chain = [None, j1, j1 - kin.LINK1_LEN_M * u[1]]
+    chain.append(chain[2] - kin.LINK2_LEN_M * u[2])
+    anchor_s = np.concatenate([[kin.HEAD_LEN_M], kin.S_JOINTS_M])
+    out = []
+    for sk in np.asarray(s, np.float32):
+        link = int(np.searchsorted(kin.S_JOINTS_M, sk, side="right"))
+        anchor = 1 if link == 0 else link
+        out.append(chain[anchor] - np.float32(sk - anchor_s[anchor]) * u[link])
+    return jnp.stack(out, -2)
+
+
+def collide_batch(pos, off_c, off_w, alive, pool_wh, collide_iters: int):
+    """`collide` for W worlds: pos (W, R, 2), off_c (W, R, K, 2), off_w (W, R, Kw, 2), alive (W, R),
+    pool_wh (W, 2) or (2,).  Returns (pos (W, R, 2), contact (W, R) bool after the projection).
+
+    Worlds on the last axis and robot pairs unrolled: every op is a long elementwise loop or a reduction
+    over the leading disc axes, which XLA:CPU vectorises across worlds.  The deepest disc pair is found
+    by equality with the maximum (an exact tie between two penetrating disc pairs would average them,
+    where `collide` takes the first; with float positions that does not happen).
+    """
+    n = pos.shape[1]
+    px, py = pos[..., 0].T, pos[..., 1].T  # (R, W)
+    ocx, ocy = off_c[..., 0].transpose(1, 2, 0), off_c[..., 1].transpose(1, 2, 0)  # (R, K, W)
+    owx, owy = off_w[..., 0].transpose(1, 2, 0), off_w[..., 1].transpose(1, 2, 0)
+    live = alive.T
+    pool_wh = jnp.broadcast_to(pool_wh, (pos.shape[0], 2))
+    pw, ph = pool_wh[:, 0], pool_wh[:, 1]
+    r = np.asarray(kin.COLLIDE_R, np.float32)
+    rsum = (r[:, None] + r[None, :])[:, :, None]  # (K, K, 1)
+    r_w = np.asarray(kin.WALL_R, np.float32)[:, None]
+    pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+
+    def pair_d(px, py, i, j):
+        dx = (px[i] + ocx[i])[:, None, :] - (px[j] + ocx[j])[None, :, :]  # (K, K, W)
+        dy = (py[i] + ocy[i])[:, None, :] - (py[j] + ocy[j])[None, :, :]
+        return dx, dy, jnp.sqrt(dx * dx + dy * dy + 1e-12), live[i] & live[j]
+
+    for _ in range(collide_iters):
+        fx = [jnp.zeros_like(px[0]) for _ in range(n)]
+        fy = [jnp.zeros_like(px[0]) for _ in range(n)]
+        for i, j in pairs:
+            dx, dy, dist, lv = pair_d(px, py, i, j)
+            pen = jnp.where(lv, jnp.maximum(rsum - dist, 0.0), 0.0)
+            depth = jnp.max(pen, axis=(0, 1))
+            hot = pen == depth
+            scale = 0.5 * depth / jnp.sum(jnp.where(hot, dist, 0.0), axis=(0, 1))
+            ux = scale * jnp.sum(jnp.where(hot, dx, 0.0), axis=(0, 1))
+            uy = scale * jnp.sum(jnp.where(hot, dy, 0.0), axis=(0, 1))
+            fx[i], fy[i], fx[j], fy[j] = fx[i] + ux, fy[i] + uy, fx[j] - ux, fy[j] - uy
+        px = jnp.stack([px[k] + fx[k] for k in range(n)])
+        py = jnp.stack([py[k] + fy[k] for k in range(n)])
+        cx, cy = px[:, None, :] + owx, py[:, None, :] + owy  # (R, Kw, W)
+        px = px + jnp.max(jnp.maximum(r_w - cx, 0.0), axis=1) - jnp.max(jnp.maximum(cx + r_w - pw, 0.0), axis=1)
+        py = py + jnp.max(jnp.maximum(r_w - cy, 0.0), axis=1) - jnp.max(jnp.maximum(cy + r_w - ph, 0.0), axis=1)
+    touch = [jnp.zeros(px.shape[1], bool) for _ in range(n)]
+    for i, j in pairs:
+        _, _, dist, lv = pair_d(px, py, i, j)
+        t = jnp.any(dist < rsum + 1e-3, axis=(0, 1)) & lv
+        touch[i], touch[j] = touch[i] | t, touch[j] | t
+    return jnp.stack([px.T, py.T], -1), jnp.stack(touch, -1)
