@@ -393,7 +393,7 @@ def test_device_limb_scores_parse_like_group_robots(video, tiny_tab):
               OracleTABDetector(Predictor.from_file(tiny_tab), coco, slots=4))]
     if BUNDLED_TAB.is_file():
         p = Predictor.from_file()
-        pairs.append((TABDetector(p, slots=4), TABDetector(p, slots=4, device_limbs=False)))
+        pairs.append((TABDetector(p, slots=4, bake=False), TABDetector(p, slots=4, device_limbs=False, bake=False)))
     pairs[0][1].device_limbs = False
     pairs[0][1]._reduce = __import__("jax").jit(pairs[0][1]._make_reduce())
     for new, old in pairs:

@@ -39,7 +39,8 @@ def build_tracker(checkpoint=None, iol: str = "iol_t30", cfg=None, detector=None
     if detector is None:
         from fishjax.tab.predict import Predictor
 
-        detector = TABDetector(Predictor.from_file(checkpoint), slots=cfg.robots or cfg.max_tracks, crop=cfg.crop)
+        detector = TABDetector(Predictor.from_file(checkpoint), slots=cfg.robots or cfg.max_tracks, crop=cfg.crop,
+                               roi_boxes=cfg.roi_boxes)
     predictor = KalmanPredictor() if iol == "kalman" else load_predictor(iol, mode="stream")
     return Tracker(detector, FusedIOL(predictor), cfg)
 
