@@ -29,7 +29,7 @@ def _train(data, workdir, steps, extra=()):
                  f"steps={steps}", *TINY, *extra])
 
 
-def test_train_resume_and_predict(data, tmp_path):
+def test_train_resume_and_predict(data, tmp_path, capsys):
     work = tmp_path / "run"
     assert _train(data, work, 2) == 0
     log = [json.loads(line) for line in (work / "log.jsonl").read_text().splitlines()]
@@ -46,10 +46,10 @@ def test_train_resume_and_predict(data, tmp_path):
     assert main(["predict", str(data / "testing" / "testImages.json"), "--out", str(out), "--checkpoint", str(work),
                  "--quiet"]) == 0
     assert isinstance(json.loads(out.read_text()), list)
-    _check_weights_files(data, work, tmp_path)
+    _check_weights_files(data, work, tmp_path, capsys)
 
 
-def _check_weights_files(data, work, tmp_path):
+def _check_weights_files(data, work, tmp_path, capsys):
     """export_checkpoint = the run's weights; other configs' weights are refused by name; bench runs."""
     import jax
     from flax import serialization
@@ -81,8 +81,9 @@ def _check_weights_files(data, work, tmp_path):
     init_cfg, started = load_weights(tmp_path / "ft" / "tab_weights.msgpack")
     jax.tree.map(np.testing.assert_array_equal, started, final)
     assert init_cfg.anchors == load_weights(src)[0].anchors
-    with pytest.raises(ValueError, match="init_from.*differs"):
-        _train(data, tmp_path / "ft2", 1, [f"init_from='{src}'", "model.estimator_features=(32, 16, 16)"])
+    capsys.readouterr()
+    assert _train(data, tmp_path / "ft2", 1, [f"init_from='{src}'", "model.estimator_features=(32, 16, 16)"]) != 0
+    assert "its model config differs" in capsys.readouterr().err
 
     jpegs = [p.read_bytes() for p in sorted((data / "testing" / "testImages").glob("*.jpg"))[:2]]
     r = bench_tab(work, frames=jpegs, reps=1)
