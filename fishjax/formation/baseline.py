@@ -51,8 +51,10 @@ def act(state: E.FormationState, params: E.FormationParams, bp: BaselineParams =
     geo = E.circle_geometry(pose, params)
     formation = state.formation[E.phase_index(state)]
     des_a, des_b = E.desired_gaps(geo, formation, state.assign, params.n_robots)
-    e_a = E.wrap(geo["gap_ahead"] - des_a)
-    e_b = E.wrap(geo["gap_behind"] - des_b)
+    # Gaps lie in (0, 2 pi) and so do their errors' operands: not wrapped.  (Wrapped, a leader 345 deg
+    # ahead of the robot behind it against a desired 120 read -135 deg and slowed down: the jams.)
+    e_a = geo["gap_ahead"] - des_a
+    e_b = geo["gap_behind"] - des_b
     # Far off the circle the gaps mean little: fade the spacing term in as the robot arrives.
     near = jnp.exp(-((geo["rho"] - params.radius_m) / bp.gap_fade_m) ** 2)
     v = bp.v0_mps + near * bp.k_gap_mps * 0.5 * (e_a - e_b)

@@ -147,7 +147,6 @@ def make_runner(config: PPOConfig):
 
     tx = optax.adam(lr_schedule, eps=1e-5)
     v_reset = jax.vmap(E.reset)
-    v_step = jax.vmap(E.step_auto)
 
     def init(key):
         key_net, key_env, key_run = jax.random.split(key, 3)
@@ -163,9 +162,8 @@ def make_runner(config: PPOConfig):
             mean, log_std, value = net.apply(params, obs)
             action = mean + jnp.exp(log_std) * jax.random.normal(key_a, mean.shape)
             logp = _gaussian_logp(action, mean, log_std)
-            obs2, env_state, reward, term, trunc, info = v_step(jax.random.split(key_e, n_envs), env_state,
-                                                                net.apply(params, obs, action, method=net.to_env),
-                                                                params_w)
+            obs2, env_state, reward, term, trunc, info = E.step_batch(
+                key_e, env_state, net.apply(params, obs, action, method=net.to_env), params_w, params_axis=0)
             next_value = net.apply(params, info["final_obs"])[2]
             tr = dict(obs=obs, action=action, logp=logp, value=value, reward=reward * config.reward_scale,
                       term=jnp.broadcast_to(term[:, None], reward.shape).astype(jnp.float32),
