@@ -212,13 +212,17 @@ def _identity_runs(coco, tracker, detector):
 
 
 @pytest.mark.parametrize("robots", [4, None])
-def test_two_robots_seen_as_one_detection_keep_their_identities(robots):
-    """TAB returns one detection, pulled between the two bodies, while robot 1 is under robot 0:
-    robot 1's track coasts on its prediction inside the merge, and both identities come out of it
-    uncrossed.  Without the merge rule (merge_px = 0) robot 1's track ends up missing and the
-    nearest row to robot 1 is robot 0's track (identity 0 on robot 1: this test fails)."""
+@pytest.mark.parametrize("merge", [dict(merge_pull=0.5), dict(merge_drift=0.2)])
+def test_two_robots_seen_as_one_detection_keep_their_identities(robots, merge):
+    """TAB returns one detection for the pair while robot 1 is under robot 0 (pulled between the
+    two bodies; or robot 0's head and tail with a body point sliding onto robot 1, as TAB did on
+    seed 101): robot 1's track coasts on its prediction inside the merge, robot 0's keeps its
+    body on its own, and both identities come out of it uncrossed.  Without the merge rule
+    (merge_px = 0) robot 1's track ends up missing and the nearest row to robot 1 is robot 0's
+    track; without the holder's part gate (merge_gate_d2 = 0) the sliding body drags robot 0's
+    track onto robot 1: either way this test fails."""
     coco = _Crossing()
-    det = LabelDetector(coco, merge_px=20.0, merge_pull=0.5)
+    det = LabelDetector(coco, merge_px=20.0, **merge)
     tracker = Tracker(det, FusedIOL(KalmanPredictor()), TrackerConfig(robots=robots))
     ids, gaps = _identity_runs(coco, tracker, det)
     assert len(det.merged_frames) >= 8  # the pair really was one detection for a while

@@ -300,12 +300,15 @@ class LabelDetector:
     merge_px > 0 imitates TAB on two overlapping robots: when two bodies are within merge_px,
     only one detection comes back for the pair (the robot listed first, its body moved
     `merge_pull` of the way towards the other's: what a detector sees of the pair), the other
-    is not detected at all.  `merged_frames` counts the frames where that happened.
+    is not detected at all.  merge_drift > 0 instead keeps the first robot's head and tail and
+    slides the body point this share of the way further towards the other's body on every
+    frame of the merge (TAB on seed 101: the one detection drifts from the upper robot to the
+    lower).  `merged_frames` counts the frames where that happened.
     """
 
     def __init__(self, coco_set, noise_px: float = 0.0, flip_prob: float = 0.0, miss_prob: float = 0.0,
                  seed: int = 0, crop_native_px: float = 96 / 0.5532, slots: int = 64, merge_px: float = 0.0,
-                 merge_pull: float = 0.3):
+                 merge_pull: float = 0.3, merge_drift: float = 0.0):
         self.by_name = {s.file_name: s for s in coco_set.samples}
         self.by_name.update({str(s.path.name): s for s in coco_set.samples})
         self.noise_px, self.flip_prob, self.miss_prob = noise_px, flip_prob, miss_prob
@@ -315,8 +318,9 @@ class LabelDetector:
         self.times: dict[str, float] = {}
         self.file_name: str | None = None  # set by the tracker before each frame
         self.flips_injected = 0
-        self.merge_px, self.merge_pull = float(merge_px), float(merge_pull)
+        self.merge_px, self.merge_pull, self.merge_drift = float(merge_px), float(merge_pull), float(merge_drift)
         self.merged_frames: set[str] = set()
+        self._merge_age: dict[tuple[int, int], int] = {}  # (i, j) -> frames merged so far
 
     def compile(self, native_wh=(752, 480)) -> dict:
         return {}
@@ -336,7 +340,13 @@ class LabelDetector:
             for i in range(len(kps)):
                 for j in range(i + 1, len(kps)):
                     if keep[i] and keep[j] and dist[i, j] < self.merge_px:
-                        kps[i, :, :2] += self.merge_pull * (body[j] - body[i])
+                        if self.merge_drift > 0:
+                            if self.file_name not in self.merged_frames:
+                                self._merge_age[i, j] = self._merge_age.get((i, j), 0) + 1
+                            pull = min(1.0, self.merge_drift * self._merge_age[i, j])
+                            kps[i, 1, :2] += pull * (body[j] - body[i])
+                        else:
+                            kps[i, :, :2] += self.merge_pull * (body[j] - body[i])
                         keep[j] = False
                         self.merged_frames.add(self.file_name)
             kps = kps[keep]

@@ -78,6 +78,11 @@ class TrackerConfig:
     # frames, and takes part in the joint assignment of seen tracks when the pair separates
     merge_px: float = 40.0  # 0 = no merge rule
     merge_frames: int = 15
+    # ... and the track that holds such a detection takes only its ends (head, tail) that fit its
+    # own prediction (d^2 < merge_gate_d2) better than any part of the coasting track's, and
+    # keeps its body on its prediction: a merged detection mixes the two robots (one's head, a
+    # body point sliding between them, seed 101) and would drag the track onto the other robot
+    merge_gate_d2: float = 4.0  # 0 = take the merged detection as it is
 
 
 @dataclass
@@ -321,6 +326,11 @@ class Tracker:
         self.stats["parts_hidden"] += sanitize(det, cfg.robot_px)
         det = dedupe(det, cfg.dedupe_px)
         matches, unexplained, merged_now = self._associate(det, path)
+        merge_holders: dict[int, list[int]] = {}  # track holding a merged detection -> tracks inside it
+        for inside, holder in enumerate(merged_now):
+            if holder >= 0 and self.merged[inside] < cfg.merge_frames:
+                merge_holders.setdefault(int(holder), []).append(inside)
+        merged_now = merged_now >= 0
         t1 = time.perf_counter()
 
         # observations for the IOL step
@@ -333,6 +343,8 @@ class Tracker:
             kp = (det.kps[d][SWAP] if swap else det.kps[d]).copy()
             if kept is not None:
                 kp[~kept, 2] = 0.0  # parts the match did not use
+            if slot in merge_holders and cfg.merge_gate_d2 > 0:
+                kp[~self._fits_in_merge(slot, kp, merge_holders[slot]), 2] = 0.0
             self.stats["flips_corrected"] += int(swap)
             v = kp[:, 2] > 0
             fill, fed = self._complete_parts(slot, kp, v, is_new)
@@ -403,13 +415,14 @@ class Tracker:
                            scores=np.asarray(scores)[order], times=times)
 
     def _associate(self, det: Detections, path: str):
-        """-> ([(slot, detection, swap, new, kept parts)], unexplained robot in a crop?, merged (C,) bool:
-        seen tracks left unmatched inside a detection that another track took)."""
+        """-> ([(slot, detection, swap, new, kept parts)], unexplained robot in a crop?, merged (C,) int:
+        for a seen track left unmatched inside a detection that another track took, that track's
+        slot, else -1)."""
         cfg = self.cfg
         det_xy, det_vis = det.kps[..., :2], det.kps[..., 2] > 0
         free_det = np.ones(len(det), bool)
         matches = []
-        merged = np.zeros(self.capacity, bool)
+        merged = np.full(self.capacity, -1)  # (C,) slot of the track whose detection holds it, -1 = none
         # a. tracks seen in the last frame (or coasting inside a merged detection)
         seen = np.flatnonzero(self.alive & (self.missed == 0))
         if len(seen) and len(det):
@@ -453,7 +466,7 @@ class Tracker:
                 near_track = np.linalg.norm(self.mean[slot, 1] - self.mean[other, 1]) < cfg.merge_px
                 near_det = np.linalg.norm(self.mean[slot, 1] - det_xy[d, 1]) < cfg.merge_px
                 if near_track and near_det and det_vis[d, 1]:
-                    merged[slot] = True
+                    merged[slot] = other
                     break
         # c. exactly N: the missing robot re-entered somewhere else
         confident = free_det & (det.score >= cfg.new_score) & ~det.truncated & (det_vis.sum(1) == 3)
@@ -485,6 +498,18 @@ class Tracker:
             matches.append((slot, int(d), False, True, None))
             self.stats["new_tracks"] += 1
         return matches, unexplained, merged
+
+    def _fits_in_merge(self, slot: int, kp: np.ndarray, inside: list[int]) -> np.ndarray:
+        """(3,) bool: parts of detection kp (3, 3) that track `slot`, which holds a merged
+        detection with the tracks `inside` coasting in it, may take (module docstring, merge)."""
+        cfg = self.cfg
+        cov = self.cov[slot] + cfg.floor_px ** 2 * np.eye(2)  # (3, 2, 2)
+        diff = kp[:, :2] - self.mean[slot]  # (3, 2)
+        d2 = np.einsum("ki,kij,kj->k", diff, np.linalg.inv(cov), diff)
+        own = np.linalg.norm(diff, axis=-1)  # (3,)
+        theirs = np.linalg.norm(kp[:, None, :2] - self.mean[inside].reshape(1, -1, 2), axis=-1).min(1)  # (3,)
+        end = np.array([True, False, True])  # the body point of a merged detection is never its own
+        return (kp[:, 2] > 0) & (d2 < cfg.merge_gate_d2) & (own < theirs) & end
 
     def _complete_parts(self, slot: int, kp: np.ndarray, v: np.ndarray, is_new: bool):
         """Positions for the parts of a matched track that were not seen (v False).
