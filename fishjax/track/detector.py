@@ -239,10 +239,23 @@ class TABDetector:
             return jax.device_get(self._roi_baked(net, offsets))
         return jax.device_get(self._roi_forward(self._crop_vars, net, offsets))
 
+    def prepare(self, image: np.ndarray) -> None:
+        """Letterbox `image` now (the tracker calls this while IOL's last step is still running);
+        the next whole() / rois() call on the same image object reuses it."""
+        t0 = time.perf_counter()
+        self._prepared = (image, *self.predictor.preprocess(image))
+        self._tick("prepare", t0)
+
+    def _preprocess(self, image: np.ndarray):
+        p = getattr(self, "_prepared", None)
+        if p is not None and p[0] is image:
+            return p[1], p[2]
+        return self.predictor.preprocess(image)
+
     def whole(self, image: np.ndarray) -> Detections:
 
         t0 = time.perf_counter()
-        net, lb = self.predictor.preprocess(image)
+        net, lb = self._preprocess(image)
         t0 = self._tick("prepare", t0)
         out = self._forward_whole(net)
         t0 = self._tick("tab_frame", t0)
@@ -261,7 +274,7 @@ class TABDetector:
         if n > self.slots:
             raise ValueError(f"{n} crops for {self.slots} slots")
         t0 = time.perf_counter()
-        net, lb = self.predictor.preprocess(image)
+        net, lb = self._preprocess(image)
         h, w = net.shape[:2]
         offsets = crop_offsets(lb.to_net(centres_px), self.crop, (w, h))
         padded = np.zeros((self.slots, 2), np.int32)

@@ -310,10 +310,12 @@ class Tracker:
     def step(self, image: np.ndarray, index: int | None = None, file_name: str = "") -> FrameResult:
         cfg = self.cfg
         index = self.frames if index is None else index
+        self.detector.times = {}
+        if hasattr(self.detector, "prepare"):
+            self.detector.prepare(image)  # overlaps the IOL step dispatched by the last frame
         t_sync = self.sync()
         if hasattr(self.detector, "file_name"):
             self.detector.file_name = file_name
-        self.detector.times = {}
         path = self._choose_path()
         if path == "full":
             det = self.detector.whole(image)
