@@ -76,7 +76,7 @@ class TrackerConfig:
     # and of that detection's body, is inside that detection: it coasts on its IOL k-step
     # prediction (reported, score 0, identity kept, no whole-frame retry) for up to merge_frames
     # frames, and takes part in the joint assignment of seen tracks when the pair separates
-    merge_px: float = 40.0  # 0 = no merge rule
+    merge_px: float = 30.0  # 0 = no merge rule (40 made plain misses near a neighbour "merges" under heavy noise)
     merge_frames: int = 15
     # ... and the track that holds such a detection takes only its ends (head, tail) that fit its
     # own prediction (d^2 < merge_gate_d2) better than any part of the coasting track's, and
