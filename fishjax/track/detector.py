@@ -172,6 +172,11 @@ class TABDetector:
                 dec = box_ops.decode_yolo(list(out["yolo"]), anchors, box_ops.STRIDES)  # (S, N, 5)
                 _, idx = jax.lax.top_k(dec[..., 4], k_boxes)
                 red["boxes"] = jax.numpy.take_along_axis(dec, idx[..., None], axis=1)
+                if self.device_limbs:  # NMS of those boxes here too (same greedy rule as boxes.nms)
+                    pc = self.predictor.parse_cfg
+                    nms = lambda b: box_ops.nms_fixed(b[:, :4], b[:, 4], pc.nms_iou,  # noqa: E731
+                                                      min(pc.max_boxes, k_boxes), score_threshold=pc.box_score)
+                    red["nms_idx"], red["nms_valid"] = jax.vmap(nms)(red["boxes"])
             return red
 
         return reduce
@@ -185,7 +190,9 @@ class TABDetector:
 
         pc, mc = self.predictor.parse_cfg, self.predictor.model_cfg
         boxes = np.zeros((0, 5))
-        if "boxes" in red:
+        if "nms_idx" in red:
+            boxes = np.asarray(red["boxes"][b], np.float64)[red["nms_idx"][b][red["nms_valid"][b]]]
+        elif "boxes" in red:
             dec = np.asarray(red["boxes"][b], np.float64)
             dec = dec[dec[:, 4] > pc.box_score]
             boxes = dec[box_ops.nms(dec[:, :4], dec[:, 4], pc.nms_iou, pc.max_boxes)] if len(dec) else dec
