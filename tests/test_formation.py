@@ -145,7 +145,7 @@ def test_fast_step_equals_the_reference_on_random_states():
     p = E.make_params("full")
     n_worlds = 64
     k_reset, k_pos, k_act, k_step = jax.random.split(jax.random.key(3), 4)
-    _, s = jax.vmap(E.reset, in_axes=(0, None))(jax.random.split(k_reset, n_worlds), p)
+    _, s = jax.jit(jax.vmap(E.reset, in_axes=(0, None)))(jax.random.split(k_reset, n_worlds), p)
     # Robots crowded around the centre, at speed: many contacts, some walls.
     pos = jnp.asarray(p.centre_m) + 0.3 * jax.random.normal(k_pos, (n_worlds, 3, 2))
     s = s.replace(world=s.world.replace(pos=pos, speed=jnp.full((n_worlds, 3), 0.25)))
@@ -170,7 +170,7 @@ def test_fast_step_equals_the_reference_on_random_states():
 def test_step_batch_matches_step_auto_given_the_same_noise_and_resets_finished_worlds():
     p = E.make_params("full")
     n_worlds = 6
-    obs, s = jax.vmap(E.reset, in_axes=(0, None))(jax.random.split(jax.random.key(0), n_worlds), p)
+    obs, s = jax.jit(jax.vmap(E.reset, in_axes=(0, None)))(jax.random.split(jax.random.key(0), n_worlds), p)
     s = s.replace(t=s.t.at[jnp.array([1, 4])].set(s.phase_start[jnp.array([1, 4]), -1] - 1))  # 2 worlds end now
     a = jnp.full((n_worlds, 3, 2), 0.2)
     key = jax.random.key(7)
@@ -179,12 +179,12 @@ def test_step_batch_matches_step_auto_given_the_same_noise_and_resets_finished_w
     np.testing.assert_array_equal(np.asarray(s2.t), [1, 0, 1, 1, 0, 1])
     # The unfinished worlds took exactly `step_from_noise` on the batch's noise.
     key_noise, key_reset = jax.random.split(key)
-    noise = E.batch_noise(key_noise, n_worlds, 3)
+    noise = jax.jit(E.batch_noise, static_argnums=(1, 2))(key_noise, n_worlds, 3)
     ref = jax.jit(jax.vmap(E.step_from_noise, in_axes=(0, 0, 0, None)))(noise, s, a, p)
     np.testing.assert_allclose(info["final_obs"], ref[0], atol=1e-5)
     np.testing.assert_allclose(obs2[0], ref[0][0], atol=1e-5)
     # A finished world restarts from reset(fold_in(key_reset, w)).
-    obs_r, s_r = E.reset(jax.random.fold_in(key_reset, 4), p)
+    obs_r, s_r = jax.jit(E.reset)(jax.random.fold_in(key_reset, 4), p)
     np.testing.assert_allclose(obs2[4], obs_r, atol=1e-5)
     np.testing.assert_allclose(s2.world.pos[4], s_r.world.pos, atol=1e-6)
 
@@ -192,5 +192,8 @@ def test_step_batch_matches_step_auto_given_the_same_noise_and_resets_finished_w
 def test_hash_normal_moments():
     z = np.asarray(jax.jit(lambda k: E.hash_normal(k, (200_000,)))(jax.random.key(0)))
     assert abs(z.mean()) < 0.01 and abs(z.std() - 1.0) < 0.01 and abs((z ** 4).mean() - 3.0) < 0.05
+    assert np.all(np.isfinite(z))
+    u = np.asarray(jax.jit(E.hash_uniform, static_argnums=1)(jax.random.key(2), (1 << 20,)))
+    assert u.min() > 0.0 and u.max() < 1.0
     z2 = np.asarray(jax.jit(lambda k: E.hash_normal(k, (200_000,)))(jax.random.key(1)))
     assert abs(np.corrcoef(z, z2)[0, 1]) < 0.01

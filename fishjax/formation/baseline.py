@@ -33,9 +33,9 @@ class BaselineParams:
     v0_mps: float = 0.18
     lam: float = 20.0  # 1/m^2: extra radial stiffness
     lam_clip_m: float = 0.2
-    avoid_range_m: float = 0.6  # joint-1 distance at which a robot ahead starts to matter
+    avoid_range_m: float = 0.6  # joint-1 distance at which a robot ahead starts to matter (< the 60-deg chord, 0.6 m)
     avoid_width_m: float = 0.25  # half-width of the corridor ahead
-    avoid_turn_radps: float = 0.8
+    avoid_turn_radps: float = 1.5  # was 0.8: contact onsets in the approach 0.62 -> 0.41 per start (64 starts)
     use_drift: bool = struct.field(pytree_node=False, default=True)
     kappa: float = 5.0  # 1/m: steering gain onto the circle
     k_gap_mps: float = 0.4  # m/s per rad of gap error

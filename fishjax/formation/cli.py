@@ -57,12 +57,43 @@ def _controllers(names, weights):
 def _eval(args) -> int:
     from fishjax.formation.evaluate import evaluate, format_rows
 
+    if args.vision:
+        return _eval_vision(args)
+
     rows = evaluate(_controllers(args.controller, args.weights), noises=args.noise, n_starts=args.starts,
                     seed=args.seed, chunk=min(args.chunk, args.starts))
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(rows, indent=1))
     print(json.dumps(rows) if args.json else format_rows(rows) + f"\n({args.starts} random starts per row)")
+    return 0
+
+
+def _eval_vision(args) -> int:
+    from fishjax.formation import vision
+    from fishjax.formation.evaluate import format_rows
+
+    rows = []
+    for name, (act, ctrl) in _controllers(args.controller, args.weights).items():
+        for noise in args.noise:
+            vis, ref = vision.run(act, ctrl, list(range(args.seed, args.seed + args.starts)), noise=noise,
+                                  first_s=args.first_s, next_s=args.next_s, settle_s=args.settle_s,
+                                  video=args.video if not rows else None, title=name,
+                                  log=lambda s: print(s, file=sys.stderr, flush=True))
+            rows += vis + ref
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(rows, indent=1))
+    if args.json:
+        print(json.dumps(rows))
+    else:
+        for obs in ("vision", "true_pose", "state_noise"):
+            print(f"observation: {obs}")
+            print(format_rows([r for r in rows if r["observation"] == obs]))
+        v = rows[0]
+        print(f"loop {v['loop_hz_median']:.1f} Hz median ({v['loop_ms_median']:.0f} ms: render {v['render_ms_median']:.0f}, "
+              f"track {v['track_ms_median']:.0f}, control {v['control_ms_median']:.0f}); robots seen "
+              f"{100 * v['robots_seen_frac']:.1f} % of frames; {args.starts} starts")
     return 0
 
 
@@ -124,6 +155,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     q.add_argument("--chunk", type=int, default=64, help="worlds simulated at once")
     q.add_argument("--out", default=None, help="also write the rows to this JSON file")
     q.add_argument("--json", action="store_true", help="print one JSON list of rows")
+    q.add_argument("--vision", action="store_true",
+                   help="vision in the loop: render every step, track (bundled TAB + IOL), act on tracked poses; "
+                        "slow on a CPU: use few --starts; a shorter schedule (--first-s, --next-s)")
+    q.add_argument("--first-s", type=float, default=30.0, help="--vision: first phase length (s)")
+    q.add_argument("--next-s", type=float, default=15.0, help="--vision: length of the phases after a switch (s)")
+    q.add_argument("--settle-s", type=float, default=5.0, help="--vision: settled part of each phase (s)")
+    q.add_argument("--video", default=None, help="--vision: mp4 of the first start (frames, tracked poses)")
     q.set_defaults(func=_eval)
 
     q = sub.add_parser("demo", help="mp4 of the robots forming the three triangles, and an errors plot",

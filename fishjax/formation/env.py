@@ -373,14 +373,10 @@ def _actuate(state: FormationState, action, params: FormationParams):
     return action, act_hist, to_action(applied, state.gain, params)
 
 
-def _after_physics(noise, state: FormationState, action, act_hist, ws, contact, params: FormationParams):
-    # Observation: the tracker sees the pose `latency` steps late, with noise, and sometimes not at all.
-    pose = jnp.concatenate([ws.pos, ws.heading[:, None]], -1)
-    pose_hist = jnp.concatenate([pose[None], state.pose_hist[:-1]], 0)
-    z = noise["z_obs"]
-    seen = pose_hist[state.latency] + jnp.concatenate(
-        [params.pos_noise_m * z[:, :2], params.heading_noise_rad * z[:, 2:3]], -1)
-    dropped = (noise["u_drop"] < params.drop_prob) & (params.drop_prob > 0)
+def measure(state: FormationState, seen, dropped, action, params: FormationParams):
+    """What the controller knows after a step: the newest measured poses seen (R, 3) (held where dropped
+    (R,) bool) -> (obs_pose, obs_hist, vel_est, model_speed, drift_est) of the next state.  `action` (R, 2)
+    is the step's command (the robot's model of its own speed).  Vision in the loop feeds tracked poses."""
     obs_pose = jnp.where(dropped[:, None], state.obs_pose, seen)
     obs_hist = jnp.concatenate([obs_pose[None], state.obs_hist[:-1]], 0)
     vg, h_mid = ground_velocity(obs_hist, params)
@@ -395,6 +391,18 @@ def _after_physics(noise, state: FormationState, action, act_hist, ws, contact, 
     vg_pool = jnp.stack([c * vg[:, 0] - s_ * vg[:, 1], s_ * vg[:, 0] + c * vg[:, 1]], -1)
     drift_inst = vg_pool - model_speed[:, None] * jnp.stack([c, s_], -1)
     drift_est = jnp.where(dropped[:, None], state.drift_est, state.drift_est + (drift_inst - state.drift_est) * _DRIFT_RATE)
+    return obs_pose, obs_hist, vel_est, model_speed, drift_est
+
+
+def _after_physics(noise, state: FormationState, action, act_hist, ws, contact, params: FormationParams):
+    # Observation: the tracker sees the pose `latency` steps late, with noise, and sometimes not at all.
+    pose = jnp.concatenate([ws.pos, ws.heading[:, None]], -1)
+    pose_hist = jnp.concatenate([pose[None], state.pose_hist[:-1]], 0)
+    z = noise["z_obs"]
+    seen = pose_hist[state.latency] + jnp.concatenate(
+        [params.pos_noise_m * z[:, :2], params.heading_noise_rad * z[:, 2:3]], -1)
+    dropped = (noise["u_drop"] < params.drop_prob) & (params.drop_prob > 0)
+    obs_pose, obs_hist, vel_est, model_speed, drift_est = measure(state, seen, dropped, action, params)
 
     new = state.replace(world=ws, t=state.t + 1, act_hist=act_hist, pose_hist=pose_hist,
                         obs_pose=obs_pose, obs_hist=obs_hist, vel_est=vel_est, model_speed=model_speed,
@@ -454,7 +462,8 @@ def hash_uniform(key, shape):
     seed = jax.random.bits(key, (2,), jnp.uint32)
     c = jax.lax.iota(jnp.uint32, int(np.prod(shape))).reshape(shape)
     bits = _lowbias32(_lowbias32(c * jnp.uint32(0x9E3779B9) ^ seed[0]) + seed[1])
-    return ((bits >> 8).astype(jnp.float32) + 0.5) * (2.0 ** -24)
+    # 23 bits: (k + 0.5) / 2^23 is exact in float32, so never 0 or 1 (24 bits rounded up to 1.0: an inf normal).
+    return ((bits >> 9).astype(jnp.float32) + 0.5) * (2.0 ** -23)
 
 
 def hash_normal(key, shape):

@@ -67,7 +67,9 @@ class ActorCritic(nn.Module):
     def setup(self):
         ortho = nn.initializers.orthogonal
         self.actor = [nn.Dense(h, kernel_init=ortho(np.sqrt(2))) for h in self.hidden]
-        self.mu = nn.Dense(E.ACT_DIM, kernel_init=ortho(0.01))
+        # A residual policy starts as exactly the baseline (zero mean residual): "no worse" from update 0.
+        zero = self.residual_scale > 0
+        self.mu = nn.Dense(E.ACT_DIM, kernel_init=nn.initializers.zeros if zero else ortho(0.01))
         self.critic = [nn.Dense(h, kernel_init=ortho(np.sqrt(2))) for h in self.hidden]
         self.v = nn.Dense(1, kernel_init=ortho(1.0))
         self.log_std = self.param("log_std", nn.initializers.constant(self.init_log_std), (E.ACT_DIM,))
