@@ -1,5 +1,5 @@
 """The bundled TAB model, stage 2: cpu_synth's weights fine-tuned on a set where touching robots are
-oversampled (56 % of the stills against 33 %), the frames the stage-1 model scored worst on.
+oversampled (56 % of the stills against 40 %), the frames the stage-1 model scored worst on.
 
     fishjax synth --out data/synth_tab103 --seed 103 --train-images 3000 --test-images 0 --train-frames 0 --test-frames 0
     python experiments/tab/touching_set.py --base data/synth_tab --extra data/synth_tab103 --out data/synth_tab_touch
@@ -7,8 +7,9 @@ oversampled (56 % of the stills against 33 %), the frames the stage-1 model scor
     cp experiments/tab/runs/cpu_touch/tab_weights.msgpack fishjax/weights/tab.msgpack
 
 Needs stage 1 (experiments/tab/cpu_synth.py) in experiments/tab/runs/cpu_synth.  6000 steps at batch
-8 on 256x192 windows, lr 3e-3 after a 200-step warm-up, cut 4x at 3800 and 5000; ~80 min here.
-Scores: experiments/tab/README.md.
+8 on 256x192 windows, lr 3e-3 after a 200-step warm-up, cut 4x at 3800 and 5000; 96 min here (with other jobs running).
+Expected (experiments/tab/evaluate.py, 300 unseen stills of seed 7): AP 0.896, AP50 0.970,
+touching frames 0.792, apart 0.977.  Scores: experiments/tab/README.md.
 """
 
 from pathlib import Path

@@ -6,8 +6,8 @@ where two robots touch (the `touching_images` rule of evaluate.py: midlines with
 
 The output is a dataset in the Robotic-Fish-Pose-Dataset layout: training/trainImages.json with image
 and annotation ids renumbered and file names prefixed by their source (<source>_<name>.jpg, symlinks
-into the sources' image folders), and testing/ linked to BASE's.  Seeds 100 + 103 give 3000 + 1013
-stills, 50 % of them with touching robots (33 % in seed 100 alone).
+into the sources' image folders), and testing/ linked to BASE's.  Seeds 100 + 103 give 3000 + 1158
+stills, 56 % of them with touching robots (40 % in seed 100 alone).
 """
 
 from __future__ import annotations
