@@ -17,7 +17,8 @@ import pytest
 from fishjax.data.coco import Sample, load_coco
 from fishjax.iol.predictor import KalmanPredictor
 from fishjax.track.detector import Detections, LabelDetector, crop_offsets, dedupe
-from fishjax.track.tracker import BIG, FusedIOL, Tracker, TrackerConfig, association_cost, hungarian
+from fishjax.track.tracker import (BIG, FusedIOL, Tracker, TrackerConfig, association_cost, hungarian,
+                                   place_unseen_parts)
 
 BUNDLED_TAB = Path(__file__).resolve().parents[1] / "fishjax" / "weights" / "tab.msgpack"
 CSV_HEADER = ["frame", "file_name", "track_id", "head_x", "head_y", "body_x", "body_y", "tail_x", "tail_y", "score"]
@@ -412,3 +413,19 @@ def test_device_limb_scores_parse_like_group_robots(video, tiny_tab):
             np.testing.assert_allclose(a.score, b.score, atol=1e-4)
             n += len(a)
         assert n >= 8
+
+
+def test_an_unseen_part_is_never_reported_off_its_robot():
+    """A prediction with no history (track just turned round) put a head at (0, 0), 560 px from
+    its body, on seed 101: unseen parts farther than 0.8 L go to their last seen offset."""
+    kp = np.array([[0.0, 0.0], [500.0, 150.0], [470.0, 180.0]])
+    ref = np.array([[40.0, -25.0], [0.0, 0.0], [-30.0, 30.0]])
+    out = place_unseen_parts(kp, np.array([False, True, True]), ref)
+    np.testing.assert_allclose(out[0], [540.0, 125.0])
+    np.testing.assert_allclose(out[1:], kp[1:])  # seen parts untouched
+    out = place_unseen_parts(kp, np.array([False, True, True]), np.zeros((3, 2)))
+    np.testing.assert_allclose(out[0], kp[1])  # no offset known: onto the body
+    near = np.array([[530.0, 130.0], [500.0, 150.0], [np.nan, np.nan]])  # a plausible prediction stays
+    out = place_unseen_parts(near, np.array([False, True, False]), ref)
+    np.testing.assert_allclose(out[0], near[0])
+    np.testing.assert_allclose(out[2], [470.0, 180.0])

@@ -159,6 +159,22 @@ def association_cost(det_xy, det_vis, mean, cov, ready, ref_dir, ref_ok, cfg: Tr
     return np.where(ok, cost, BIG), swap, keep
 
 
+def place_unseen_parts(kp: np.ndarray, seen: np.ndarray, ref: np.ndarray, robot_px: float = 97.0) -> np.ndarray:
+    """A track's reported pose with no unseen part off its robot.
+
+    kp (3, 2) px: seen parts and the predicted or completed unseen ones; seen (3,) bool; ref (3, 2):
+    each part's last seen offset from the body (0, 0 if none). An unseen head or tail farther than
+    0.8 L from the body cannot be on the robot (a prediction restarted after the track was turned
+    round has no history yet): it goes to the body plus its last seen offset, or onto the body.
+    Returns a new (3, 2)."""
+    out = np.array(kp, np.float64)
+    body = out[1]
+    for k in (0, 2):
+        if not seen[k] and not (np.linalg.norm(out[k] - body) <= 0.8 * robot_px):  # NaN counts as off
+            out[k] = body + (ref[k] if np.all(np.isfinite(ref[k])) else 0.0)
+    return out
+
+
 def sanitize(det: Detections, robot_px: float = 97.0) -> int:
     """Hide parts that cannot be right for a robot `robot_px` long (head to tail along the midline;
     DESIGN.md: 95-100 px in the 752x480 frames): head and tail closer than 0.45 L (one physical
@@ -370,6 +386,7 @@ class Tracker:
             kp = kp.copy()
             kp[~v, :2] = fill[~v]  # a part not found: predicted, or completed from the others
             kp[~v, 2] = 0.0
+            kp[:, :2] = place_unseen_parts(kp[:, :2], v, self.part_ref[slot, :, :2], cfg.robot_px)
             kps_out.append(kp)
             scores.append(float(det.score[d]))
         matched = np.zeros(c, bool)
