@@ -48,6 +48,7 @@ __all__ = [
     "points_in_boxes",
     "match_pairs",
     "group_robots",
+    "group_by_limb_scores",
     "fill_missing_parts",
 ]
 
@@ -200,8 +201,47 @@ def group_robots(
     parts = [np.asarray(p, np.float64).reshape(-1, 3) for p in peaks]
     if len(parts) != 3:
         raise ValueError(f"need peaks for head, body and tail, got {len(parts)} arrays")
-    boxes = np.asarray(boxes, np.float64).reshape(-1, 5)
     pafs = np.asarray(pafs)
+
+    def score(l: int, fraction: float) -> np.ndarray:
+        pa, pb = parts[LIMBS[l][0]], parts[LIMBS[l][1]]
+        return limb_scores(pafs[..., 2 * l : 2 * l + 2], pa[:, :2], pb[:, :2], stride, n_samples, max_lengths[l],
+                           min_length=min_lengths[l], min_fraction=fraction)
+
+    return group_by_limb_scores(
+        parts, boxes, score, max_lengths=max_lengths, min_lengths=min_lengths, min_limb_score=min_limb_score,
+        min_fraction=min_fraction, part_weight=part_weight, box_margin=box_margin, min_parts=min_parts,
+        keep_unboxed=keep_unboxed, unboxed_score=unboxed_score, matching=matching, complete_limbs=complete_limbs,
+        complete_fraction=complete_fraction, max_bend_deg=max_bend_deg)
+
+
+def group_by_limb_scores(
+    parts: Sequence[np.ndarray],
+    boxes,
+    score,
+    *,
+    max_lengths: Sequence[float],
+    min_lengths: Sequence[float],
+    min_limb_score: float,
+    min_fraction: float,
+    part_weight: float,
+    box_margin: float,
+    min_parts: int,
+    keep_unboxed: bool,
+    unboxed_score: float,
+    matching: Literal["hungarian", "greedy"],
+    complete_limbs: bool,
+    complete_fraction: float,
+    max_bend_deg: float,
+) -> list[dict]:
+    """Steps 1-5 of the module docstring given a limb scorer: `group_robots` scores limbs by PAF line
+    integrals on the host, the tracker's crop path by integrals computed inside its jitted call.
+
+    parts: 3 float64 arrays (N_k, 3) [x, y, score]; boxes (M, 5); score(l, fraction) -> (Na, Nb)
+    limb scores of limb l (-inf where no limb) when ``fraction`` of the samples must support it.
+    Keywords as in :func:`group_robots`.
+    """
+    boxes = np.asarray(boxes, np.float64).reshape(-1, 5)
     inside = [points_in_boxes(p[:, :2], boxes, box_margin) for p in parts]  # (N_k, M) each
     outside = [~ins.any(axis=1) for ins in inside]  # (N_k,) in no box
 
@@ -213,14 +253,12 @@ def group_robots(
         common = (inside[ka].astype(np.int64) @ inside[kb].T.astype(np.int64)) > 0  # (Na, Nb)
         if keep_unboxed:
             common |= outside[ka][:, None] & outside[kb][None, :]
-        score = partial(limb_scores, pafs[..., 2 * l : 2 * l + 2], pa[:, :2], pb[:, :2], stride, n_samples,
-                        max_lengths[l], min_length=min_lengths[l])
-        s = score(min_fraction=min_fraction)
+        s = score(l, min_fraction)
         allowed = common & (s >= min_limb_score)
         w = s + part_weight * (pa[:, None, 2] + pb[None, :, 2]) / 2
         links.append({i: (j, float(s[i, j])) for i, j in match_pairs(w, allowed, matching)})
         if complete_limbs:
-            weak.append(np.where(common, score(min_fraction=complete_fraction), -np.inf))
+            weak.append(np.where(common, score(l, complete_fraction), -np.inf))
 
     if complete_limbs:
         _complete_limbs(links, parts, weak, min_lengths, max_lengths, max_bend_deg)

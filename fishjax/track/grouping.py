@@ -13,8 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fishjax.ops.grouping import LIMBS, MAX_LIMB_PX, MIN_LIMB_PX, _choose_box, _complete_limbs, match_pairs, \
-    points_in_boxes
+from fishjax.ops.grouping import LIMBS, MAX_LIMB_PX, MIN_LIMB_PX, group_by_limb_scores
 
 
 def limb_stats(peaks, pafs, stride: float = 4, n_samples: int = 10, sample_threshold: float = 0.05):
@@ -78,51 +77,15 @@ def group_scored(
     of the k slots that `limb_stats` saw), mean / frac (2, k, k) from `limb_stats`, boxes (M, 5)
     after NMS.  Returns the robots as `group_robots` does (same keyword defaults)."""
     parts = [np.asarray(p, np.float64).reshape(-1, 3) for p in peaks]
-    boxes = np.asarray(boxes, np.float64).reshape(-1, 5)
-    inside = [points_in_boxes(p[:, :2], boxes, box_margin) for p in parts]
-    outside = [~ins.any(axis=1) for ins in inside]
-    links, weak = [], []
-    for li, (ka, kb) in enumerate(LIMBS):
-        pa, pb = parts[ka], parts[kb]
-        na, nb = len(pa), len(pb)
-        m = np.asarray(mean[li][:na, :nb], np.float64)
-        f = np.asarray(frac[li][:na, :nb], np.float64)
-        common = (inside[ka].astype(np.int64) @ inside[kb].T.astype(np.int64)) > 0
-        if keep_unboxed:
-            common |= outside[ka][:, None] & outside[kb][None, :]
-        s = _scores(m, f, pa[:, :2], pb[:, :2], max_lengths[li], min_lengths[li], min_fraction)
-        allowed = common & (s >= min_limb_score)
-        w = s + part_weight * (pa[:, None, 2] + pb[None, :, 2]) / 2
-        links.append({i: (j, float(s[i, j])) for i, j in match_pairs(w, allowed, matching)})
-        if complete_limbs:
-            ws = _scores(m, f, pa[:, :2], pb[:, :2], max_lengths[li], min_lengths[li], complete_fraction)
-            weak.append(np.where(common, ws, -np.inf))
-    if complete_limbs:
-        _complete_limbs(links, parts, weak, min_lengths, max_lengths, max_bend_deg)
-    head_of = {j: (i, sc) for i, (j, sc) in links[0].items()}
-    tail_of = links[1]
-    robots = []
-    for j in range(len(parts[1])):
-        members = {1: j}
-        limb_sc = []
-        if j in head_of:
-            members[0], sc = head_of[j]
-            limb_sc.append(sc)
-        if j in tail_of:
-            members[2], sc = tail_of[j]
-            limb_sc.append(sc)
-        if len(members) < min_parts:
-            continue
-        box, box_score = _choose_box(members, inside, boxes)
-        if box < 0:
-            if not keep_unboxed:
-                continue
-            box_score = unboxed_score
-        kps = np.full((3, 3), np.nan)
-        kps[:, 2] = 0.0
-        for k, i in members.items():
-            kps[k] = parts[k][i]
-        pose = (np.clip(kps[:, 2], 0, 1).sum() + np.clip(limb_sc, 0, 1).sum()) / 5
-        robots.append({"keypoints": kps, "score": float(box_score * pose), "box": int(box)})
-    robots.sort(key=lambda r: -r["score"])
-    return robots
+
+    def score(l: int, fraction: float) -> np.ndarray:
+        pa, pb = parts[LIMBS[l][0]], parts[LIMBS[l][1]]
+        m = np.asarray(mean[l][: len(pa), : len(pb)], np.float64)
+        f = np.asarray(frac[l][: len(pa), : len(pb)], np.float64)
+        return _scores(m, f, pa[:, :2], pb[:, :2], max_lengths[l], min_lengths[l], fraction)
+
+    return group_by_limb_scores(
+        parts, boxes, score, max_lengths=max_lengths, min_lengths=min_lengths, min_limb_score=min_limb_score,
+        min_fraction=min_fraction, part_weight=part_weight, box_margin=box_margin, min_parts=min_parts,
+        keep_unboxed=keep_unboxed, unboxed_score=unboxed_score, matching=matching, complete_limbs=complete_limbs,
+        complete_fraction=complete_fraction, max_bend_deg=max_bend_deg)
