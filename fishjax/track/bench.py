@@ -9,7 +9,8 @@ is measured apart; the loop then runs over every frame, reading and decoding the
 per-frame median ms of decode (+ letterbox), TAB whole frame (over frames that took that path),
 TAB ROI batch (over ROI frames), parsing, IOL (the loop's wait for it: its compute overlaps the next
 frame's decoding; `iol_step_ms` is one step alone, awaited), association, the median per-frame total
-(pipeline_ms, all frames, whichever path) and its rate, plus the tracking scores on that video.
+(pipeline_ms, all frames, whichever path) and its rate, the median wall time per frame of the whole
+loop (loop_ms: reading, CSV writing included), plus the tracking scores on that video.
 """
 
 from __future__ import annotations
@@ -84,6 +85,7 @@ def bench_track(checkpoint=None, data=None, frames: int = 200, robots: int = 5, 
         "mode": "exactly-N" if cfg.robots else "N unknown", "iol": iol, "roi_slots": tracker.detector.slots,
         "crop_net_px": tracker.detector.crop,
         "pipeline_ms": pipeline_ms, "pipeline_fps": round(1e3 / pipeline_ms, 2) if pipeline_ms else None,
+        "loop_ms": _median_ms(t["loop"] for t in per),
         "decode_ms": _median_ms(t.get("decode", 0) + t.get("prepare", 0) for t in per),
         "letterbox_ms": _median_ms(t.get("prepare", 0) for t in per),
         "tab_frame_ms": _median_ms(t["tab_frame"] for t in full),

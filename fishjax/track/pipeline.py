@@ -71,6 +71,7 @@ def track_source(source, out_csv, tracker, render=None, progress: bool = True, m
     with out_csv.open("w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(CSV_COLUMNS)
+        t_loop = time.perf_counter()
         for frame in src:
             res = tracker.step(frame.image, frame.index, frame.file_name)
             for tid, kp, sc in zip(res.track_ids, res.kps, res.scores):
@@ -78,6 +79,9 @@ def track_source(source, out_csv, tracker, render=None, progress: bool = True, m
                 n_rows += 1
             times = dict(res.times)
             times["decode"] = frame.decode_s
+            now = time.perf_counter()
+            times["loop"] = now - t_loop  # wall time since the previous frame's end: reading and writing included
+            t_loop = now
             per_frame.append(times)
             paths.append([frame.index, res.path])
             if render:
