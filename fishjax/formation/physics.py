@@ -83,36 +83,9 @@ def contacts_from(pos, off_c, alive):
 def integrate(z, state: world.EnvState, action, params: world.EnvParams):
     """The step up to the contact projection (one world): -> (new state, pos0 (R, 2) before the
     projection, heading unit vectors (R, 2), collision-disc offsets (R, K, 2), wall-disc offsets (R, Kw, 2))."""
-    dt = params.dt_s
-    cmd = jnp.clip(action, jnp.array([0.0, 0.0, -0.8]), jnp.array([3.0, 0.8, 0.8]))
-    cpg = state.cpg + (cmd - state.cpg) * (dt / params.cpg_tau_s)
-    phase = jnp.mod(state.phase + 2 * jnp.pi * cpg[:, 0] * dt, 2 * jnp.pi)
-    freq, amp, offset = cpg[:, 0], cpg[:, 1], cpg[:, 2]
-    speed_star = jnp.minimum(params.k_speed * freq * amp, params.max_speed_mps)
-    turn_star = params.k_turn * offset * (freq + params.turn_f0_hz)
-    speed = state.speed + (speed_star - state.speed) * (dt / params.speed_tau_s)
-    turn_rate = state.turn_rate + (turn_star - state.turn_rate) * (dt / params.turn_tau_s)
-
-    n = state.pos.shape[0]
-    current = state.current + (-state.current * dt / params.current_tau_s
-                               + params.current_sigma_mps * jnp.sqrt(2 * dt / params.current_tau_s) * z[:2])
-    v_noise = params.noise_speed_mps * z[2:2 + 2 * n].reshape(n, 2)
-    w_noise = params.noise_turn_radps * z[2 + 2 * n:]
-    heading = state.heading + (turn_rate + w_noise) * dt
-    heading = jnp.mod(heading + jnp.pi, 2 * jnp.pi) - jnp.pi
-    u = kin.unit(heading)
-    pos0 = state.pos + (speed[:, None] * u + current + v_noise) * dt
-    new = state.replace(pos=pos0, heading=heading, speed=speed, turn_rate=turn_rate, phase=phase, cpg=cpg,
-                        current=current, time_s=state.time_s + dt)
+    new, u = world.integrate(z, state, action, params)
     _, a, q = world.pose(new, params)
-    return new, pos0, u, midline_offsets(a, q, kin.COLLIDE_S), midline_offsets(a, q, kin.WALL_S)
-
-
-def finish(state: world.EnvState, new: world.EnvState, pos0, u, pos, params: world.EnvParams):
-    """The step after the projection (one world): parked robots stay, contacts take the surge they oppose."""
-    pos = jnp.where(state.alive[:, None], pos, state.pos)
-    blocked = jnp.sum((pos - pos0) * u, axis=-1) / params.dt_s  # m/s, < 0 when pushed back
-    return new.replace(pos=pos, speed=jnp.maximum(new.speed + jnp.minimum(blocked, 0.0), 0.0))
+    return new, new.pos, u, midline_offsets(a, q, kin.COLLIDE_S), midline_offsets(a, q, kin.WALL_S)
 
 
 def step_batch(z, state: world.EnvState, action, params: world.EnvParams, params_axis=None):
@@ -122,7 +95,7 @@ def step_batch(z, state: world.EnvState, action, params: world.EnvParams, params
     new, pos0, u, off_c, off_w = jax.vmap(integrate, in_axes=(0, 0, 0, params_axis))(z, state, action, params)
     pool_wh = jnp.stack([jnp.asarray(params.pool_w_m, jnp.float32), jnp.asarray(params.pool_h_m, jnp.float32)], -1)
     pos, contact = collide_batch(pos0, off_c, off_w, state.alive, pool_wh, params.collide_iters)
-    return jax.vmap(finish, in_axes=(0, 0, 0, 0, 0, params_axis))(state, new, pos0, u, pos, params), contact
+    return jax.vmap(world.settle, in_axes=(0, 0, 0, 0, 0, params_axis))(state, new, pos0, u, pos, params), contact
 
 
 def step(z, state: world.EnvState, action, params: world.EnvParams):

@@ -171,8 +171,12 @@ def _walls(pos, heading, q, params: EnvParams):
     return pos + lo - hi
 
 
-def step(key, state: EnvState, action, params: EnvParams) -> EnvState:
-    """Advance one control period.  action: (R, 3) commanded (freq Hz, amp rad, offset rad)."""
+def integrate(z, state: EnvState, action, params: EnvParams):
+    """One control period of swimming with its noise given, before contacts and walls.
+
+    z: (2 + 3R,) standard normals (current, speed noise, turn noise).  Returns (state moved freely,
+    heading unit vectors (R, 2)).  `step` draws z and projects; the formation environment's batched
+    step (fishjax/formation/physics.py) shares this and projects all worlds at once."""
     dt = params.dt_s
     cmd = jnp.clip(action, jnp.array([0.0, 0.0, -0.8]), jnp.array([3.0, 0.8, 0.8]))
     cpg = state.cpg + (cmd - state.cpg) * (dt / params.cpg_tau_s)
@@ -185,8 +189,6 @@ def step(key, state: EnvState, action, params: EnvParams) -> EnvState:
     turn_rate = state.turn_rate + (turn_star - state.turn_rate) * (dt / params.turn_tau_s)
 
     n = state.pos.shape[0]
-    # One draw for all the noise of a step: each random call is a large graph for XLA to compile.
-    z = jax.random.normal(key, (2 + 3 * n,))
     current = state.current + (-state.current * dt / params.current_tau_s
                                + params.current_sigma_mps * jnp.sqrt(2 * dt / params.current_tau_s) * z[:2])
     v_noise = params.noise_speed_mps * z[2:2 + 2 * n].reshape(n, 2)
@@ -194,19 +196,32 @@ def step(key, state: EnvState, action, params: EnvParams) -> EnvState:
 
     heading = state.heading + (turn_rate + w_noise) * dt
     heading = jnp.mod(heading + jnp.pi, 2 * jnp.pi) - jnp.pi
-    vel = speed[:, None] * kin.unit(heading) + current + v_noise
+    u = kin.unit(heading)
+    vel = speed[:, None] * u + current + v_noise
     pos = state.pos + vel * dt
-
     new = state.replace(pos=pos, heading=heading, speed=speed, turn_rate=turn_rate, phase=phase, cpg=cpg,
                         current=current, time_s=state.time_s + dt)
+    return new, u
+
+
+def settle(state: EnvState, new: EnvState, free_pos, u, pos, params: EnvParams) -> EnvState:
+    """The step after the projection: `new` at projected positions `pos` (R, 2) (free_pos before
+    it); parked robots stay parked, and a contact or the wall takes the surge it opposes, so a robot
+    pressing on another slows down instead of pressing harder every step."""
+    pos = jnp.where(state.alive[:, None], pos, state.pos)
+    blocked = jnp.sum((pos - free_pos) * u, axis=-1) / params.dt_s  # m/s, < 0 when pushed back
+    return new.replace(pos=pos, speed=jnp.maximum(new.speed + jnp.minimum(blocked, 0.0), 0.0))
+
+
+def step(key, state: EnvState, action, params: EnvParams) -> EnvState:
+    """Advance one control period.  action: (R, 3) commanded (freq Hz, amp rad, offset rad)."""
+    n = state.pos.shape[0]
+    # One draw for all the noise of a step: each random call is a large graph for XLA to compile.
+    z = jax.random.normal(key, (2 + 3 * n,))
+    new, u = integrate(z, state, action, params)
     p, a, q = pose(new, params)
     pos = _collide(p, a, q, state.alive, params)  # ends with the wall projection: walls hold exactly
-    pos = jnp.where(state.alive[:, None], pos, state.pos)  # parked robots stay parked
-    # A contact or the wall takes the surge it opposes: a robot pressing on another slows down
-    # instead of pressing harder every step.
-    blocked = jnp.sum((pos - p) * kin.unit(heading), axis=-1) / dt  # m/s, < 0 when pushed back
-    speed = jnp.maximum(speed + jnp.minimum(blocked, 0.0), 0.0)
-    return new.replace(pos=pos, speed=speed)
+    return settle(state, new, p, u, pos, params)
 
 
 def command_to_action(speed_mps, turn_radps, params: EnvParams, amp_rad=0.5):
