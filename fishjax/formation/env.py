@@ -394,6 +394,18 @@ def measure(state: FormationState, seen, dropped, action, params: FormationParam
     return obs_pose, obs_hist, vel_est, model_speed, drift_est
 
 
+def apply_measurement(prev: FormationState, new: FormationState, seen, dropped, action, params: FormationParams):
+    """`new` with what the controller knows after the step from `prev`: the measured poses seen (R, 3)
+    (dropped (R,) bool: held), the estimates `measure` derives from them, and the desired-gap assignment
+    re-chosen on the measured circle.  The environment passes its noisy, late poses; vision in the loop
+    the tracked ones."""
+    obs_pose, obs_hist, vel_est, model_speed, drift_est = measure(prev, seen, dropped, action, params)
+    new = new.replace(obs_pose=obs_pose, obs_hist=obs_hist, vel_est=vel_est, model_speed=model_speed,
+                      drift_est=drift_est)
+    geo_obs = circle_geometry(obs_pose, params)
+    return new.replace(assign=best_assignment(geo_obs, new.formation[phase_index(new)], new.assign, params))
+
+
 def _after_physics(noise, state: FormationState, action, act_hist, ws, contact, params: FormationParams):
     # Observation: the tracker sees the pose `latency` steps late, with noise, and sometimes not at all.
     pose = jnp.concatenate([ws.pos, ws.heading[:, None]], -1)
@@ -402,13 +414,8 @@ def _after_physics(noise, state: FormationState, action, act_hist, ws, contact, 
     seen = pose_hist[state.latency] + jnp.concatenate(
         [params.pos_noise_m * z[:, :2], params.heading_noise_rad * z[:, 2:3]], -1)
     dropped = (noise["u_drop"] < params.drop_prob) & (params.drop_prob > 0)
-    obs_pose, obs_hist, vel_est, model_speed, drift_est = measure(state, seen, dropped, action, params)
-
-    new = state.replace(world=ws, t=state.t + 1, act_hist=act_hist, pose_hist=pose_hist,
-                        obs_pose=obs_pose, obs_hist=obs_hist, vel_est=vel_est, model_speed=model_speed,
-                        drift_est=drift_est, contact=contact)
-    geo_obs = circle_geometry(obs_pose, params)
-    new = new.replace(assign=best_assignment(geo_obs, new.formation[phase_index(new)], new.assign, params))
+    new = state.replace(world=ws, t=state.t + 1, act_hist=act_hist, pose_hist=pose_hist, contact=contact)
+    new = apply_measurement(state, new, seen, dropped, action, params)
 
     r = reward(new, action, state.act_hist[0], contact, params)
     rho = jnp.linalg.norm(ws.pos - jnp.asarray(params.centre_m), axis=-1)

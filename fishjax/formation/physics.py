@@ -24,62 +24,6 @@ from fishjax.sim import kinematics as kin
 from fishjax.sim import world
 
 
-def _pairs(n):
-    i, j = np.triu_indices(n, 1)
-    m = np.zeros((n, len(i)), np.float32)  # robot r gets +push of pair p if r = i_p, -push if r = j_p
-    m[i, np.arange(len(i))] = 1.0
-    m[j, np.arange(len(i))] = -1.0
-    return i, j, m
-
-
-def _pair_geometry(pos, off, alive, i, j):
-    """Disc-pair differences of every robot pair: dx, dy, dist (P, K, K) and the radii sums (K, K)."""
-    cx = pos[:, 0:1] + off[..., 0]  # (R, K)
-    cy = pos[:, 1:2] + off[..., 1]
-    dx = cx[i][:, :, None] - cx[j][:, None, :]
-    dy = cy[i][:, :, None] - cy[j][:, None, :]
-    dist = jnp.sqrt(dx * dx + dy * dy + 1e-12)
-    r = np.asarray(kin.COLLIDE_R, np.float32)
-    live = (alive[i] & alive[j])[:, None, None]
-    return dx, dy, dist, r[:, None] + r[None, :], live
-
-
-def collide(pos, off_c, off_w, alive, params: world.EnvParams):
-    """`world._collide` on precomputed disc offsets: off_c (R, K, 2) collision discs, off_w (R, Kw, 2)
-    wall discs, relative to joint 1.  Returns the corrected pos (R, 2)."""
-    n = pos.shape[0]
-    i, j, m = _pairs(n)
-    k2 = off_c.shape[1] ** 2
-    r_w = np.asarray(kin.WALL_R, np.float32)[:, None]
-    size = jnp.stack([jnp.asarray(params.pool_w_m, jnp.float32), jnp.asarray(params.pool_h_m, jnp.float32)])
-
-    def walls(pos):
-        c = pos[:, None, :] + off_w
-        lo = jnp.max(jnp.maximum(r_w - c, 0.0), axis=1)
-        hi = jnp.max(jnp.maximum(c + r_w - size, 0.0), axis=1)
-        return pos + lo - hi
-
-    for _ in range(params.collide_iters):  # static and small (2 in the formation env): unrolled
-        dx, dy, dist, rsum, live = _pair_geometry(pos, off_c, alive, i, j)
-        pen = jnp.where(live, jnp.maximum(rsum - dist, 0.0), 0.0).reshape(-1, k2)  # (P, K*K)
-        hot = jnp.arange(k2) == jnp.argmax(pen, axis=-1)[:, None]  # the deepest disc pair of each robot pair
-        depth = jnp.max(pen, axis=-1)
-        pick = lambda x: jnp.sum(jnp.where(hot, x.reshape(-1, k2), 0.0), -1)  # noqa: E731
-        scale = 0.5 * depth / pick(dist)
-        push = jnp.stack([scale * pick(dx), scale * pick(dy)], -1)  # (P, 2) on robot i_p; -push on j_p
-        pos = walls(pos + jnp.asarray(m) @ push)
-    return pos
-
-
-def contacts_from(pos, off_c, alive):
-    """(R,) bool: a robot's collision discs touch another's (env.contacts), from disc offsets."""
-    n = pos.shape[0]
-    i, j, m = _pairs(n)
-    _, _, dist, rsum, live = _pair_geometry(pos, off_c, alive, i, j)
-    touch = jnp.any(dist < rsum + 1e-3, axis=(1, 2)) & live[:, 0, 0]  # (P,)
-    return (jnp.abs(jnp.asarray(m)) @ touch.astype(jnp.float32)) > 0
-
-
 def integrate(z, state: world.EnvState, action, params: world.EnvParams):
     """The step up to the contact projection (one world): -> (new state, pos0 (R, 2) before the
     projection, heading unit vectors (R, 2), collision-disc offsets (R, K, 2), wall-disc offsets (R, Kw, 2))."""
@@ -127,13 +71,14 @@ def midline_offsets(heading, q, s):
 
 
 def collide_batch(pos, off_c, off_w, alive, pool_wh, collide_iters: int):
-    """`collide` for W worlds: pos (W, R, 2), off_c (W, R, K, 2), off_w (W, R, Kw, 2), alive (W, R),
+    """`world._collide` for W worlds on precomputed disc offsets (relative to joint 1): pos (W, R, 2),
+    off_c (W, R, K, 2) collision discs, off_w (W, R, Kw, 2) wall discs, alive (W, R),
     pool_wh (W, 2) or (2,).  Returns (pos (W, R, 2), contact (W, R) bool after the projection).
 
     Worlds on the last axis and robot pairs unrolled: every op is a long elementwise loop or a reduction
     over the leading disc axes, which XLA:CPU vectorises across worlds.  The deepest disc pair is found
     by equality with the maximum (an exact tie between two penetrating disc pairs would average them,
-    where `collide` takes the first; with float positions that does not happen).
+    where `world._collide` takes the first; with float positions that does not happen).
     """
     n = pos.shape[1]
     px, py = pos[..., 0].T, pos[..., 1].T  # (R, W)

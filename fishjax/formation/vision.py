@@ -95,15 +95,11 @@ def run_start(act, ctrl, seed: int, params, tracker, video=None, title: str = ""
     def apply_measurement(prev, new, seen_pose, seen, a):
         # A robot not found, or found without its head, keeps its last heading (and, unseen, its pose).
         seen_pose = seen_pose.at[:, 2].set(jnp.where(jnp.isnan(seen_pose[:, 2]), prev.obs_pose[:, 2], seen_pose[:, 2]))
-        obs_pose, obs_hist, vel_est, model_speed, drift_est = E.measure(prev, seen_pose, ~seen, a, params)
-        new = new.replace(obs_pose=obs_pose, obs_hist=obs_hist, vel_est=vel_est, model_speed=model_speed,
-                          drift_est=drift_est)
-        geo = E.circle_geometry(obs_pose, params)
-        new = new.replace(assign=E.best_assignment(geo, new.formation[E.phase_index(new)], new.assign, params))
+        new = E.apply_measurement(prev, new, seen_pose, ~seen, a, params)
         return E.observe(new, params), new
 
     key_reset, key_run = jax.random.split(jax.random.key(seed))
-    obs, state = jax.jit(E.reset, static_argnums=())(key_reset, params)
+    obs, state = jax.jit(E.reset)(key_reset, params)
     keys = jax.random.split(key_run, n_steps)
     scene = sc.make_scene(np.random.default_rng(seed), n, camera=Camera())
     cam = scene.camera
