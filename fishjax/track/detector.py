@@ -98,8 +98,7 @@ def crop_offsets(centres_net: np.ndarray, crop: int, net_wh: tuple[int, int]) ->
 class TABDetector:
     """TAB (a `fishjax.tab.predict.Predictor`) on whole frames and on `slots` ROI crops per call."""
 
-    def __init__(self, predictor, slots: int = 5, crop: int = 96, device_limbs: bool = True, bake: bool = True,
-                 roi_boxes: bool = True):
+    def __init__(self, predictor, slots: int = 5, crop: int = 96, device_limbs: bool = True, bake: bool = True):
         import jax
 
         if crop % 32:
@@ -113,26 +112,13 @@ class TABDetector:
         self.device_limbs = bool(device_limbs)  # PAF line integrals in the jitted call (track/grouping.py)
         model = predictor.model
         c = self.crop
-        crop_model, crop_vars = model, predictor.variables
-        self.roi_boxes = bool(roi_boxes) and predictor.model_cfg.detector
-        if not self.roi_boxes and predictor.model_cfg.detector:
-            # crops without the YOLO head: each crop is centred on a predicted robot, so the
-            # boxes that restrict grouping on a whole frame add little there (parsing then keeps
-            # unboxed robots, as for TAB-w/o-D); the backbone and estimator weights are TAB's own
-            import dataclasses
-
-            from fishjax.models.tab import make_tab
-
-            crop_model = make_tab(dataclasses.replace(predictor.model_cfg, detector=False))
-            crop_vars = {k: {n: v for n, v in tree.items() if n != "detector"} for k, tree in predictor.variables.items()}
-        self._crop_vars = crop_vars
 
         reduce = self._make_reduce()
 
         def roi_forward(variables, image_net, offsets):  # (h, w, 3) uint8, (S, 2) int32 [x, y]
             cut = lambda o: jax.lax.dynamic_slice(image_net, (o[1], o[0], 0), (c, c, 3))  # noqa: E731
             crops = jax.vmap(cut)(offsets)  # (S, c, c, 3)
-            return reduce(crop_model.apply(variables, crops.astype("float32") / 255.0, train=False)[0])
+            return reduce(model.apply(variables, crops.astype("float32") / 255.0, train=False)[0])
 
         self._roi_forward = jax.jit(roi_forward)
         self._reduce = jax.jit(reduce)
@@ -142,8 +128,7 @@ class TABDetector:
         self.bake = bool(bake)
         if self.bake:
             consts = jax.tree.map(np.asarray, predictor.variables)
-            crop_consts = jax.tree.map(np.asarray, crop_vars)
-            self._roi_baked = jax.jit(lambda image_net, offsets: roi_forward(crop_consts, image_net, offsets))
+            self._roi_baked = jax.jit(lambda image_net, offsets: roi_forward(consts, image_net, offsets))
             self._whole_baked = jax.jit(
                 lambda x: model.apply(consts, x.astype("float32") / 255.0, train=False)[0])
 
@@ -244,7 +229,7 @@ class TABDetector:
 
         if self.bake:
             return jax.device_get(self._roi_baked(net, offsets))
-        return jax.device_get(self._roi_forward(self._crop_vars, net, offsets))
+        return jax.device_get(self._roi_forward(self.predictor.variables, net, offsets))
 
     def prepare(self, image: np.ndarray) -> None:
         """Letterbox `image` now (the tracker calls this while IOL's last step is still running);

@@ -39,8 +39,7 @@ def build_tracker(checkpoint=None, iol: str = "iol_t30", cfg=None, detector=None
     if detector is None:
         from fishjax.tab.predict import Predictor
 
-        detector = TABDetector(Predictor.from_file(checkpoint), slots=cfg.robots or cfg.max_tracks, crop=cfg.crop,
-                               roi_boxes=cfg.roi_boxes)
+        detector = TABDetector(Predictor.from_file(checkpoint), slots=cfg.robots or cfg.max_tracks, crop=cfg.crop)
     predictor = KalmanPredictor() if iol == "kalman" else load_predictor(iol, mode="stream")
     return Tracker(detector, FusedIOL(predictor), cfg)
 

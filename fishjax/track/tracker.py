@@ -49,7 +49,6 @@ class TrackerConfig:
     robots: int | None = None  # exactly-N mode: the number of robots when it is known
     full_every: int = 25  # K: the whole frame at least this often (frames); 0 = only when needed
     crop: int = 96  # ROI side, network px (0.553 net px per native px: 173 native px)
-    roi_boxes: bool = True  # run TAB's YOLO head on the crops too (False: estimator only, unboxed grouping)
     max_tracks: int = 8  # track slots (IOL batch, ROI slots) when N is unknown
     floor_px: float = 3.0  # detection noise added to the predicted covariance, px std
     gate_d2: float = 16.0  # body Mahalanobis gate (chi^2, 2 dof: p = 0.9997)
