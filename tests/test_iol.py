@@ -13,7 +13,7 @@ from fishjax.iol.loss import bivariate_nll
 from fishjax.iol.predictor import IOLPredictor, Jitted, load_predictor, load_weights, save_weights
 from fishjax.config import override
 from fishjax.iol.train import IOLConfig, make_train, train_iol
-from fishjax.models.iol import IMAGE_WH, gaussian_px, make_model
+from fishjax.models.iol import IMAGE_WH, FusedLSTMCell, fuse_lstm_params, gaussian_px, make_model
 
 
 def cv_tracks(n=4, frames=80, seed=0):
@@ -59,9 +59,34 @@ def test_shapes_all_variants(tiny_models):
     assert "common_lstm" in names["tiny_ol"] and "lstm_body" not in names["tiny_ol"]
     full = make_model("iol")
     shapes = jax.eval_shape(full.init, jax.random.key(0), x)
-    assert shapes["params"]["common_lstm"]["hi"]["kernel"].shape == (512, 512)
-    assert shapes["params"]["lstm_head"]["hi"]["kernel"].shape == (256, 256)
+    assert shapes["params"]["common_lstm"]["wh"].shape == (4 * 512, 512)
+    assert shapes["params"]["common_lstm"]["wi"].shape == (4 * 512, 3 * 256)
+    assert shapes["params"]["lstm_head"]["wh"].shape == (4 * 256, 256)
     assert shapes["params"]["fc_head"]["kernel"].shape[-1] == 128
+
+
+def test_fused_lstm_cell_equals_flax_cell_with_converted_params():
+    """FusedLSTMCell on fuse_lstm_params(an OptimizedLSTMCell's params) gives the flax cell's outputs,
+    so weights saved in the old per-gate layout load as the same function."""
+    import flax.linen as nn
+
+    ref = nn.OptimizedLSTMCell(16)
+    x = jax.random.normal(jax.random.key(1), (4, 24))
+    carry = tuple(jax.random.normal(k, (4, 16)) for k in jax.random.split(jax.random.key(2)))
+    old = ref.init(jax.random.key(3), carry, x)
+    old = jax.tree.map(lambda a: a + 0.1 * jax.random.normal(jax.random.key(4), a.shape), old)  # non-zero biases
+    (c0, h0), _ = ref.apply(old, carry, x)
+    fused = {"params": fuse_lstm_params(old["params"])}
+    assert set(fused["params"]) == {"wi", "wh", "b"}
+    (c1, h1), out = FusedLSTMCell(16).apply(fused, carry, x)
+    np.testing.assert_allclose(c1, c0, atol=1e-5)
+    np.testing.assert_allclose(h1, h0, atol=1e-5)
+    np.testing.assert_array_equal(out, h1)
+    # A whole model tree: only the LSTM sub-trees change.
+    tree = {"fc_head": {"kernel": np.ones((6, 8))}, "common_lstm": old["params"]}
+    conv = fuse_lstm_params(tree)
+    assert set(conv["common_lstm"]) == {"wi", "wh", "b"}
+    np.testing.assert_array_equal(conv["fc_head"]["kernel"], tree["fc_head"]["kernel"])
 
 
 def test_nll_hand_computed():

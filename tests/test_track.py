@@ -365,6 +365,27 @@ def test_roi_detections_agree_with_whole_frame(video):
         assert (dist < 4.0).mean() >= 0.75  # most robots found, where they are, in frame pixels
 
 
+def test_roi_slot_groups_run_concurrently_give_one_batchs_detections(video, tiny_tab):
+    """Crops split over two concurrent calls (3 + 2 slots; the second skipped when unused) find
+    exactly what one 5-slot call finds, in the same order."""
+    from fishjax.data.coco import read_image, video_frames
+    from fishjax.tab.predict import Predictor
+    from fishjax.track.detector import TABDetector, slot_groups
+
+    assert slot_groups(5, 2) == [(0, 3), (3, 5)] and slot_groups(4, 1) == [(0, 4)] and slot_groups(2, 4) == [(0, 1), (1, 2)]
+    p = Predictor.from_file(None if BUNDLED_TAB.is_file() else tiny_tab)
+    one, two = TABDetector(p, slots=5, threads=1), TABDetector(p, slots=5, threads=2)
+    s = video_frames(load_coco(video))[0]
+    img = read_image(s)
+    for centres in (s.keypoints[:, 1, :2] + 3.0, s.keypoints[:2, 1, :2]):  # all slots; only group 1's
+        a, b = one.rois(img, centres), two.rois(img, centres)
+        assert len(a) == len(b) and (len(a) >= len(centres) or not BUNDLED_TAB.is_file())
+        np.testing.assert_allclose(a.kps, b.kps, atol=1e-4)
+        np.testing.assert_allclose(a.score, b.score, atol=1e-5)
+    red = two._forward_rois(*two._preprocess(img)[:1], np.zeros((5, 2), np.int32))
+    assert red["peaks"].shape[0] == 5
+
+
 def test_roi_geometry_maps_crops_back_to_frame_pixels(video, tiny_tab):
     """Ideal network outputs (the training targets) through the real crops and parsing: every
     robot comes back where it is, in frame pixels, whatever its crop's offset or clamping."""

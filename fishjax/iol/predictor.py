@@ -190,12 +190,16 @@ def save_weights(path, params, meta: dict, dtype=np.float16) -> Path:
 
 
 def load_weights(path) -> tuple[dict, dict]:
-    """(params as float32 arrays, meta) from `save_weights`; also reads bare params msgpack files."""
+    """(params as float32 arrays, meta) from `save_weights`; also reads bare params msgpack files, and
+    files written before the LSTM weights were stored fused (`fuse_lstm_params`)."""
     from flax import serialization
+
+    from fishjax.models.iol import fuse_lstm_params
 
     tree = serialization.msgpack_restore(Path(path).read_bytes())
     meta, params = (tree["meta"], tree["params"]) if "meta" in tree else ({}, tree)
-    return jax.tree.map(lambda a: jnp.asarray(np.asarray(a, np.float32)), params), dict(meta)
+    params = fuse_lstm_params(jax.tree.map(lambda a: np.asarray(a, np.float32), params))
+    return jax.tree.map(jnp.asarray, params), dict(meta)
 
 
 def load_predictor(path_or_name="iol_t30", mode: str = "stream", window: int | None = None) -> IOLPredictor:

@@ -53,6 +53,61 @@ N_KP = 3
 _MIN_STD = 1e-3  # motion units: 0.004 px
 
 KEYPOINTS = ("head", "body", "tail")
+_GATES = ("i", "f", "g", "o")
+
+
+def _stacked_orthogonal(key, shape, dtype=jnp.float32):
+    """(4F, F): one orthogonal (F, F) block per gate, as flax's LSTM cells initialise the recurrent kernel."""
+    f = shape[1]
+    keys = jax.random.split(key, shape[0] // f)
+    return jnp.concatenate([nn.initializers.orthogonal()(k, (f, f), dtype).T for k in keys], 0)
+
+
+def _lecun_normal_out_major(key, shape, dtype=jnp.float32):
+    """(N, D) kernel with lecun-normal statistics for fan-in D (flax's default, transposed)."""
+    return nn.initializers.lecun_normal()(key, shape[::-1], dtype).T
+
+
+class FusedLSTMCell(nn.Module):
+    """LSTM cell with its four gates' weights stored fused: (c, h), x (B, D) -> (c', h'), h' (B, F).
+
+    The same function as flax's `OptimizedLSTMCell` (gates i, f, g, o; c' = f c + i g, h' = o tanh c'),
+    but the parameters are stored already concatenated and output-major, "wi" (4F, D), "wh" (4F, F),
+    "b" (4F,).  Both for speed on XLA:CPU, where one tracking step (5 robots) is a matrix-vector product
+    bound by reading the weights: `OptimizedLSTMCell` keeps eight per-gate kernels and concatenates them
+    on every call, copying the cell's weights each step (the 512-wide common LSTM took 3.1 ms, against
+    0.85 ms for one matmul over as many bytes), and a (4F, D) kernel contracted on its last axis ran
+    1.6x faster than the (D, 4F) one (0.87 against 1.42 ms, 10 MB, interleaved medians).
+    `fuse_lstm_params` converts the old layout.
+    """
+
+    features: int
+
+    @nn.compact
+    def __call__(self, carry, x):
+        c, h = carry
+        f = self.features
+        wi = self.param("wi", _lecun_normal_out_major, (4 * f, x.shape[-1]))
+        wh = self.param("wh", _stacked_orthogonal, (4 * f, f))
+        b = self.param("b", nn.initializers.zeros_init(), (4 * f,))
+        z = jnp.einsum("bd,nd->bn", x, wi) + jnp.einsum("bf,nf->bn", h, wh) + b  # (B, 4F)
+        i, g_f, g, o = jnp.split(z, 4, -1)
+        c = nn.sigmoid(g_f) * c + nn.sigmoid(i) * jnp.tanh(g)
+        h = nn.sigmoid(o) * jnp.tanh(c)
+        return (c, h), h
+
+
+def fuse_lstm_params(params):
+    """Params with flax (Optimized)LSTMCell sub-trees ("ii".."io" kernels, "hi".."ho" kernel + bias)
+    rewritten in `FusedLSTMCell`'s layout; any other tree is returned unchanged (the same function)."""
+    if not isinstance(params, dict):
+        return params
+    if all(f"i{g}" in params and f"h{g}" in params for g in _GATES):
+        cat = lambda parts: jnp.concatenate([jnp.asarray(p) for p in parts], -1).T  # noqa: E731
+        return {"wi": cat(params[f"i{g}"]["kernel"] for g in _GATES),
+                "wh": cat(params[f"h{g}"]["kernel"] for g in _GATES),
+                "b": jnp.concatenate([jnp.asarray(params[f"h{g}"]["bias"]) for g in _GATES])}
+    return {k: fuse_lstm_params(v) for k, v in params.items()}
 
 
 class IOLCell(nn.Module):
@@ -89,14 +144,14 @@ class IOLCell(nn.Module):
         for k, name in enumerate(KEYPOINTS):
             h = nn.gelu(nn.Dense(self.fc_features, name=f"fc_{name}")(feats[:, k]))  # (B, 128)
             if self.variant in ("iol", "il"):
-                c, h = nn.OptimizedLSTMCell(self.kp_features, name=f"lstm_{name}")(carry["kp"][k], h)  # (B, 256)
+                c, h = FusedLSTMCell(self.kp_features, name=f"lstm_{name}")(carry["kp"][k], h)  # (B, 256)
                 kp_carry.append(c)
             hs.append(h)
         if kp_carry:
             new["kp"] = tuple(kp_carry)
         h = jnp.concatenate(hs, -1)  # (B, 3 * 128) or (B, 3 * 256)
         if self.variant in ("iol", "ol"):
-            common_carry, h = nn.OptimizedLSTMCell(self.common_features, name="common_lstm")(carry["common"], h)
+            common_carry, h = FusedLSTMCell(self.common_features, name="common_lstm")(carry["common"], h)
             new["common"] = common_carry
         raw = nn.Dense(N_KP * 5, name="head", kernel_init=nn.initializers.variance_scaling(0.1, "fan_in", "normal"))(h)
         raw = raw.reshape(-1, N_KP, 5)

@@ -18,7 +18,10 @@ default 96: a robot is ~53 net px long and its body point ~29 net px from the sn
 centred on a predicted body point holds the whole robot with ~19 net px (~34 native px) to spare
 for prediction error) are cut from it inside one jitted call (`vmap` of `lax.dynamic_slice`) and
 go through TAB as one (S, crop, crop, 3) batch.  S is fixed (`slots`), unused slots are padding,
-so the call compiles once.  A crop's start is clamped into the network image on the host exactly
+so the call compiles once.  On a CPU the slots are split into `threads` groups (5 -> 3 + 2) run
+as concurrent calls from two threads: XLA:CPU keeps only ~1.5 of 2 cores busy on one 5-crop batch
+of this small network, and two concurrent calls took 12.5 ms against 15.7 ms for one (interleaved
+medians); a group whose slots are all unused is not run.  A crop's start is clamped into the network image on the host exactly
 as `dynamic_slice` clamps it, so detections map back to frame pixels through a `Letterbox` whose
 pad is minus the crop's offset.
 """
@@ -95,16 +98,31 @@ def crop_offsets(centres_net: np.ndarray, crop: int, net_wh: tuple[int, int]) ->
     return np.stack([np.clip(start[:, 0], 0, w - crop), np.clip(start[:, 1], 0, h - crop)], axis=1)
 
 
+def slot_groups(slots: int, threads: int) -> list[tuple[int, int]]:
+    """[start, stop) slot ranges of `threads` near-equal groups, larger first: (5, 2) -> [(0, 3), (3, 5)]."""
+    n = max(1, min(int(threads), slots))
+    sizes = [slots // n + (i < slots % n) for i in range(n)]
+    stops = np.cumsum(sizes)
+    return [(int(b - z), int(b)) for b, z in zip(stops, sizes)]
+
+
 class TABDetector:
     """TAB (a `fishjax.tab.predict.Predictor`) on whole frames and on `slots` ROI crops per call."""
 
-    def __init__(self, predictor, slots: int = 5, crop: int = 96, device_limbs: bool = True, bake: bool = True):
+    def __init__(self, predictor, slots: int = 5, crop: int = 96, device_limbs: bool = True, bake: bool = True,
+                 threads: int = 2):
         import jax
 
         if crop % 32:
             raise ValueError(f"crop must be a multiple of 32 (TAB's stride), got {crop}")
         self.predictor = predictor
         self.slots, self.crop = int(slots), int(crop)
+        self.groups = slot_groups(self.slots, threads)
+        self._pool = None
+        if len(self.groups) > 1:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(len(self.groups) - 1, thread_name_prefix="tab-roi")
         self.net_hw = tuple(predictor.model_cfg.input_hw)
         if crop > min(self.net_hw):
             raise ValueError(f"crop {crop} is larger than the network image {self.net_hw}")
@@ -210,7 +228,7 @@ class TABDetector:
         self.whole(img)
         out["tab_frame_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        self.rois(img, np.array([[w / 2, h / 2]]))
+        self.rois(img, np.full((self.slots, 2), (w / 2, h / 2)))  # every slot group compiles
         out["tab_roi_s"] = time.perf_counter() - t0
         self.times = {}
         return out
@@ -223,13 +241,24 @@ class TABDetector:
             return jax.device_get(self._whole_baked(net[None]))
         return jax.device_get(self.predictor._forward(self.predictor.variables, net[None]))
 
-    def _forward_rois(self, net: np.ndarray, offsets: np.ndarray) -> dict:
-        """Network image, (slots, 2) int32 crop offsets -> outputs of batch `slots` (numpy)."""
+    def _forward_group(self, net: np.ndarray, offsets: np.ndarray) -> dict:
+        """Network image, (G, 2) int32 crop offsets -> reduced outputs of batch G (numpy)."""
         import jax
 
         if self.bake:
             return jax.device_get(self._roi_baked(net, offsets))
         return jax.device_get(self._roi_forward(self.predictor.variables, net, offsets))
+
+    def _forward_rois(self, net: np.ndarray, offsets: np.ndarray, n_used: int | None = None) -> dict:
+        """Network image, (slots, 2) int32 crop offsets -> reduced outputs of the first slots (numpy),
+        at least `n_used` of them (default all): one call per slot group, concurrently."""
+        n_used = self.slots if n_used is None else n_used
+        groups = [(a, b) for a, b in self.groups if a < max(n_used, 1)]
+        futures = [self._pool.submit(self._forward_group, net, offsets[a:b]) for a, b in groups[1:]]
+        outs = [self._forward_group(net, offsets[slice(*groups[0])])] + [f.result() for f in futures]
+        if len(outs) == 1:
+            return outs[0]
+        return {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
 
     def prepare(self, image: np.ndarray) -> None:
         """Letterbox `image` now (the tracker calls this while IOL's last step is still running);
@@ -272,7 +301,7 @@ class TABDetector:
         padded = np.zeros((self.slots, 2), np.int32)
         padded[:n] = offsets
         t0 = self._tick("prepare", t0)
-        out = self._forward_rois(net, padded)
+        out = self._forward_rois(net, padded, n)
         t0 = self._tick("tab_roi", t0)
         parts = []
         c, e = self.crop, EDGE_NET_PX
@@ -423,7 +452,7 @@ class OracleTABDetector(TABDetector):
     def _forward_whole(self, net):
         return self._stack([self._targets((0, 0), net.shape[:2])])
 
-    def _forward_rois(self, net, offsets):
+    def _forward_rois(self, net, offsets, n_used=None):
         import jax
 
         return jax.device_get(self._reduce(self._stack([self._targets(o, (self.crop, self.crop)) for o in offsets])))
