@@ -197,3 +197,33 @@ def test_hash_normal_moments():
     assert u.min() > 0.0 and u.max() < 1.0
     z2 = np.asarray(jax.jit(lambda k: E.hash_normal(k, (200_000,)))(jax.random.key(1)))
     assert abs(np.corrcoef(z, z2)[0, 1]) < 0.01
+
+
+def test_gated_contact_projection_equals_the_full_one_on_a_mixed_batch():
+    """collide_gated skips the disc pairs of worlds whose robots are far apart: the same positions and
+    contacts as collide_batch on every world, when few or many worlds (more than a chunk) are crowded."""
+    from fishjax.formation import physics
+
+    p = E.make_params("full")
+    n_worlds = 48
+    k_reset, k_pos, k_act = jax.random.split(jax.random.key(5), 3)
+    _, s = jax.jit(jax.vmap(E.reset, in_axes=(0, None)))(jax.random.split(k_reset, n_worlds), p)
+    spread = jnp.linspace(0.05, 0.8, n_worlds)[:, None, None]  # crowded .. far apart (some at the walls)
+    pos = jnp.asarray(p.centre_m) + spread * jax.random.normal(k_pos, (n_worlds, 3, 2))
+    s = s.replace(world=s.world.replace(pos=pos, speed=jnp.full((n_worlds, 3), 0.25)))
+    a = jax.random.uniform(k_act, (n_worlds, 3, 3), minval=jnp.array([0.0, 0.0, -0.8]), maxval=jnp.array([3.0, 0.8, 0.8]))
+    z = jax.random.normal(jax.random.key(6), (n_worlds, 11))
+
+    @jax.jit
+    def run(z, ws, a):
+        _, pos0, _, off_c, off_w = jax.vmap(physics.integrate, in_axes=(0, 0, 0, None))(z, ws, a, p.world)
+        pool = jnp.array([p.world.pool_w_m, p.world.pool_h_m])
+        full = physics.collide_batch(pos0, off_c, off_w, ws.alive, pool, 2)
+        gated = [physics.collide_gated(pos0, off_c, off_w, ws.alive, pool, 2, chunk) for chunk in (4, 48)]
+        return full, gated, physics.walls_only(pos0, off_c, off_w, pool, 2)[1]
+
+    (pos_f, c_f), gated, far = run(z, s.world, a)
+    assert 5 < int(far.sum()) < n_worlds - 5 and int(c_f.sum()) > 10  # both paths are exercised
+    for pos_g, c_g in gated:
+        np.testing.assert_allclose(pos_g, pos_f, atol=1e-6)
+        np.testing.assert_array_equal(c_g, c_f)

@@ -486,14 +486,17 @@ def batch_noise(key, n_worlds: int, n: int):
     return dict(z_world=z[:, :dw], z_obs=z[:, dw:].reshape(n_worlds, n, 3), u_drop=hash_uniform(key_u, (n_worlds, n)))
 
 
-def step_batch(key, state: FormationState, action, params: FormationParams, params_axis=None, reset_chunk: int = 32):
+def step_batch(key, state: FormationState, action, params: FormationParams, params_axis=None, reset_chunk: int = 32,
+               contact_chunk: int | None = None):
     """`vmap(step_auto)` over W worlds, faster: state and action have a leading world axis (W, ...).
 
     params: one FormationParams for all worlds (params_axis=None) or one per world (params_axis=0).
     Differs from vmapping `step_auto` in two ways that leave the distribution of everything unchanged:
     the noise of all worlds is one draw (`batch_noise`), and `reset` is computed only for the worlds that
     finished, `reset_chunk` at a time (a vmapped `step_auto` resets every world every step and throws
-    most of it away).  The finished world w restarts from `reset(fold_in(key_reset, w))`.
+    most of it away).  The finished world w restarts from `reset(fold_in(key_reset, w))`.  The disc-pair
+    contact projection runs only where two robots may touch (`physics.collide_gated`, `contact_chunk`
+    worlds at a time; 0: every world).
     Returns (obs (W, R, OBS_DIM), state, reward (W, R), terminated (W,), truncated (W,), info).
     """
     n_worlds = action.shape[0]
@@ -501,7 +504,7 @@ def step_batch(key, state: FormationState, action, params: FormationParams, para
     noise = batch_noise(key_noise, n_worlds, params.n_robots)
     pa = params_axis
     action, act_hist, sim_action = jax.vmap(_actuate, in_axes=(0, 0, pa))(state, action, params)
-    ws, contact = physics.step_batch(noise["z_world"], state.world, sim_action, params.world, pa)
+    ws, contact = physics.step_batch(noise["z_world"], state.world, sim_action, params.world, pa, contact_chunk)
     obs, new, r, terminated, truncated, info = jax.vmap(_after_physics, in_axes=(0, 0, 0, 0, 0, 0, pa))(
         noise, state, action, act_hist, ws, contact, params)
     info = dict(info, final_obs=obs)

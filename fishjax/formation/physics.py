@@ -32,20 +32,26 @@ def integrate(z, state: world.EnvState, action, params: world.EnvParams):
     return new, new.pos, u, midline_offsets(a, q, kin.COLLIDE_S), midline_offsets(a, q, kin.WALL_S)
 
 
-def step_batch(z, state: world.EnvState, action, params: world.EnvParams, params_axis=None):
+def step_batch(z, state: world.EnvState, action, params: world.EnvParams, params_axis=None,
+               contact_chunk: int | None = None):
     """`world.step` for W worlds with their noise given: z (W, 2 + 3R) standard normals, state and
     action (W, R, 3) with a leading world axis; params shared (params_axis None) or per world (0).
-    Returns (state, contact (W, R) bool: discs touching after the step, as env.contacts)."""
+    The disc-pair projection runs only for the worlds where two robots may touch (`collide_gated`,
+    `contact_chunk` of them at a time; 0: every world, ungated).  Returns (state, contact (W, R) bool: discs touching after the
+    step, as env.contacts)."""
     new, pos0, u, off_c, off_w = jax.vmap(integrate, in_axes=(0, 0, 0, params_axis))(z, state, action, params)
     pool_wh = jnp.stack([jnp.asarray(params.pool_w_m, jnp.float32), jnp.asarray(params.pool_h_m, jnp.float32)], -1)
-    pos, contact = collide_batch(pos0, off_c, off_w, state.alive, pool_wh, params.collide_iters)
+    if contact_chunk == 0:
+        pos, contact = collide_batch(pos0, off_c, off_w, state.alive, pool_wh, params.collide_iters)
+    else:
+        pos, contact = collide_gated(pos0, off_c, off_w, state.alive, pool_wh, params.collide_iters, contact_chunk)
     return jax.vmap(world.settle, in_axes=(0, 0, 0, 0, 0, params_axis))(state, new, pos0, u, pos, params), contact
 
 
 def step(z, state: world.EnvState, action, params: world.EnvParams):
     """`world.step` with its noise given: z (2 + 3 R,) standard normals (`jax.random.normal(key, (2 + 3R,))`
     is what `world.step` draws).  Returns (state, contact (R,) bool)."""
-    ws, contact = step_batch(z[None], jax.tree.map(lambda x: x[None], state), action[None], params)
+    ws, contact = step_batch(z[None], jax.tree.map(lambda x: x[None], state), action[None], params, contact_chunk=0)
     return jax.tree.map(lambda x: x[0], ws), contact[0]
 
 
@@ -120,3 +126,64 @@ def collide_batch(pos, off_c, off_w, alive, pool_wh, collide_iters: int):
         t = jnp.any(dist < rsum + 1e-3, axis=(0, 1)) & lv
         touch[i], touch[j] = touch[i] | t, touch[j] | t
     return jnp.stack([px.T, py.T], -1), jnp.stack(touch, -1)
+
+
+def reach(off_c):
+    """(..., R) how far a robot's collision discs reach from its joint 1: max_k |offset_k| + r_k, from
+    offsets (..., R, K, 2)."""
+    r = np.asarray(kin.COLLIDE_R, np.float32)
+    return jnp.max(jnp.sqrt(jnp.sum(off_c * off_c, -1)) + r, axis=-1)
+
+
+def walls_only(pos, off_c, off_w, pool_wh, collide_iters: int):
+    """The projection of `collide_batch` with the robot pairs left out (walls only), and whether that is
+    exactly it: pos (W, R, 2), offsets as collide_batch, pool_wh (W, 2) or (2,).  Returns (pos (W, R, 2),
+    far (W,) bool).  far: at the start of every iteration and at the end, every pair's joint-1 distance
+    exceeds the sum of the two robots' `reach` (+ the 1e-3 m contact tolerance, + 1e-3 for rounding), so
+    no disc pair overlaps or touches: the pair pushes are exactly 0 and `collide_batch` gives this."""
+    n = pos.shape[1]
+    px, py = pos[..., 0].T, pos[..., 1].T  # (R, W)
+    owx, owy = off_w[..., 0].transpose(1, 2, 0), off_w[..., 1].transpose(1, 2, 0)
+    pool_wh = jnp.broadcast_to(pool_wh, (pos.shape[0], 2))
+    pw, ph = pool_wh[:, 0], pool_wh[:, 1]
+    r_w = np.asarray(kin.WALL_R, np.float32)[:, None]
+    rc = reach(off_c).T  # (R, W)
+    pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+
+    def apart(px, py):
+        ok = jnp.ones(px.shape[1], bool)
+        for i, j in pairs:
+            lim = rc[i] + rc[j] + 2e-3
+            ok = ok & ((px[i] - px[j]) ** 2 + (py[i] - py[j]) ** 2 > lim * lim)
+        return ok
+
+    far = apart(px, py)
+    for _ in range(collide_iters):
+        cx, cy = px[:, None, :] + owx, py[:, None, :] + owy  # (R, Kw, W)
+        px = px + jnp.max(jnp.maximum(r_w - cx, 0.0), axis=1) - jnp.max(jnp.maximum(cx + r_w - pw, 0.0), axis=1)
+        py = py + jnp.max(jnp.maximum(r_w - cy, 0.0), axis=1) - jnp.max(jnp.maximum(cy + r_w - ph, 0.0), axis=1)
+        far = far & apart(px, py)
+    return jnp.stack([px.T, py.T], -1), far
+
+
+def collide_gated(pos, off_c, off_w, alive, pool_wh, collide_iters: int, chunk: int | None = None):
+    """`collide_batch` (same arguments, same result) computing the disc pairs only where they can matter:
+    every world gets the walls-only projection (`walls_only`); the worlds where two robots may touch
+    are gathered `chunk` at a time (default max(64, W // 8)) through `collide_batch` and scattered back.
+    Returns (pos (W, R, 2), contact (W, R) bool)."""
+    n_worlds, n = pos.shape[0], pos.shape[1]
+    pos_w, far = walls_only(pos, off_c, off_w, pool_wh, collide_iters)
+    k = min(n_worlds, chunk or max(64, n_worlds // 8))
+    pool_wh = jnp.broadcast_to(pool_wh, (n_worlds, 2))
+
+    def body(carry):
+        pending, pos_out, contact = carry
+        idx = jnp.nonzero(pending, size=k, fill_value=n_worlds)[0]  # (k,), n_worlds = none left
+        safe = jnp.minimum(idx, n_worlds - 1)
+        p, c = collide_batch(pos[safe], off_c[safe], off_w[safe], alive[safe], pool_wh[safe], collide_iters)
+        return (pending.at[idx].set(False, mode="drop"), pos_out.at[idx].set(p, mode="drop"),
+                contact.at[idx].set(c, mode="drop"))
+
+    init = (~far, pos_w, jnp.zeros((n_worlds, n), bool))
+    _, pos_out, contact = jax.lax.while_loop(lambda c: jnp.any(c[0]), body, init)
+    return pos_out, contact

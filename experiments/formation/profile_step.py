@@ -1,0 +1,160 @@
+"""Where `env.step_batch` spends its time: variants of the bench's scanned step with pieces stubbed out,
+timed round-robin in one process (medians), so the ratios share the machine's load.
+
+    nice -n 15 python experiments/formation/profile_step.py --worlds 16384 --steps 30 --reps 9
+
+Each variant is a scan of `--steps` steps over W worlds of 3 robots from the bench's start (full noise,
+random points of the schedule, zero actions), reducing something of every output so nothing is
+dead-code eliminated ("obs" is consumed too, which `formation bench` does not do).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import jax
+import jax.numpy as jnp
+
+from fishjax.formation import env as E
+from fishjax.formation import physics
+
+
+def make_variants(params, n_worlds):
+    pw = params.world
+
+    def full(k, s, a):
+        obs, s2, r, term, trunc, info = E.step_batch(k, s, a, params)
+        return s2, r.sum() + trunc.sum() + obs.sum()
+
+    def full_ungated(k, s, a):  # the contact projection on every world (before collide_gated)
+        obs, s2, r, term, trunc, info = E.step_batch(k, s, a, params, contact_chunk=0)
+        return s2, r.sum() + trunc.sum() + obs.sum()
+
+    def full_no_obs(k, s, a):  # what `formation bench` sums
+        obs, s2, r, term, trunc, info = E.step_batch(k, s, a, params)
+        return s2, r.sum() + trunc.sum()
+
+    def noise_only(k, s, a):
+        n = E.batch_noise(k, n_worlds, 3)
+        return s, n["z_world"].sum() + n["z_obs"].sum() + n["u_drop"].sum()
+
+    def integrate_only(k, s, a):
+        z = E.batch_noise(k, n_worlds, 3)["z_world"]
+        a2, hist, sim = jax.vmap(E._actuate, in_axes=(0, 0, None))(s, a, params)
+        new, pos0, u, off_c, off_w = jax.vmap(physics.integrate, in_axes=(0, 0, 0, None))(z, s.world, sim, pw)
+        return s.replace(world=new, act_hist=hist), off_c.sum() + off_w.sum()
+
+    def physics_only(iters):
+        def f(k, s, a):
+            z = E.batch_noise(k, n_worlds, 3)["z_world"]
+            a2, hist, sim = jax.vmap(E._actuate, in_axes=(0, 0, None))(s, a, params)
+            ws, contact = physics.step_batch(z, s.world, sim, pw.replace(collide_iters=iters))
+            return s.replace(world=ws, act_hist=hist, contact=contact), contact.sum()
+        return f
+
+    def after_only(k, s, a):  # observation, measurement, reward, errors on the free-swimming step
+        noise = E.batch_noise(k, n_worlds, 3)
+        a2, hist, sim = jax.vmap(E._actuate, in_axes=(0, 0, None))(s, a, params)
+        new, u = jax.vmap(jax.tree_util.Partial(__import__("fishjax.sim.world", fromlist=["x"]).integrate),
+                          in_axes=(0, 0, 0, None))(noise["z_world"], s.world, sim, pw)
+        contact = jnp.zeros((n_worlds, 3), bool)
+        obs, s2, r, term, trunc, info = jax.vmap(E._after_physics, in_axes=(0, 0, 0, 0, 0, 0, None))(
+            noise, s, a2, hist, new, contact, params)
+        return s2, r.sum() + obs.sum() + trunc.sum()
+
+    def observe_only(k, s, a):
+        obs = jax.vmap(E.observe, in_axes=(0, None))(s, params)
+        return s.replace(t=s.t + 1), obs.sum()
+
+    def baseline_only(k, s, a):
+        from fishjax.formation import baseline
+        act = jax.vmap(baseline.act, in_axes=(0, None))(s, params)
+        return s.replace(t=s.t + 1), act.sum()
+
+    def reward_errors_only(k, s, a):
+        r = jax.vmap(E.reward, in_axes=(0, 0, 0, 0, None))(s, a, a, s.contact, params)
+        er, eg = jax.vmap(E.errors, in_axes=(0, None))(s, params)
+        return s.replace(t=s.t + 1), r.sum() + er.sum() + eg.sum()
+
+    def measure_only(k, s, a):  # the tracker model + apply_measurement (estimates, assignment)
+        noise = E.batch_noise(k, n_worlds, 3)
+
+        def one(noise, s, a):
+            pose = jnp.concatenate([s.world.pos, s.world.heading[:, None]], -1)
+            pose_hist = jnp.concatenate([pose[None], s.pose_hist[:-1]], 0)
+            z = noise["z_obs"]
+            seen = pose_hist[s.latency] + jnp.concatenate(
+                [params.pos_noise_m * z[:, :2], params.heading_noise_rad * z[:, 2:3]], -1)
+            dropped = (noise["u_drop"] < params.drop_prob) & (params.drop_prob > 0)
+            new = s.replace(t=s.t + 1, pose_hist=pose_hist)
+            return E.apply_measurement(s, new, seen, dropped, a, params)
+
+        s2 = jax.vmap(one)(noise, s, a)
+        return s2, s2.vel_est.sum()
+
+    return {"full": full, "full_ungated": full_ungated, "measure": measure_only, "full_no_obs": full_no_obs, "noise": noise_only, "integrate": integrate_only,
+            "physics_iters2": physics_only(params.world.collide_iters), "physics_iters0": physics_only(0),
+            "after_physics": after_only, "observe": observe_only, "baseline": baseline_only,
+            "reward_errors": reward_errors_only}
+
+
+def build(step, params, n_worlds, n_steps):
+    @jax.jit
+    def run(key):
+        key_reset, key_t, key_run = jax.random.split(key, 3)
+        _, s = jax.vmap(E.reset, in_axes=(0, None))(jax.random.split(key_reset, n_worlds), params)
+        s = s.replace(t=(jax.random.uniform(key_t, (n_worlds,)) * s.phase_start[:, -1]).astype(jnp.int32))
+        a = jnp.zeros((n_worlds, params.n_robots, 2))
+
+        def body(s, k):
+            s2, stat = step(k, s, a)
+            return s2, stat
+
+        return jax.lax.scan(body, s, jax.random.split(key_run, n_steps))[1]
+
+    return run
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--worlds", type=int, default=16384)
+    ap.add_argument("--steps", type=int, default=100)
+    ap.add_argument("--reps", type=int, default=5)
+    ap.add_argument("--only", nargs="*", default=None)
+    args = ap.parse_args()
+    params = E.make_params("full")
+    variants = make_variants(params, args.worlds)
+    names = args.only or list(variants)
+    runs, compile_s = {}, {}
+    for n in names:
+        runs[n] = build(variants[n], params, args.worlds, args.steps)
+        t0 = time.perf_counter()
+        jax.block_until_ready(runs[n](jax.random.key(0)))
+        compile_s[n] = time.perf_counter() - t0
+    times = {n: [] for n in names}
+    cpu = {n: [] for n in names}
+    for rep in range(args.reps):
+        for n in names:
+            t0, c0 = time.perf_counter(), time.process_time()
+            jax.block_until_ready(runs[n](jax.random.key(rep + 1)))
+            times[n].append(time.perf_counter() - t0)
+            cpu[n].append(time.process_time() - c0)
+    out = {}
+    for n in names:
+        t = sorted(times[n])[len(times[n]) // 2]
+        c = sorted(cpu[n])[len(cpu[n]) // 2]
+        print(n, "wall", [round(x, 3) for x in sorted(times[n])], "cpu", [round(x, 3) for x in sorted(cpu[n])])
+        out[n] = dict(cpu_us_per_world_step=1e6 * c / (args.worlds * args.steps),us_per_world_step=1e6 * t / (args.worlds * args.steps),
+                      world_steps_per_s=args.worlds * args.steps / t, compile_s=round(compile_s[n], 1))
+    ref = out[names[0]]["us_per_world_step"]
+    for n in names:
+        out[n]["ratio_to_first"] = out[n]["us_per_world_step"] / ref
+        print(f"{n:16s} cpu {out[n]['cpu_us_per_world_step']:7.3f} us  wall {out[n]['us_per_world_step']:7.3f} us/world-step  {out[n]['world_steps_per_s']:10.3e}/s  "
+              f"x{out[n]['ratio_to_first']:.2f}  (compile {out[n]['compile_s']} s)", flush=True)
+    print(json.dumps(dict(worlds=args.worlds, steps=args.steps, reps=args.reps, variants=out)))
+
+
+if __name__ == "__main__":
+    main()
