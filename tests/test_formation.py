@@ -227,3 +227,26 @@ def test_gated_contact_projection_equals_the_full_one_on_a_mixed_batch():
     for pos_g, c_g in gated:
         np.testing.assert_allclose(pos_g, pos_f, atol=1e-6)
         np.testing.assert_array_equal(c_g, c_f)
+
+
+def test_reset_keeps_robots_apart_and_leaves_apart_starts_as_the_simulator_draws_them():
+    from fishjax.sim import world
+
+    p = E.make_params("none")
+    keys = jax.random.split(jax.random.key(11), 512)
+
+    @jax.jit
+    def run(keys):
+        key_w = jax.vmap(lambda k: jax.random.split(k, 5)[0])(keys)
+        raw = jax.vmap(lambda k: world.reset(k, p.world, n_robots=3))(key_w)
+        _, s = jax.vmap(E.reset, in_axes=(0, None))(keys, p)
+        tries = jax.vmap(lambda k: E.separated_start(k, p)[1])(key_w)
+        clear = jax.vmap(E.clearance, in_axes=(0, None))
+        return clear(raw, p), clear(s.world, p), tries, raw.pos, s.world.pos
+
+    c_raw, c_new, tries, pos_raw, pos_new = run(keys)
+    assert int((c_raw < p.min_clearance_m).sum()) > 5  # the simulator's draws do come close
+    assert float(c_new.min()) >= p.min_clearance_m
+    first = np.asarray(tries) == 1
+    np.testing.assert_array_equal(first, np.asarray(c_raw) >= p.min_clearance_m)
+    np.testing.assert_array_equal(np.asarray(pos_new)[first], np.asarray(pos_raw)[first])

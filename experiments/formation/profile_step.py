@@ -11,6 +11,7 @@ dead-code eliminated ("obs" is consumed too, which `formation bench` does not do
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 
@@ -94,10 +95,53 @@ def make_variants(params, n_worlds):
         s2 = jax.vmap(one)(noise, s, a)
         return s2, s2.vel_est.sum()
 
-    return {"full": full, "full_ungated": full_ungated, "measure": measure_only, "full_no_obs": full_no_obs, "noise": noise_only, "integrate": integrate_only,
+    last = lambda t: jax.tree.map(lambda x: jnp.moveaxis(x, 0, -1), t)  # noqa: E731
+
+    def observe_wl(k, s, a):  # the state stored worlds-last, vmapped on the last axis
+        obs = jax.vmap(E.observe, in_axes=(-1, None), out_axes=-1)(s, params)
+        return s.replace(t=s.t + 1), obs.sum()
+
+    def after_wl(k, s, a):
+        noise = last(E.batch_noise(k, n_worlds, 3))
+        al = jnp.moveaxis(a, 0, -1)
+        a2, hist, sim = jax.vmap(E._actuate, in_axes=(-1, -1, None), out_axes=-1)(s, al, params)
+        new, u = jax.vmap(__import__("fishjax.sim.world", fromlist=["x"]).integrate,
+                          in_axes=(-1, -1, -1, None), out_axes=-1)(noise["z_world"], s.world, sim, pw)
+        contact = jnp.zeros((3, n_worlds), bool)
+        obs, s2, r, term, trunc, info = jax.vmap(E._after_physics, in_axes=(-1, -1, -1, -1, -1, -1, None),
+                                                 out_axes=-1)(noise, s, a2, hist, new, contact, params)
+        return s2, r.sum() + obs.sum() + trunc.sum()
+
+    variants_wl = {"observe_wl": observe_wl, "after_wl": after_wl}
+    for v in variants_wl.values():
+        v.worlds_last = True
+
+    return {**variants_wl, "full": full, "full_ungated": full_ungated, "measure": measure_only, "full_no_obs": full_no_obs, "noise": noise_only, "integrate": integrate_only,
             "physics_iters2": physics_only(params.world.collide_iters), "physics_iters0": physics_only(0),
             "after_physics": after_only, "observe": observe_only, "baseline": baseline_only,
             "reward_errors": reward_errors_only}
+
+
+def load_old(rev):
+    """env.py and baseline.py of git revision `rev` as modules (old_env, old_baseline), on today's physics."""
+    import subprocess
+    import sys
+    import types
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    mods = {}
+    for name in ("env", "baseline"):
+        src = subprocess.run(["git", "-C", str(root), "show", f"{rev}:fishjax/formation/{name}.py"],
+                             capture_output=True, text=True, check=True).stdout
+        src = src.replace("from fishjax.formation import env as E", "import old_env as E")
+        src = src.replace("from fishjax.formation import baseline", "import old_baseline as baseline")
+        m = types.ModuleType(f"old_{name}")
+        sys.modules[f"old_{name}"] = m
+        mods[name] = (m, src)
+    for m, src in mods.values():
+        exec(compile(src, m.__name__, "exec"), m.__dict__)
+    return mods["env"][0]
 
 
 def build(step, params, n_worlds, n_steps):
@@ -107,6 +151,8 @@ def build(step, params, n_worlds, n_steps):
         _, s = jax.vmap(E.reset, in_axes=(0, None))(jax.random.split(key_reset, n_worlds), params)
         s = s.replace(t=(jax.random.uniform(key_t, (n_worlds,)) * s.phase_start[:, -1]).astype(jnp.int32))
         a = jnp.zeros((n_worlds, params.n_robots, 2))
+        if getattr(step, "worlds_last", False):
+            s = jax.tree.map(lambda x: jnp.moveaxis(x, 0, -1), s)
 
         def body(s, k):
             s2, stat = step(k, s, a)
@@ -123,9 +169,22 @@ def main():
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--only", nargs="*", default=None)
+    ap.add_argument("--old", default=None, help="git revision: add variant full_old, its env.step_batch")
     args = ap.parse_args()
     params = E.make_params("full")
     variants = make_variants(params, args.worlds)
+    if args.old:
+        old = load_old(args.old)
+        p_old = old.make_params("full")
+
+        def conv(s, cls):
+            return cls(**{f.name: getattr(s, f.name) for f in dataclasses.fields(s)})
+
+        def full_old(k, s, a):
+            obs, s2, r, term, trunc, info = old.step_batch(k, conv(s, old.FormationState), a, p_old)
+            return conv(s2, E.FormationState), r.sum() + trunc.sum() + obs.sum()
+
+        variants["full_old"] = full_old
     names = args.only or list(variants)
     runs, compile_s = {}, {}
     for n in names:

@@ -11,7 +11,8 @@ SPL's radial dynamics (linearised, delta = rho - R*, psi = heading - tangent) ar
 delta'' + v kappa delta' + (v / R*)^2 delta = 0: stiffness (v / R*)^2 only, in resonance with a uniform
 current seen from the orbiting robot.  A radial term u += v lam delta raises it to v^2 (1 / R*^2 + lam).
 
-Collisions: a neighbour in a corridor ahead slows the robot (down to 20 %) and turns it away.
+Collisions: a neighbour (its joint 1, head or tail) in a corridor ahead slows the robot (down to 20 %)
+and turns it away.
 
 Spacing: the gap to the robot ahead is regulated through speed, v_k = v0 + k_gap (e_ahead - e_behind) / 2
 (a Laplacian consensus on the ring of gap errors; they sum to zero, so they all go to zero).
@@ -36,6 +37,13 @@ class BaselineParams:
     avoid_range_m: float = 0.6  # joint-1 distance at which a robot ahead starts to matter (< the 60-deg chord, 0.6 m)
     avoid_width_m: float = 0.25  # half-width of the corridor ahead
     avoid_turn_radps: float = 1.5  # was 0.8: contact onsets in the approach 0.62 -> 0.41 per start (64 starts)
+    # A neighbour is also its head and tail points (weight avoid_body on their threat; 0 = joint 1 only),
+    # each within body_range_m: approach contact onsets 0.22 -> 0.12 (seed 0) and 0.41 -> 0.25 (seed 1),
+    # 64 starts each, noise-free.  body_range_m < 0.47 m, the 30-60-90 follower's distance to its leader's
+    # tail (0.5 biased that formation's radius by 1.4 cm); a 0.3 m corridor did no better.
+    avoid_body: float = 1.0
+    body_range_m: float = 0.45
+    avoid_slow: float = 0.8  # the worst threat takes this share of the speed
     use_drift: bool = struct.field(pytree_node=False, default=True)
     kappa: float = 5.0  # 1/m: steering gain onto the circle
     k_gap_mps: float = 0.4  # m/s per rad of gap error
@@ -43,6 +51,24 @@ class BaselineParams:
     v_min_mps: float = 0.05
     v_max_mps: float = 0.32
     u_max_radps: float = 1.2
+
+
+HEAD_AHEAD_M = 0.19  # the first collision disc's centre ahead of joint 1 (kinematics: 0.224 - 0.035)
+TAIL_BEHIND_M = 0.16  # the last one's behind it (0.38 - 0.224)
+
+
+def _threat(pose, ch, sh, along, range_m, bp: BaselineParams):
+    """How much robot j's point `along` m ahead of its joint 1 (on its heading) threatens robot i:
+    pose (R, 3), ch/sh (R,) cos/sin of the headings -> (threat (R, R) in [0, 1], left (R, R) m, the point's
+    sideways offset in i's frame).  A threat needs the point ahead of i's joint 1, within avoid_width_m of
+    its course and within range_m; it grows linearly as the point comes closer."""
+    pt = pose[:, :2] + along * jnp.stack([ch, sh], -1)
+    d = pt[None, :, :] - pose[:, None, :2]  # (i, j): j's point relative to i
+    fwd = ch[:, None] * d[..., 0] + sh[:, None] * d[..., 1]
+    left = -sh[:, None] * d[..., 0] + ch[:, None] * d[..., 1]
+    dist = jnp.sqrt(fwd ** 2 + left ** 2 + 1e-9) + 10.0 * jnp.eye(pose.shape[0])
+    ahead = (fwd > 0.0) & (jnp.abs(left) < bp.avoid_width_m)
+    return jnp.where(ahead, jnp.clip((range_m - dist) / range_m, 0.0, 1.0), 0.0), left
 
 
 def act(state: E.FormationState, params: E.FormationParams, bp: BaselineParams = BaselineParams()):
@@ -62,15 +88,16 @@ def act(state: E.FormationState, params: E.FormationParams, bp: BaselineParams =
     v = v - near * jnp.sum(state.drift_est * jnp.stack([jnp.cos(pose[:, 2]), jnp.sin(pose[:, 2])], -1), -1)
     v = jnp.clip(v, bp.v_min_mps, bp.v_max_mps)
     # Collision avoidance: a neighbour close ahead slows the robot and turns it away.
-    d = pose[None, :, :2] - pose[:, None, :2]  # (i, j): j relative to i
     ch, sh = jnp.cos(pose[:, 2]), jnp.sin(pose[:, 2])
-    fwd = ch[:, None] * d[..., 0] + sh[:, None] * d[..., 1]
-    left = -sh[:, None] * d[..., 0] + ch[:, None] * d[..., 1]
-    dist = jnp.sqrt(fwd ** 2 + left ** 2 + 1e-9) + 10.0 * jnp.eye(pose.shape[0])
-    ahead = (fwd > 0.0) & (jnp.abs(left) < bp.avoid_width_m)
-    threat = jnp.where(ahead, jnp.clip((bp.avoid_range_m - dist) / bp.avoid_range_m, 0.0, 1.0), 0.0)  # (i, j)
-    v = v * (1.0 - 0.8 * jnp.max(threat, axis=1))
-    u_avoid = -bp.avoid_turn_radps * jnp.sum(threat * jnp.sign(left + 1e-6), axis=1)
+    threat, left = _threat(pose, ch, sh, 0.0, bp.avoid_range_m, bp)
+    side = threat * jnp.sign(left + 1e-6)
+    for along in (HEAD_AHEAD_M, -TAIL_BEHIND_M):  # weight 0: exactly the joint-1-only law
+        t_k, l_k = _threat(pose, ch, sh, along, bp.body_range_m, bp)
+        threat = jnp.maximum(threat, bp.avoid_body * t_k)
+        side = side + bp.avoid_body * t_k * jnp.sign(l_k + 1e-6)
+    side = jnp.clip(side, -1.0, 1.0)
+    v = v * (1.0 - bp.avoid_slow * jnp.max(threat, axis=1))
+    u_avoid = -bp.avoid_turn_radps * jnp.sum(side, axis=1)
     # The simulator moves a robot along its heading at the end of the step, so on a circle the heading
     # lags the tangent by half a step's turn; SPL is sensitive to it (a 1.4 % smaller circle).
     h = pose[:, 2] + 0.5 * params.world.dt_s * v / params.radius_m

@@ -99,6 +99,10 @@ class FormationParams:
     lost_m: float = 1.0  # terminated when a robot is this far off the circle
     wall_margin_m: float = 0.25
     assign_margin: float = 0.05  # rad^2: hysteresis of the gap assignment
+    # Reset: the simulator's random poses may touch; a start is redrawn (up to reset_tries times) until
+    # every two robots' collision discs are at least this far apart (surface to surface).
+    min_clearance_m: float = 0.1
+    reset_tries: int = struct.field(pytree_node=False, default=16)
 
 
 def make_params(noise: str = "none", eval_schedule: bool = False, n_robots: int = 3, **kw) -> FormationParams:
@@ -215,6 +219,19 @@ def ground_velocity(obs_hist, params: FormationParams):
     return jnp.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], -1), h
 
 
+def clearance(world_state, params: FormationParams):
+    """() m: the smallest surface-to-surface distance between two live robots' collision discs
+    (negative when they overlap; 1e3 with fewer than two live robots)."""
+    p, a, q = world.pose(world_state, params.world)
+    c = kin.midline_points(p, a, q, kin.COLLIDE_S)  # (R, K, 2)
+    r = jnp.asarray(kin.COLLIDE_R)
+    d = jnp.sqrt(jnp.sum((c[:, None, :, None] - c[None, :, None, :]) ** 2, -1) + 1e-12)  # (R, R, K, K)
+    gap = jnp.min(d - (r[:, None] + r[None, :]), axis=(2, 3))
+    n = c.shape[0]
+    pair = ~jnp.eye(n, dtype=bool) & world_state.alive[:, None] & world_state.alive[None, :]
+    return jnp.min(jnp.where(pair, gap, 1e3))
+
+
 def contacts(world_state, params: FormationParams):
     """(R,) bool: the robot's collision discs touch another robot's (the simulator's contact model)."""
     p, a, q = world.pose(world_state, params.world)
@@ -320,11 +337,29 @@ def _schedule(key, params: FormationParams):
     return formation.astype(jnp.int32), starts.astype(jnp.int32)
 
 
+def separated_start(key, params: FormationParams):
+    """`world.reset(key)`, redrawn from fold_in(key, i) (i = 1 .. reset_tries - 1) while two robots are
+    closer than `min_clearance_m` (`clearance`).  A start that is apart on the first draw is the
+    simulator's own, unchanged.  Returns (world state, tries () int used)."""
+    n = params.n_robots
+
+    def draw(i):
+        return world.reset(jax.random.fold_in(key, i), params.world, n_robots=n)
+
+    def cond(c):
+        i, ws = c
+        return (clearance(ws, params) < params.min_clearance_m) & (i < params.reset_tries - 1)
+
+    i, ws = jax.lax.while_loop(cond, lambda c: (c[0] + 1, draw(c[0] + 1)),
+                               (jnp.zeros((), jnp.int32), world.reset(key, params.world, n_robots=n)))
+    return ws, i + 1
+
+
 def reset(key, params: FormationParams):
-    """Random start -> (obs (R, OBS_DIM), state)."""
+    """Random start, robots at least `min_clearance_m` apart -> (obs (R, OBS_DIM), state)."""
     n = params.n_robots
     key_w, key_s, key_d, key_g, key_l = jax.random.split(key, 5)
-    ws = world.reset(key_w, params.world, n_robots=n)
+    ws = separated_start(key_w, params)[0]
     formation, starts = _schedule(key_s, params)
     pose = jnp.concatenate([ws.pos, ws.heading[:, None]], -1)
     state = FormationState(
