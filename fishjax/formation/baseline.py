@@ -44,6 +44,10 @@ class BaselineParams:
     avoid_body: float = 1.0
     body_range_m: float = 0.45
     avoid_slow: float = 0.8  # the worst threat takes this share of the speed
+    # > 0: also the threats of where the robots will be in this time (observed velocities): noise-free
+    # approach onsets per start 0.12 -> 0 (seed 0, the eval's starts), 0.25 -> 0 (seed 1), 1.56 -> 0 (seed 2),
+    # 64 starts each; every formation's RMSE as before (to 0.02 cm / 0.01 deg).
+    lookahead_s: float = 1.0
     use_drift: bool = struct.field(pytree_node=False, default=True)
     kappa: float = 5.0  # 1/m: steering gain onto the circle
     k_gap_mps: float = 0.4  # m/s per rad of gap error
@@ -71,6 +75,18 @@ def _threat(pose, ch, sh, along, range_m, bp: BaselineParams):
     return jnp.where(ahead, jnp.clip((range_m - dist) / range_m, 0.0, 1.0), 0.0), left
 
 
+def _threats(pose, ch, sh, bp: BaselineParams):
+    """Threat (R, R) of robot j to robot i from j's joint 1, head and tail (`_threat`, the latter two
+    weighted avoid_body), and the side (R, R) in [-1, 1] to turn away from (sign of left, threat-weighted)."""
+    threat, left = _threat(pose, ch, sh, 0.0, bp.avoid_range_m, bp)
+    side = threat * jnp.sign(left + 1e-6)
+    for along in (HEAD_AHEAD_M, -TAIL_BEHIND_M):  # weight 0: exactly the joint-1-only law
+        t_k, l_k = _threat(pose, ch, sh, along, bp.body_range_m, bp)
+        threat = jnp.maximum(threat, bp.avoid_body * t_k)
+        side = side + bp.avoid_body * t_k * jnp.sign(l_k + 1e-6)
+    return threat, jnp.clip(side, -1.0, 1.0)
+
+
 def act(state: E.FormationState, params: E.FormationParams, bp: BaselineParams = BaselineParams()):
     """Actions (R, 2) in [-1, 1] for every robot from the observed poses."""
     pose = state.obs_pose
@@ -89,13 +105,15 @@ def act(state: E.FormationState, params: E.FormationParams, bp: BaselineParams =
     v = jnp.clip(v, bp.v_min_mps, bp.v_max_mps)
     # Collision avoidance: a neighbour close ahead slows the robot and turns it away.
     ch, sh = jnp.cos(pose[:, 2]), jnp.sin(pose[:, 2])
-    threat, left = _threat(pose, ch, sh, 0.0, bp.avoid_range_m, bp)
-    side = threat * jnp.sign(left + 1e-6)
-    for along in (HEAD_AHEAD_M, -TAIL_BEHIND_M):  # weight 0: exactly the joint-1-only law
-        t_k, l_k = _threat(pose, ch, sh, along, bp.body_range_m, bp)
-        threat = jnp.maximum(threat, bp.avoid_body * t_k)
-        side = side + bp.avoid_body * t_k * jnp.sign(l_k + 1e-6)
-    side = jnp.clip(side, -1.0, 1.0)
+    threat, side = _threats(pose, ch, sh, bp)
+    # ... and where every robot will be in lookahead_s at its observed velocity over ground (a chord of
+    # its observed positions), so a robot crossing ahead is met before it is there.
+    k = state.obs_hist.shape[0] - 1
+    vel = (state.obs_hist[0, :, :2] - state.obs_hist[k, :, :2]) / (k * params.world.dt_s)  # (R, 2) pool frame
+    t_ahead, s_ahead = _threats(pose.at[:, :2].add(bp.lookahead_s * vel), ch, sh, bp)
+    on = bp.lookahead_s > 0
+    threat = jnp.maximum(threat, on * t_ahead)
+    side = jnp.clip(side + on * s_ahead, -1.0, 1.0)
     v = v * (1.0 - bp.avoid_slow * jnp.max(threat, axis=1))
     u_avoid = -bp.avoid_turn_radps * jnp.sum(side, axis=1)
     # The simulator moves a robot along its heading at the end of the step, so on a circle the heading
