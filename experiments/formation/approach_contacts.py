@@ -54,6 +54,7 @@ def main():
     ap.add_argument("--starts", type=int, default=64)
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--noise", default="none")
     ap.add_argument("--set", nargs="*", default=[], help="BaselineParams overrides k=v")
     ap.add_argument("--env-set", nargs="*", default=[], help="FormationParams overrides k=v (floats)")
     ap.add_argument("-q", action="store_true")
@@ -61,7 +62,7 @@ def main():
     kw = {k: float(v) for k, v in (s.split("=") for s in args.set)}
     bp = B.BaselineParams(**kw)
     env_kw = {k: float(v) for k, v in (s.split("=") for s in args.env_set)}
-    print(json.dumps(dict(run(args.starts, args.seconds, bp, args.seed, verbose=not args.q, **env_kw), set=kw,
+    print(json.dumps(dict(run(args.starts, args.seconds, bp, args.seed, args.noise, verbose=not args.q, **env_kw), set=kw,
                           env_set=env_kw)))
 
 

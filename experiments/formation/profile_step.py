@@ -123,7 +123,7 @@ def make_variants(params, n_worlds):
 
 
 def load_old(rev):
-    """env.py and baseline.py of git revision `rev` as modules (old_env, old_baseline), on today's physics."""
+    """env.py, baseline.py and physics.py of git revision `rev` as modules (old_env, old_baseline, old_physics)."""
     import subprocess
     import sys
     import types
@@ -131,11 +131,12 @@ def load_old(rev):
 
     root = Path(__file__).resolve().parents[2]
     mods = {}
-    for name in ("env", "baseline"):
+    for name in ("physics", "env", "baseline"):
         src = subprocess.run(["git", "-C", str(root), "show", f"{rev}:fishjax/formation/{name}.py"],
                              capture_output=True, text=True, check=True).stdout
         src = src.replace("from fishjax.formation import env as E", "import old_env as E")
         src = src.replace("from fishjax.formation import baseline", "import old_baseline as baseline")
+        src = src.replace("from fishjax.formation import physics", "import old_physics as physics")
         m = types.ModuleType(f"old_{name}")
         sys.modules[f"old_{name}"] = m
         mods[name] = (m, src)
