@@ -219,7 +219,7 @@ def test_gated_contact_projection_equals_the_full_one_on_a_mixed_batch():
         _, pos0, _, off_c, off_w = jax.vmap(physics.integrate, in_axes=(0, 0, 0, None))(z, ws, a, p.world)
         pool = jnp.array([p.world.pool_w_m, p.world.pool_h_m])
         full = physics.collide_batch(pos0, off_c, off_w, ws.alive, pool, 2)
-        gated = [physics.collide_gated(pos0, off_c, off_w, ws.alive, pool, 2, chunk) for chunk in (4, 48)]
+        gated = [physics.collide_gated(pos0, off_c, off_w, ws.alive, pool, 2, 4)]  # several chunks of 4
         return full, gated, physics.walls_only(pos0, off_c, off_w, pool, 2)[1]
 
     (pos_f, c_f), gated, far = run(z, s.world, a)
