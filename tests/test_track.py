@@ -372,9 +372,10 @@ def test_roi_slot_groups_run_concurrently_give_one_batchs_detections(video, tiny
     from fishjax.tab.predict import Predictor
     from fishjax.track.detector import TABDetector, slot_groups
 
-    assert slot_groups(5, 2) == [(0, 3), (3, 5)] and slot_groups(4, 1) == [(0, 4)] and slot_groups(2, 4) == [(0, 1), (1, 2)]
+    assert slot_groups(5, 3) == [(0, 3), (3, 5)] and slot_groups(8, 3) == [(0, 3), (3, 6), (6, 8)]
+    assert slot_groups(4, 4) == [(0, 4)] and slot_groups(4, 3) == [(0, 2), (2, 4)]
     p = Predictor.from_file(None if BUNDLED_TAB.is_file() else tiny_tab)
-    one, two = TABDetector(p, slots=5, threads=1), TABDetector(p, slots=5, threads=2)
+    one, two = TABDetector(p, slots=5, group_size=5), TABDetector(p, slots=5, group_size=3)
     s = video_frames(load_coco(video))[0]
     img = read_image(s)
     for centres in (s.keypoints[:, 1, :2] + 3.0, s.keypoints[:2, 1, :2]):  # all slots; only group 1's

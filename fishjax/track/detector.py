@@ -18,10 +18,11 @@ default 96: a robot is ~53 net px long and its body point ~29 net px from the sn
 centred on a predicted body point holds the whole robot with ~19 net px (~34 native px) to spare
 for prediction error) are cut from it inside one jitted call (`vmap` of `lax.dynamic_slice`) and
 go through TAB as one (S, crop, crop, 3) batch.  S is fixed (`slots`), unused slots are padding,
-so the call compiles once.  On a CPU the slots are split into `threads` groups (5 -> 3 + 2) run
-as concurrent calls from two threads: XLA:CPU keeps only ~1.5 of 2 cores busy on one 5-crop batch
-of this small network, and two concurrent calls took 12.5 ms against 15.7 ms for one (interleaved
-medians); a group whose slots are all unused is not run.  A crop's start is clamped into the network image on the host exactly
+so the call compiles once.  The slots are split into near-equal groups of at most `group_size`
+(5 -> 3 + 2, 8 -> 3 + 3 + 2) run as concurrent calls from as many threads: XLA:CPU keeps only ~1.5
+of 2 cores busy on one 5-crop batch of this small network, and 3 + 2 crops on two threads took
+12.5 ms against 15.7 ms for one call (interleaved medians); a group whose slots are all unused is
+not run, so 5 robots in 8 slots (N unknown) cost two groups of 3, not 8 crops.  A crop's start is clamped into the network image on the host exactly
 as `dynamic_slice` clamps it, so detections map back to frame pixels through a `Letterbox` whose
 pad is minus the crop's offset.
 """
@@ -98,9 +99,10 @@ def crop_offsets(centres_net: np.ndarray, crop: int, net_wh: tuple[int, int]) ->
     return np.stack([np.clip(start[:, 0], 0, w - crop), np.clip(start[:, 1], 0, h - crop)], axis=1)
 
 
-def slot_groups(slots: int, threads: int) -> list[tuple[int, int]]:
-    """[start, stop) slot ranges of `threads` near-equal groups, larger first: (5, 2) -> [(0, 3), (3, 5)]."""
-    n = max(1, min(int(threads), slots))
+def slot_groups(slots: int, group_size: int) -> list[tuple[int, int]]:
+    """[start, stop) slot ranges of the fewest near-equal groups of at most `group_size` slots, larger
+    first: (5, 3) -> [(0, 3), (3, 5)]; (8, 3) -> [(0, 3), (3, 6), (6, 8)]."""
+    n = max(1, -(-int(slots) // max(1, int(group_size))))
     sizes = [slots // n + (i < slots % n) for i in range(n)]
     stops = np.cumsum(sizes)
     return [(int(b - z), int(b)) for b, z in zip(stops, sizes)]
@@ -110,14 +112,14 @@ class TABDetector:
     """TAB (a `fishjax.tab.predict.Predictor`) on whole frames and on `slots` ROI crops per call."""
 
     def __init__(self, predictor, slots: int = 5, crop: int = 96, device_limbs: bool = True, bake: bool = True,
-                 threads: int = 2):
+                 group_size: int = 3):
         import jax
 
         if crop % 32:
             raise ValueError(f"crop must be a multiple of 32 (TAB's stride), got {crop}")
         self.predictor = predictor
         self.slots, self.crop = int(slots), int(crop)
-        self.groups = slot_groups(self.slots, threads)
+        self.groups = slot_groups(self.slots, group_size)
         self._pool = None
         if len(self.groups) > 1:
             from concurrent.futures import ThreadPoolExecutor
