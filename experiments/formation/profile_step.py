@@ -20,6 +20,7 @@ import jax.numpy as jnp
 
 from fishjax.formation import env as E
 from fishjax.formation import physics
+from fishjax.formation.bench import steady_start
 
 
 def make_variants(params, n_worlds):
@@ -148,9 +149,8 @@ def load_old(rev):
 def build(step, params, n_worlds, n_steps):
     @jax.jit
     def run(key):
-        key_reset, key_t, key_run = jax.random.split(key, 3)
-        _, s = jax.vmap(E.reset, in_axes=(0, None))(jax.random.split(key_reset, n_worlds), params)
-        s = s.replace(t=(jax.random.uniform(key_t, (n_worlds,)) * s.phase_start[:, -1]).astype(jnp.int32))
+        key_start, key_run = jax.random.split(key)
+        s = steady_start(key_start, n_worlds, params)
         a = jnp.zeros((n_worlds, params.n_robots, 2))
         if getattr(step, "worlds_last", False):
             s = jax.tree.map(lambda x: jnp.moveaxis(x, 0, -1), s)

@@ -21,6 +21,20 @@ def _timed(fn, arg_fn, repeats):
     return compile_s, times[len(times) // 2]
 
 
+def steady_start(key, n_worlds: int, params, env=None):
+    """(W,)-batched states of `n_worlds` fresh worlds, each at a random time of its schedule, so that
+    worlds finish and reset at the steady-state rate.  env: the environment module (default
+    fishjax.formation.env; experiments pass an older revision's)."""
+    import jax
+    import jax.numpy as jnp
+
+    if env is None:
+        from fishjax.formation import env
+    key_reset, key_t = jax.random.split(key)
+    _, s = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(key_reset, n_worlds), params)
+    return s.replace(t=(jax.random.uniform(key_t, (n_worlds,)) * s.phase_start[:, -1]).astype(jnp.int32))
+
+
 def env_bench(n_worlds: int = 4096, n_steps: int = 100, repeats: int = 3, impl: str = "batch") -> dict:
     """World steps per second of `n_worlds` worlds of 3 robots stepped by a `lax.scan` of n_steps (full
     noise, auto-reset, zero actions).  impl "batch": `env.step_batch`; "vmap": `vmap(env.step_auto)` (the
@@ -41,9 +55,8 @@ def env_bench(n_worlds: int = 4096, n_steps: int = 100, repeats: int = 3, impl: 
 
     @jax.jit
     def run_env(key):
-        key_reset, key_t, key_run = jax.random.split(key, 3)
-        _, s = jax.vmap(E.reset, in_axes=(0, None))(jax.random.split(key_reset, n_worlds), params)
-        s = s.replace(t=(jax.random.uniform(key_t, (n_worlds,)) * s.phase_start[:, -1]).astype(jnp.int32))
+        key_start, key_run = jax.random.split(key)
+        s = steady_start(key_start, n_worlds, params)
         a = jnp.zeros((n_worlds, params.n_robots, 2))
 
         def body(s, k):

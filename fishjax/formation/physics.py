@@ -95,7 +95,6 @@ def collide_batch(pos, off_c, off_w, alive, pool_wh, collide_iters: int):
     pw, ph = pool_wh[:, 0], pool_wh[:, 1]
     r = np.asarray(kin.COLLIDE_R, np.float32)
     rsum = (r[:, None] + r[None, :])[:, :, None]  # (K, K, 1)
-    r_w = np.asarray(kin.WALL_R, np.float32)[:, None]
     pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
 
     def pair_d(px, py, i, j):
@@ -117,15 +116,23 @@ def collide_batch(pos, off_c, off_w, alive, pool_wh, collide_iters: int):
             fx[i], fy[i], fx[j], fy[j] = fx[i] + ux, fy[i] + uy, fx[j] - ux, fy[j] - uy
         px = jnp.stack([px[k] + fx[k] for k in range(n)])
         py = jnp.stack([py[k] + fy[k] for k in range(n)])
-        cx, cy = px[:, None, :] + owx, py[:, None, :] + owy  # (R, Kw, W)
-        px = px + jnp.max(jnp.maximum(r_w - cx, 0.0), axis=1) - jnp.max(jnp.maximum(cx + r_w - pw, 0.0), axis=1)
-        py = py + jnp.max(jnp.maximum(r_w - cy, 0.0), axis=1) - jnp.max(jnp.maximum(cy + r_w - ph, 0.0), axis=1)
+        px, py = _wall_push(px, py, owx, owy, pw, ph)
     touch = [jnp.zeros(px.shape[1], bool) for _ in range(n)]
     for i, j in pairs:
         _, _, dist, lv = pair_d(px, py, i, j)
         t = jnp.any(dist < rsum + 1e-3, axis=(0, 1)) & lv
         touch[i], touch[j] = touch[i] | t, touch[j] | t
     return jnp.stack([px.T, py.T], -1), jnp.stack(touch, -1)
+
+
+def _wall_push(px, py, owx, owy, pw, ph):
+    """One wall step of the projection, worlds last: joint-1 positions px, py (R, W), wall-disc offsets
+    owx, owy (R, Kw, W), pool size pw, ph (W,) -> px, py pushed so every wall disc is inside the pool."""
+    r_w = np.asarray(kin.WALL_R, np.float32)[:, None]
+    cx, cy = px[:, None, :] + owx, py[:, None, :] + owy  # (R, Kw, W)
+    px = px + jnp.max(jnp.maximum(r_w - cx, 0.0), axis=1) - jnp.max(jnp.maximum(cx + r_w - pw, 0.0), axis=1)
+    py = py + jnp.max(jnp.maximum(r_w - cy, 0.0), axis=1) - jnp.max(jnp.maximum(cy + r_w - ph, 0.0), axis=1)
+    return px, py
 
 
 def reach(off_c):
@@ -146,7 +153,6 @@ def walls_only(pos, off_c, off_w, pool_wh, collide_iters: int):
     owx, owy = off_w[..., 0].transpose(1, 2, 0), off_w[..., 1].transpose(1, 2, 0)
     pool_wh = jnp.broadcast_to(pool_wh, (pos.shape[0], 2))
     pw, ph = pool_wh[:, 0], pool_wh[:, 1]
-    r_w = np.asarray(kin.WALL_R, np.float32)[:, None]
     rc = reach(off_c).T  # (R, W)
     pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
 
@@ -159,9 +165,7 @@ def walls_only(pos, off_c, off_w, pool_wh, collide_iters: int):
 
     far = apart(px, py)
     for _ in range(collide_iters):
-        cx, cy = px[:, None, :] + owx, py[:, None, :] + owy  # (R, Kw, W)
-        px = px + jnp.max(jnp.maximum(r_w - cx, 0.0), axis=1) - jnp.max(jnp.maximum(cx + r_w - pw, 0.0), axis=1)
-        py = py + jnp.max(jnp.maximum(r_w - cy, 0.0), axis=1) - jnp.max(jnp.maximum(cy + r_w - ph, 0.0), axis=1)
+        px, py = _wall_push(px, py, owx, owy, pw, ph)
         far = far & apart(px, py)
     return jnp.stack([px.T, py.T], -1), far
 
