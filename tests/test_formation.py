@@ -200,32 +200,36 @@ def test_hash_normal_moments():
 
 
 def test_gated_contact_projection_equals_the_full_one_on_a_mixed_batch():
-    """collide_gated skips the disc pairs of worlds whose robots are far apart: the same positions and
-    contacts as collide_batch on every world, when few or many worlds (more than a chunk) are crowded."""
+    """physics.step_batch projects only the worlds where a robot may reach a wall or another robot:
+    the same states and contacts as projecting every world, when few or many worlds (more than a chunk)
+    need it, with shared and with per-world params."""
     from fishjax.formation import physics
 
     p = E.make_params("full")
     n_worlds = 48
     k_reset, k_pos, k_act = jax.random.split(jax.random.key(5), 3)
     _, s = jax.jit(jax.vmap(E.reset, in_axes=(0, None)))(jax.random.split(k_reset, n_worlds), p)
-    spread = jnp.linspace(0.05, 0.8, n_worlds)[:, None, None]  # crowded .. far apart (some at the walls)
+    spread = jnp.linspace(0.05, 0.5, n_worlds)[:, None, None]  # crowded .. far apart (some at the walls)
     pos = jnp.asarray(p.centre_m) + spread * jax.random.normal(k_pos, (n_worlds, 3, 2))
     s = s.replace(world=s.world.replace(pos=pos, speed=jnp.full((n_worlds, 3), 0.25)))
     a = jax.random.uniform(k_act, (n_worlds, 3, 3), minval=jnp.array([0.0, 0.0, -0.8]), maxval=jnp.array([3.0, 0.8, 0.8]))
     z = jax.random.normal(jax.random.key(6), (n_worlds, 11))
+    pw = jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x), (n_worlds,) + jnp.shape(x)), p.world)
 
     @jax.jit
     def run(z, ws, a):
-        _, pos0, _, off_c, off_w = jax.vmap(physics.integrate, in_axes=(0, 0, 0, None))(z, ws, a, p.world)
+        full = physics.step_batch(z, ws, a, p.world, contact_chunk=0)
+        gated = [physics.step_batch(z, ws, a, p.world, contact_chunk=4),  # several chunks of 4
+                 physics.step_batch(z, ws, a, pw, params_axis=0, contact_chunk=4)]
+        new, _ = jax.vmap(physics.world.integrate, in_axes=(0, 0, 0, None))(z, ws, a, p.world)
         pool = jnp.array([p.world.pool_w_m, p.world.pool_h_m])
-        full = physics.collide_batch(pos0, off_c, off_w, ws.alive, pool, 2)
-        gated = [physics.collide_gated(pos0, off_c, off_w, ws.alive, pool, 2, 4)]  # several chunks of 4
-        return full, gated, physics.walls_only(pos0, off_c, off_w, pool, 2)[1]
+        return full, gated, physics.may_touch(new.pos, ws.alive, pool)
 
-    (pos_f, c_f), gated, far = run(z, s.world, a)
-    assert 5 < int(far.sum()) < n_worlds - 5 and int(c_f.sum()) > 10  # both paths are exercised
-    for pos_g, c_g in gated:
-        np.testing.assert_allclose(pos_g, pos_f, atol=1e-6)
+    (ws_f, c_f), gated, near = run(z, s.world, a)
+    assert 5 < int(near.sum()) < n_worlds - 5 and int(c_f.sum()) > 10  # both paths are exercised
+    for ws_g, c_g in gated:
+        for f in ("pos", "speed", "heading"):
+            np.testing.assert_allclose(getattr(ws_g, f), getattr(ws_f, f), atol=1e-6, err_msg=f)  # fusion rounding
         np.testing.assert_array_equal(c_g, c_f)
 
 
@@ -250,3 +254,23 @@ def test_reset_keeps_robots_apart_and_leaves_apart_starts_as_the_simulator_draws
     first = np.asarray(tries) == 1
     np.testing.assert_array_equal(first, np.asarray(c_raw) >= p.min_clearance_m)
     np.testing.assert_array_equal(np.asarray(pos_new)[first], np.asarray(pos_raw)[first])
+
+
+def test_bench_splits_the_worlds_between_cpu_devices():
+    """`formation bench` exposes one CPU device per core (and keeps YNNPACK out of the reductions) and
+    runs each device's share of the worlds; with --devices 1, one program (the same numbers' route)."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    for devices in (2, 1):
+        out = subprocess.run([sys.executable, "-m", "fishjax.cli", "formation", "bench", "--no-ppo", "--json",
+                              "--worlds", "8", "--steps", "2", "--repeats", "1", "--warmup", "2",
+                              "--devices", str(devices)], capture_output=True, text=True, env=env, timeout=300)
+        assert out.returncode == 0, out.stderr[-2000:]
+        res = json.loads(out.stdout.strip().splitlines()[-1])
+        assert res["env_devices"] == devices and res["env_actions"] == "baseline"
+        assert "--xla_cpu_experimental_ynn_fusion_type=" in res["xla_flags"]
+        assert res["env_steps_per_s"] > 0

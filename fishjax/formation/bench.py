@@ -35,52 +35,91 @@ def steady_start(key, n_worlds: int, params, env=None):
     return s.replace(t=(jax.random.uniform(key_t, (n_worlds,)) * s.phase_start[:, -1]).astype(jnp.int32))
 
 
-def env_bench(n_worlds: int = 4096, n_steps: int = 100, repeats: int = 3, impl: str = "batch") -> dict:
+def env_bench(n_worlds: int = 4096, n_steps: int = 100, repeats: int = 3, impl: str = "batch",
+              actions: str = "baseline", warmup: int = 250) -> dict:
     """World steps per second of `n_worlds` worlds of 3 robots stepped by a `lax.scan` of n_steps (full
-    noise, auto-reset, zero actions).  impl "batch": `env.step_batch`; "vmap": `vmap(env.step_auto)` (the
-    first implementation).  Episodes start at random times in their schedule, so worlds finish and reset
-    at the steady-state rate (~1 in 1700 per step), as in training, not all at once or never."""
+    noise, auto-reset).  impl "batch": `env.step_batch`; "vmap": `vmap(env.step_auto)` (the first
+    implementation).  actions "baseline": every robot does what the analytic baseline says (the
+    observation's last two entries, free to read: the observation holds it), so robots swim the circle
+    as under a trained policy; "zero": a constant command (1.25 Hz, straight on), which drives every
+    robot into the walls and keeps most worlds in contact, the worst case for the contact projection.
+    Episodes start at random times in their schedule, so worlds finish and reset at the steady-state
+    rate (~1 in 1700 per step), as in training, not all at once or never, and `warmup` steps (10 s,
+    not timed) run before the timed ones, which go on from there, so robots are not all where a reset
+    puts them.  With several devices
+    (`fishjax.runtime.configure_cpu`), the worlds are split evenly between them (`shard_map`)."""
+    import os
+
     import jax
     import jax.numpy as jnp
+    from jax.sharding import Mesh, PartitionSpec
 
     from fishjax.formation import env as E
 
+    if actions not in ("baseline", "zero"):
+        raise ValueError(f"actions {actions!r}: expected baseline or zero")
     params = E.make_params("full")
+    devices = jax.devices()
+    n_dev = len(devices) if n_worlds % len(devices) == 0 else 1
+    w_local = n_worlds // n_dev
     if impl == "batch":
         step = lambda k, s, a: E.step_batch(k, s, a, params)  # noqa: E731
     elif impl == "vmap":
-        step = lambda k, s, a: jax.vmap(E.step_auto, in_axes=(0, 0, 0, None))(jax.random.split(k, n_worlds), s, a, params)  # noqa: E731
+        step = lambda k, s, a: jax.vmap(E.step_auto, in_axes=(0, 0, 0, None))(jax.random.split(k, w_local), s, a, params)  # noqa: E731
     else:
         raise ValueError(f"impl {impl!r}: expected batch or vmap")
 
-    @jax.jit
-    def run_env(key):
-        key_start, key_run = jax.random.split(key)
-        s = steady_start(key_start, n_worlds, params)
-        a = jnp.zeros((n_worlds, params.n_robots, 2))
-
-        def body(s, k):
+    def scan_steps(s, obs, key, n):
+        def body(carry, k):
+            s, obs = carry
+            a = obs[..., -2:] if actions == "baseline" else jnp.zeros((w_local, params.n_robots, 2))
             out = step(k, s, a)
-            return out[1], out[2].sum() + out[4].sum()
+            return (out[1], out[0]), out[2].sum() + out[4].sum()
 
-        _, stats = jax.lax.scan(body, s, jax.random.split(key_run, n_steps))
-        return stats
+        (s, obs), stats = jax.lax.scan(body, (s, obs), jax.random.split(key, n))
+        return s, obs, stats.sum()
 
-    compile_s, sec = _timed(run_env, jax.random.key, repeats)
+    def start_local(keys):  # (1,) keys -> the worlds of one device after `warmup` steps
+        key_start, key_run = jax.random.split(keys[0])
+        s = steady_start(key_start, w_local, params)
+        s, obs, _ = scan_steps(s, jax.vmap(E.observe, in_axes=(0, None))(s, params), key_run, warmup)
+        return s, obs
+
+    def run_local(s, obs, keys):
+        s, obs, total = scan_steps(s, obs, keys[0], n_steps)
+        return s, obs, total[None]
+
+    if n_dev > 1:
+        from jax.experimental.shard_map import shard_map
+
+        mesh = Mesh(devices[:n_dev], ("w",))
+        spec = PartitionSpec("w")
+        start = jax.jit(shard_map(start_local, mesh=mesh, in_specs=spec, out_specs=spec, check_rep=False))
+        run_env = jax.jit(shard_map(run_local, mesh=mesh, in_specs=spec, out_specs=spec, check_rep=False))
+    else:
+        start, run_env = jax.jit(start_local), jax.jit(run_local)
+    carry = list(start(jax.random.split(jax.random.key(0), n_dev)))
+
+    def timed_run(keys):  # continues from where the last run ended: the steady state goes on
+        carry[0], carry[1], total = run_env(carry[0], carry[1], keys)
+        return total
+
+    compile_s, sec = _timed(timed_run, lambda i: jax.random.split(jax.random.key(i + 1), n_dev), repeats)
     return dict(env_steps_per_s=n_worlds * n_steps / sec, robot_steps_per_s=3 * n_worlds * n_steps / sec,
-                env_compile_s=compile_s, env_worlds=n_worlds, env_impl=impl, device=str(jax.devices()[0].platform),
-                cpu_count=__import__("os").cpu_count())
+                env_compile_s=compile_s, env_worlds=n_worlds, env_impl=impl, env_actions=actions, env_devices=n_dev, env_warmup=warmup,
+                device=str(devices[0].platform), cpu_count=os.cpu_count(),
+                xla_flags=os.environ.get("XLA_FLAGS", ""))
 
 
 def bench(n_worlds: int = 4096, n_steps: int = 100, repeats: int = 3, ppo_config=None, ppo_updates: int = 2,
-          with_ppo: bool = True, impl: str = "batch") -> dict:
+          with_ppo: bool = True, impl: str = "batch", actions: str = "baseline", warmup: int = 250) -> dict:
     """{"env_steps_per_s", "robot_steps_per_s", "ppo_steps_per_s", ...}: env = `env_bench`; ppo = world
     steps per second of whole PPO updates (rollout + GAE + epochs) of `ppo_config` (default PPOConfig())."""
     import jax
 
     from fishjax.formation import ppo
 
-    env = env_bench(n_worlds, n_steps, repeats, impl)
+    env = env_bench(n_worlds, n_steps, repeats, impl, actions, warmup)
     if not with_ppo:
         return env
     cfg = ppo_config or ppo.PPOConfig()

@@ -108,10 +108,13 @@ def _demo(args) -> int:
 
 
 def _bench(args) -> int:
+    from fishjax.runtime import configure_cpu
+
+    configure_cpu(devices=args.devices, ynn_fusion=args.ynn)
     from fishjax.formation.bench import bench
 
     res = [bench(n_worlds=w, n_steps=args.steps, repeats=args.repeats, with_ppo=not args.no_ppo and i == 0,
-                 impl=args.impl) for i, w in enumerate(args.worlds)]
+                 impl=args.impl, actions=args.actions, warmup=args.warmup) for i, w in enumerate(args.worlds)]
     res = res[0] if len(res) == 1 else res
     print(json.dumps(res) if args.json else "\n".join(f"{k}: {v}" for r in (res if isinstance(res, list) else [res])
                                                       for k, v in r.items()))
@@ -183,6 +186,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="batch: env.step_batch; vmap: vmap(env.step_auto), the first implementation")
     q.add_argument("--steps", type=int, default=100)
     q.add_argument("--repeats", type=int, default=3)
+    q.add_argument("--actions", default="baseline", choices=["baseline", "zero"],
+                   help="baseline: robots swim the circle (the analytic baseline's actions); zero: a constant "
+                        "command that drives them into the walls (the contact projection's worst case)")
+    q.add_argument("--warmup", type=int, default=250, help="untimed steps first (default 250: 10 s of swimming)")
+    q.add_argument("--devices", type=int, default=None,
+                   help="CPU devices to split the worlds between (default: one per core; 1: one program)")
+    q.add_argument("--ynn", action="store_true", help="let XLA:CPU hand fused reductions to YNNPACK (slower here)")
     q.add_argument("--no-ppo", action="store_true", help="only the environment")
     q.add_argument("--json", action="store_true", help="print one JSON object")
     q.set_defaults(func=_bench)

@@ -278,7 +278,9 @@ def observe(state: FormationState, params: FormationParams):
     ], axis=-1)
     from fishjax.formation import baseline  # the baseline reads this module: import at trace time
 
-    return jnp.concatenate([obs, baseline.act(state, params)], axis=-1)
+    with jax.named_scope("baseline"):
+        act = baseline.act(state, params)
+    return jnp.concatenate([obs, act], axis=-1)
 
 
 def errors(state: FormationState, params: FormationParams):
@@ -443,23 +445,28 @@ def apply_measurement(prev: FormationState, new: FormationState, seen, dropped, 
 
 def _after_physics(noise, state: FormationState, action, act_hist, ws, contact, params: FormationParams):
     # Observation: the tracker sees the pose `latency` steps late, with noise, and sometimes not at all.
-    pose = jnp.concatenate([ws.pos, ws.heading[:, None]], -1)
-    pose_hist = jnp.concatenate([pose[None], state.pose_hist[:-1]], 0)
-    z = noise["z_obs"]
-    seen = pose_hist[state.latency] + jnp.concatenate(
-        [params.pos_noise_m * z[:, :2], params.heading_noise_rad * z[:, 2:3]], -1)
-    dropped = (noise["u_drop"] < params.drop_prob) & (params.drop_prob > 0)
-    new = state.replace(world=ws, t=state.t + 1, act_hist=act_hist, pose_hist=pose_hist, contact=contact)
-    new = apply_measurement(state, new, seen, dropped, action, params)
+    with jax.named_scope("measure"):
+        pose = jnp.concatenate([ws.pos, ws.heading[:, None]], -1)
+        pose_hist = jnp.concatenate([pose[None], state.pose_hist[:-1]], 0)
+        z = noise["z_obs"]
+        seen = pose_hist[state.latency] + jnp.concatenate(
+            [params.pos_noise_m * z[:, :2], params.heading_noise_rad * z[:, 2:3]], -1)
+        dropped = (noise["u_drop"] < params.drop_prob) & (params.drop_prob > 0)
+        new = state.replace(world=ws, t=state.t + 1, act_hist=act_hist, pose_hist=pose_hist, contact=contact)
+        new = apply_measurement(state, new, seen, dropped, action, params)
 
-    r = reward(new, action, state.act_hist[0], contact, params)
-    rho = jnp.linalg.norm(ws.pos - jnp.asarray(params.centre_m), axis=-1)
-    terminated = jnp.any(jnp.abs(rho - params.radius_m) > params.lost_m)
-    r = r - params.w_lost * terminated
-    truncated = (new.t >= new.phase_start[N_PHASES]) & ~terminated
-    e_r, e_g = errors(new, params)
+    with jax.named_scope("reward"):
+        r = reward(new, action, state.act_hist[0], contact, params)
+        rho = jnp.linalg.norm(ws.pos - jnp.asarray(params.centre_m), axis=-1)
+        terminated = jnp.any(jnp.abs(rho - params.radius_m) > params.lost_m)
+        r = r - params.w_lost * terminated
+        truncated = (new.t >= new.phase_start[N_PHASES]) & ~terminated
+    with jax.named_scope("errors"):
+        e_r, e_g = errors(new, params)
     info = dict(radius_err_m=e_r, gap_err_rad=e_g, contact=contact, phase=phase_index(new))
-    return observe(new, params), new, r, terminated, truncated, info
+    with jax.named_scope("observe"):
+        obs = observe(new, params)
+    return obs, new, r, terminated, truncated, info
 
 
 def step(key, state: FormationState, action, params: FormationParams):
@@ -536,10 +543,13 @@ def step_batch(key, state: FormationState, action, params: FormationParams, para
     """
     n_worlds = action.shape[0]
     key_noise, key_reset = jax.random.split(key)
-    noise = batch_noise(key_noise, n_worlds, params.n_robots)
+    with jax.named_scope("noise"):
+        noise = batch_noise(key_noise, n_worlds, params.n_robots)
     pa = params_axis
-    action, act_hist, sim_action = jax.vmap(_actuate, in_axes=(0, 0, pa))(state, action, params)
-    ws, contact = physics.step_batch(noise["z_world"], state.world, sim_action, params.world, pa, contact_chunk)
+    with jax.named_scope("actuate"):
+        action, act_hist, sim_action = jax.vmap(_actuate, in_axes=(0, 0, pa))(state, action, params)
+    with jax.named_scope("physics"):
+        ws, contact = physics.step_batch(noise["z_world"], state.world, sim_action, params.world, pa, contact_chunk)
     obs, new, r, terminated, truncated, info = jax.vmap(_after_physics, in_axes=(0, 0, 0, 0, 0, 0, pa))(
         noise, state, action, act_hist, ws, contact, params)
     info = dict(info, final_obs=obs)
@@ -555,5 +565,6 @@ def step_batch(key, state: FormationState, action, params: FormationParams, para
         state = jax.tree.map(lambda a, b: a.at[idx].set(b, mode="drop"), state, state_r)
         return pending.at[idx].set(False, mode="drop"), state, obs.at[idx].set(obs_r, mode="drop")
 
-    _, state, obs = jax.lax.while_loop(lambda c: jnp.any(c[0]), body, (terminated | truncated, new, obs))
+    with jax.named_scope("reset"):
+        _, state, obs = jax.lax.while_loop(lambda c: jnp.any(c[0]), body, (terminated | truncated, new, obs))
     return obs, state, r, terminated, truncated, info

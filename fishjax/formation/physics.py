@@ -1,13 +1,16 @@
 """The simulator's world step (fishjax.sim.world.step) rewritten for many small worlds, plus contacts.
 
 Same equations and the same numbers (to float rounding; tests/test_formation.py checks it against
-`world.step` on random states), three things faster on XLA:CPU:
+`world.step` on random states), four things faster on XLA:CPU:
 - the contact projection moves robots rigidly, so the collision discs' offsets from joint 1 (the
   trigonometry of the midline) are computed once per step, not once per iteration;
 - only the R (R - 1) / 2 robot pairs are compared (the simulator builds the full (R K, R K) matrix,
   self pairs and both orders included, and reshapes and transposes it), and the deepest disc pair is
   picked with a one-hot mask instead of gathers;
-- the contact flags the environment reports reuse the step's disc offsets.
+- the contact flags the environment reports reuse the step's disc offsets;
+- the projection runs only for the worlds where a robot comes within reach of a wall or of another
+  robot (`may_touch`, on joint-1 positions and static reaches); in the others it would move nothing,
+  and on the circle that is ~90 % of worlds.
 
 `step(z, state, action, params)` takes the step's noise `z` (2 + 3 R,) standard normals, the draw
 `world.step` makes from its key (`jax.random.normal(key, (2 + 3 R,))`), so a caller may draw it
@@ -24,27 +27,71 @@ from fishjax.sim import kinematics as kin
 from fishjax.sim import world
 
 
-def integrate(z, state: world.EnvState, action, params: world.EnvParams):
-    """The step up to the contact projection (one world): -> (new state, pos0 (R, 2) before the
-    projection, heading unit vectors (R, 2), collision-disc offsets (R, K, 2), wall-disc offsets (R, Kw, 2))."""
-    new, u = world.integrate(z, state, action, params)
-    _, a, q = world.pose(new, params)
-    return new, new.pos, u, midline_offsets(a, q, kin.COLLIDE_S), midline_offsets(a, q, kin.WALL_S)
+# How far any disc reaches from joint 1 whatever the joint angles: the chain from joint 1 to arc
+# length s is |s - HEAD_LEN_M| long, so a disc of radius r there lies within |s - HEAD_LEN_M| + r.
+REACH_COLLIDE_M = float(np.max(np.abs(kin.COLLIDE_S - kin.HEAD_LEN_M) + kin.COLLIDE_R))  # 0.211
+REACH_WALL_M = float(np.max(np.abs(kin.WALL_S - kin.HEAD_LEN_M) + kin.WALL_R))  # 0.259
+
+
+def disc_offsets(state: world.EnvState, params: world.EnvParams):
+    """Collision-disc (R, K, 2) and wall-disc (R, Kw, 2) offsets from joint 1 of one world's robots."""
+    _, a, q = world.pose(state, params)
+    return midline_offsets(a, q, kin.COLLIDE_S), midline_offsets(a, q, kin.WALL_S)
+
+
+def may_touch(pos, alive, pool_wh):
+    """(W,) bool: a robot's discs may reach a wall, or two live robots' discs may touch (within the
+    1e-3 m contact tolerance), judged from joint-1 positions pos (W, R, 2) alone with the static reaches.
+    Where False, the projection moves nothing and reports no contact: `collide_batch` is the identity."""
+    pool_wh = jnp.broadcast_to(pool_wh, (pos.shape[0], 2))[:, None, :]  # (W, 1, 2)
+    wall = jnp.any((pos < REACH_WALL_M + 1e-3) | (pos > pool_wh - REACH_WALL_M - 1e-3), axis=(1, 2))
+    n = pos.shape[1]
+    lim = 2 * REACH_COLLIDE_M + 2e-3  # + the contact tolerance, + 1e-3 for rounding
+    pair = jnp.zeros(pos.shape[0], bool)
+    for i in range(n):
+        for j in range(i + 1, n):
+            d2 = jnp.sum((pos[:, i] - pos[:, j]) ** 2, -1)
+            pair = pair | ((d2 <= lim * lim) & alive[:, i] & alive[:, j])
+    return wall | pair
 
 
 def step_batch(z, state: world.EnvState, action, params: world.EnvParams, params_axis=None,
                contact_chunk: int | None = None):
     """`world.step` for W worlds with their noise given: z (W, 2 + 3R) standard normals, state and
     action (W, R, 3) with a leading world axis; params shared (params_axis None) or per world (0).
-    The disc-pair projection runs only for the worlds where two robots may touch (`collide_gated`,
-    `contact_chunk` of them at a time; 0: every world, ungated).  Returns (state, contact (W, R) bool: discs touching after the
-    step, as env.contacts)."""
-    new, pos0, u, off_c, off_w = jax.vmap(integrate, in_axes=(0, 0, 0, params_axis))(z, state, action, params)
+
+    The projection (disc offsets and `collide_batch`) runs only for the worlds where a robot may reach
+    a wall or another robot (`may_touch`), `contact_chunk` of them at a time (default max(64, W // 8));
+    elsewhere it would move nothing.  contact_chunk 0: every world, ungated.  Returns (state, contact
+    (W, R) bool: discs touching after the step, as env.contacts)."""
+    with jax.named_scope("integrate"):
+        new, u = jax.vmap(world.integrate, in_axes=(0, 0, 0, params_axis))(z, state, action, params)
+    pos0, n_worlds, n = new.pos, z.shape[0], new.pos.shape[1]
     pool_wh = jnp.stack([jnp.asarray(params.pool_w_m, jnp.float32), jnp.asarray(params.pool_h_m, jnp.float32)], -1)
-    if contact_chunk == 0:
-        pos, contact = collide_batch(pos0, off_c, off_w, state.alive, pool_wh, params.collide_iters)
-    else:
-        pos, contact = collide_gated(pos0, off_c, off_w, state.alive, pool_wh, params.collide_iters, contact_chunk)
+    pool_wh = jnp.broadcast_to(pool_wh, (n_worlds, 2))
+
+    def project(ws, p, alive, pool):
+        off_c, off_w = jax.vmap(disc_offsets, in_axes=(0, params_axis))(ws, p)
+        return collide_batch(ws.pos, off_c, off_w, alive, pool, params.collide_iters)
+
+    with jax.named_scope("contacts"):
+        if contact_chunk == 0:
+            pos, contact = project(new, params, state.alive, pool_wh)
+        else:
+            k = min(n_worlds, contact_chunk or max(64, n_worlds // 8))
+
+            def body(carry):
+                pending, pos_out, contact = carry
+                idx = jnp.nonzero(pending, size=k, fill_value=n_worlds)[0]  # (k,), n_worlds = none left
+                safe = jnp.minimum(idx, n_worlds - 1)
+                take = lambda x: x[safe]  # noqa: E731
+                p = params if params_axis is None else jax.tree.map(take, params)
+                pp, c = project(jax.tree.map(take, new), p, state.alive[safe], pool_wh[safe])
+                return (pending.at[idx].set(False, mode="drop"), pos_out.at[idx].set(pp, mode="drop"),
+                        contact.at[idx].set(c, mode="drop"))
+
+            init = (may_touch(pos0, state.alive, pool_wh), pos0, jnp.zeros((n_worlds, n), bool))
+            _, pos, contact = jax.lax.while_loop(lambda c: jnp.any(c[0]), body, init)
     return jax.vmap(world.settle, in_axes=(0, 0, 0, 0, 0, params_axis))(state, new, pos0, u, pos, params), contact
 
 
@@ -62,8 +109,10 @@ def midline_offsets(heading, q, s):
     """Points on the midline at static arc lengths s (k,) relative to joint 1, for any leading shape:
     heading (...,), q (..., 3) -> (..., k, 2).  `kin.midline_points(0, heading, q, s)` with static slices
     in place of its gathers."""
-    a = kin.link_angles(heading, q)
-    u = [kin.unit(a[..., l]) for l in range(4)]  # (..., 2) each
+    a = [heading]
+    for j in range(3):  # the cumulative joint angles, without a cumsum (a reduce-window on XLA:CPU)
+        a.append(a[-1] + q[..., j])
+    u = [kin.unit(al) for al in a]  # (..., 2) each
     j1 = jnp.zeros_like(u[0])
     chain = [None, j1, j1 - kin.LINK1_LEN_M * u[1]]
     chain.append(chain[2] - kin.LINK2_LEN_M * u[2])
@@ -133,61 +182,3 @@ def _wall_push(px, py, owx, owy, pw, ph):
     px = px + jnp.max(jnp.maximum(r_w - cx, 0.0), axis=1) - jnp.max(jnp.maximum(cx + r_w - pw, 0.0), axis=1)
     py = py + jnp.max(jnp.maximum(r_w - cy, 0.0), axis=1) - jnp.max(jnp.maximum(cy + r_w - ph, 0.0), axis=1)
     return px, py
-
-
-def reach(off_c):
-    """(..., R) how far a robot's collision discs reach from its joint 1: max_k |offset_k| + r_k, from
-    offsets (..., R, K, 2)."""
-    r = np.asarray(kin.COLLIDE_R, np.float32)
-    return jnp.max(jnp.sqrt(jnp.sum(off_c * off_c, -1)) + r, axis=-1)
-
-
-def walls_only(pos, off_c, off_w, pool_wh, collide_iters: int):
-    """The projection of `collide_batch` with the robot pairs left out (walls only), and whether that is
-    exactly it: pos (W, R, 2), offsets as collide_batch, pool_wh (W, 2) or (2,).  Returns (pos (W, R, 2),
-    far (W,) bool).  far: at the start of every iteration and at the end, every pair's joint-1 distance
-    exceeds the sum of the two robots' `reach` (+ the 1e-3 m contact tolerance, + 1e-3 for rounding), so
-    no disc pair overlaps or touches: the pair pushes are exactly 0 and `collide_batch` gives this."""
-    n = pos.shape[1]
-    px, py = pos[..., 0].T, pos[..., 1].T  # (R, W)
-    owx, owy = off_w[..., 0].transpose(1, 2, 0), off_w[..., 1].transpose(1, 2, 0)
-    pool_wh = jnp.broadcast_to(pool_wh, (pos.shape[0], 2))
-    pw, ph = pool_wh[:, 0], pool_wh[:, 1]
-    rc = reach(off_c).T  # (R, W)
-    pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
-
-    def apart(px, py):
-        ok = jnp.ones(px.shape[1], bool)
-        for i, j in pairs:
-            lim = rc[i] + rc[j] + 2e-3
-            ok = ok & ((px[i] - px[j]) ** 2 + (py[i] - py[j]) ** 2 > lim * lim)
-        return ok
-
-    far = apart(px, py)
-    for _ in range(collide_iters):
-        px, py = _wall_push(px, py, owx, owy, pw, ph)
-        far = far & apart(px, py)
-    return jnp.stack([px.T, py.T], -1), far
-
-
-def collide_gated(pos, off_c, off_w, alive, pool_wh, collide_iters: int, chunk: int | None = None):
-    """`collide_batch` (same arguments, same result) computing the disc pairs only where they can matter:
-    every world gets the walls-only projection (`walls_only`); the worlds where two robots may touch
-    are gathered `chunk` at a time (default max(64, W // 8)) through `collide_batch` and scattered back.
-    Returns (pos (W, R, 2), contact (W, R) bool)."""
-    n_worlds, n = pos.shape[0], pos.shape[1]
-    pos_w, far = walls_only(pos, off_c, off_w, pool_wh, collide_iters)
-    k = min(n_worlds, chunk or max(64, n_worlds // 8))
-    pool_wh = jnp.broadcast_to(pool_wh, (n_worlds, 2))
-
-    def body(carry):
-        pending, pos_out, contact = carry
-        idx = jnp.nonzero(pending, size=k, fill_value=n_worlds)[0]  # (k,), n_worlds = none left
-        safe = jnp.minimum(idx, n_worlds - 1)
-        p, c = collide_batch(pos[safe], off_c[safe], off_w[safe], alive[safe], pool_wh[safe], collide_iters)
-        return (pending.at[idx].set(False, mode="drop"), pos_out.at[idx].set(p, mode="drop"),
-                contact.at[idx].set(c, mode="drop"))
-
-    init = (~far, pos_w, jnp.zeros((n_worlds, n), bool))
-    _, pos_out, contact = jax.lax.while_loop(lambda c: jnp.any(c[0]), body, init)
-    return pos_out, contact

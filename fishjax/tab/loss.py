@@ -22,6 +22,9 @@ class LossConfig:
     w_wh: float = 1.0
     w_obj: float = 1.0
     w_heatmap: float = 5.0
+    # Heatmap squared error weighted by 1 + w_heatmap_peak * target: 0 is the paper's plain loss;
+    # > 0 pushes harder on the few pixels at keypoints (parts the network fails to fire on).
+    w_heatmap_peak: float = 0.0
     w_paf: float = 1.0
     ignore_iou: float = 0.5  # YOLOv3: no objectness loss for negatives overlapping a GT this much
 
@@ -61,7 +64,7 @@ def estimator_loss(heatmaps, pafs, keypoints, mask, stride, cfg: LossConfig):
     b, h, w = heatmaps.shape[:3]
     t_hm = hm_ops.keypoint_heatmaps_jnp(keypoints, mask, (h, w), stride, cfg.heatmap_sigma_px)
     t_paf = hm_ops.paf_targets_jnp(keypoints, mask, (h, w), stride, cfg.paf_width_px)
-    l_hm = jnp.sum((heatmaps - t_hm) ** 2) / b
+    l_hm = jnp.sum((1.0 + cfg.w_heatmap_peak * t_hm) * (heatmaps - t_hm) ** 2) / b
     l_paf = jnp.sum((pafs - t_paf) ** 2) / b
     return cfg.w_heatmap * l_hm + cfg.w_paf * l_paf, {"heatmap": l_hm, "paf": l_paf}
 
