@@ -1,4 +1,4 @@
-"""TAB stage 4 (candidate): stage 3's weights trained on, on the same touching-rich set, with the
+"""TAB stage 4, the bundled weights: stage 3's weights trained on, on the same touching-rich set, with the
 heatmap error weighted towards keypoint pixels (`LossConfig.w_heatmap_peak`).
 
 Why: in touching frames 55 of the 87 wrong heads and tails of stage 3 have no heatmap maximum
@@ -10,7 +10,9 @@ pixels weigh little against the background.  Weight 1 + 4 * target.
 
 Needs stage 3 (experiments/tab/cpu_touch2.py) in experiments/tab/runs/cpu_touch2 and
 data/synth_tab_touch2.  3000 steps at batch 8, lr 1e-3 after 100 warm-up steps, cut 4x at 2000
-and 2600.  Time and scores: experiments/tab/README.md.
+and 2600; 1 h 15 min here.  Expected (experiments/tab/evaluate.py, 300 unseen stills of seed 7):
+AP 0.915, AP50 0.980, touching frames 0.832, apart 0.980.  Bundled as fishjax/weights/tab.msgpack
+(session 5).  Scores: experiments/tab/README.md.
 """
 
 from dataclasses import replace

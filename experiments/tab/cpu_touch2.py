@@ -11,7 +11,7 @@ stills of seed 100 plus the touching stills of seeds 103 and 104, 3584 of 5395 (
 4000 steps at batch 8 on 256x192 windows, lr 1.5e-3 after a 150-step warm-up (stage 2 ended at
 ~1e-4), cut 4x at 2600 and 3500; 1 h 14 min here (with other jobs running).
 Expected (experiments/tab/evaluate.py, 300 unseen stills of seed 7): AP 0.905, AP50 0.980,
-touching frames 0.811, apart 0.977.  Bundled as fishjax/weights/tab.msgpack.  Scores: experiments/tab/README.md.
+touching frames 0.811, apart 0.977.  Bundled in session 4; stage 4 (cpu_peak.py) goes on from it.  Scores: experiments/tab/README.md.
 """
 
 from pathlib import Path
