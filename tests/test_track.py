@@ -59,6 +59,25 @@ def test_association_cost_gates_and_swaps_flips():
     assert keep3[0, 0].tolist() == [False, True, True]
 
 
+def test_association_drops_an_end_found_at_the_tracks_other_end_even_when_untrusted():
+    """seed 101, frame 164: one frame after its head was missed (an untrusted head prediction, which
+    may not drop a part that misfits it), TAB put a robot's head at its tail end, tail unseen.  The
+    head must not be taken (it turned the track round for 4 frames); a head near its own end is."""
+    mean = _robot(100, 100)[None]  # head at x=153, tail at x=56
+    cov, ready, cfg = np.tile(np.eye(2), (1, 3, 1, 1)), np.ones(1, bool), TrackerConfig()
+    untrusted = np.array([[False, True, True]])
+    ref, ref_ok = np.array([[1.0, 0.0]]), np.ones(1, bool)
+    vis = np.array([[True, True, False]])  # tail not seen: the orientation comes from the fit
+    at_tail = _robot(101, 100)
+    at_tail[0] = [56 + 15, 100 + 20]  # 25 px from the predicted tail: no better fit swapped than as it is
+    _, swap, keep = association_cost(at_tail[None], vis, mean, cov, ready, ref, ref_ok, cfg, trusted=untrusted)
+    assert not swap[0, 0] and keep[0, 0].tolist() == [False, True, False]
+    near_own = _robot(101, 100)
+    near_own[0] += [0, 18]  # off its prediction, but at the right end: the untrusted head takes it
+    _, _, keep2 = association_cost(near_own[None], vis, mean, cov, ready, ref, ref_ok, cfg, trusted=untrusted)
+    assert keep2[0, 0].tolist() == [True, True, False]
+
+
 def test_sanitize_hides_impossible_parts():
     from fishjax.track.tracker import sanitize
 

@@ -147,6 +147,14 @@ def association_cost(det_xy, det_vis, mean, cov, ready, ref_dir, ref_ok, cfg: Tr
     refused = swap & ~ends_fit  # a flip we will not take: the match keeps the body only
     swap &= ends_fit
     keep = np.where(swap[..., None], fit_s, vis_o & ((d2_o < cap) | ~trusted[None]))
+    # An end found where the track's other end is (nearer that than its own, and farther than a jump
+    # from its own) is not this robot's end, trusted or not: a neighbour's part, or TAB's head placed
+    # at the tail (seed 101, frames 163-167, one frame after the head was missed).
+    xy_c = np.where(swap[..., None, None], det_xy[:, SWAP][:, None], det_xy[:, None])  # (D, T, 3, 2)
+    for k, other in ((0, 2), (2, 0)):
+        own = np.linalg.norm(xy_c[:, :, k] - mean[None, :, k], axis=-1)
+        near_other = np.linalg.norm(xy_c[:, :, k] - mean[None, :, other], axis=-1)
+        keep[..., k] &= ~((near_other < own) & (own > cfg.max_jump_px))
     keep[..., 1] = vis_o[..., 1]  # the body is what the gate below judges
     keep[refused] = [False, True, False]
     cost = np.where(swap, cost_s, np.where(refused, cap, cost_o))
