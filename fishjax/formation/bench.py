@@ -46,8 +46,8 @@ def env_bench(n_worlds: int = 4096, n_steps: int = 100, repeats: int = 3, impl: 
     Episodes start at random times in their schedule, so worlds finish and reset at the steady-state
     rate (~1 in 1700 per step), as in training, not all at once or never, and `warmup` steps (10 s,
     not timed) run before the timed ones, which go on from there, so robots are not all where a reset
-    puts them.  With several devices
-    (`fishjax.runtime.configure_cpu`), the worlds are split evenly between them (`shard_map`)."""
+    puts them.  With several devices (`fishjax.runtime.configure_cpu`), the worlds are split evenly
+    between them (`jax.shard_map`), each device stepping its share as one program."""
     import os
 
     import jax
@@ -90,12 +90,10 @@ def env_bench(n_worlds: int = 4096, n_steps: int = 100, repeats: int = 3, impl: 
         return s, obs, total[None]
 
     if n_dev > 1:
-        from jax.experimental.shard_map import shard_map
-
         mesh = Mesh(devices[:n_dev], ("w",))
         spec = PartitionSpec("w")
-        start = jax.jit(shard_map(start_local, mesh=mesh, in_specs=spec, out_specs=spec, check_rep=False))
-        run_env = jax.jit(shard_map(run_local, mesh=mesh, in_specs=spec, out_specs=spec, check_rep=False))
+        start = jax.jit(jax.shard_map(start_local, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False))
+        run_env = jax.jit(jax.shard_map(run_local, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False))
     else:
         start, run_env = jax.jit(start_local), jax.jit(run_local)
     carry = list(start(jax.random.split(jax.random.key(0), n_dev)))
@@ -106,8 +104,8 @@ def env_bench(n_worlds: int = 4096, n_steps: int = 100, repeats: int = 3, impl: 
 
     compile_s, sec = _timed(timed_run, lambda i: jax.random.split(jax.random.key(i + 1), n_dev), repeats)
     return dict(env_steps_per_s=n_worlds * n_steps / sec, robot_steps_per_s=3 * n_worlds * n_steps / sec,
-                env_compile_s=compile_s, env_worlds=n_worlds, env_impl=impl, env_actions=actions, env_devices=n_dev, env_warmup=warmup,
-                device=str(devices[0].platform), cpu_count=os.cpu_count(),
+                env_compile_s=compile_s, env_worlds=n_worlds, env_impl=impl, env_actions=actions,
+                env_devices=n_dev, env_warmup=warmup, device=str(devices[0].platform), cpu_count=os.cpu_count(),
                 xla_flags=os.environ.get("XLA_FLAGS", ""))
 
 
