@@ -134,7 +134,7 @@ def association_cost(det_xy, det_vis, mean, cov, ready, ref_dir, ref_ok, cfg: Tr
 
     vis_o, vis_s = det_vis[:, None], det_vis[:, SWAP][:, None]  # (D, 1, 3)
     d2_o, px_o = d2_of(det_xy)
-    d2_s, _ = d2_of(det_xy[:, SWAP])
+    d2_s, px_s = d2_of(det_xy[:, SWAP])
     nvis = np.maximum(det_vis.sum(1), 1)[:, None]  # (D, 1)
     cost_o = np.where(vis_o, np.minimum(d2_o, cap), 0.0).sum(-1) / nvis
     cost_s = np.where(vis_s, np.minimum(d2_s, cap), 0.0).sum(-1) / nvis
@@ -150,11 +150,11 @@ def association_cost(det_xy, det_vis, mean, cov, ready, ref_dir, ref_ok, cfg: Tr
     # An end found where the track's other end is (nearer that than its own, and farther than a jump
     # from its own) is not this robot's end, trusted or not: a neighbour's part, or TAB's head placed
     # at the tail (seed 101, frames 163-167, one frame after the head was missed).
-    xy_c = np.where(swap[..., None, None], det_xy[:, SWAP][:, None], det_xy[:, None])  # (D, T, 3, 2)
-    for k, other in ((0, 2), (2, 0)):
-        own = np.linalg.norm(xy_c[:, :, k] - mean[None, :, k], axis=-1)
-        near_other = np.linalg.norm(xy_c[:, :, k] - mean[None, :, other], axis=-1)
-        keep[..., k] &= ~((near_other < own) & (own > cfg.max_jump_px))
+    # Distances (D, T, 3) of the match's part k, in the chosen orientation, to the track's part k and
+    # to its other end (px_s[..., SWAP][..., k] = |det k - mean of the other end|).
+    own = np.where(swap[..., None], px_s, px_o)
+    to_other = np.where(swap[..., None], px_o[..., SWAP], px_s[..., SWAP])
+    keep &= ~((to_other < own) & (own > cfg.max_jump_px))  # the body (its own other end) is never dropped
     keep[..., 1] = vis_o[..., 1]  # the body is what the gate below judges
     keep[refused] = [False, True, False]
     cost = np.where(swap, cost_s, np.where(refused, cap, cost_o))
