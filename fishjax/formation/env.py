@@ -553,18 +553,12 @@ def step_batch(key, state: FormationState, action, params: FormationParams, para
     obs, new, r, terminated, truncated, info = jax.vmap(_after_physics, in_axes=(0, 0, 0, 0, 0, 0, pa))(
         noise, state, action, act_hist, ws, contact, params)
     info = dict(info, final_obs=obs)
-    k = min(reset_chunk, n_worlds)
-
-    def body(carry):
-        pending, state, obs = carry
-        idx = jnp.nonzero(pending, size=k, fill_value=n_worlds)[0]  # (k,), n_worlds = none left
-        safe = jnp.minimum(idx, n_worlds - 1)
+    def fresh(idx, safe):  # the finished worlds idx restart from reset(fold_in(key_reset, w))
         keys = jax.vmap(lambda i: jax.random.fold_in(key_reset, i))(idx)
         p = params if params_axis is None else jax.tree.map(lambda x: x[safe], params)
         obs_r, state_r = jax.vmap(reset, in_axes=(0, params_axis))(keys, p)
-        state = jax.tree.map(lambda a, b: a.at[idx].set(b, mode="drop"), state, state_r)
-        return pending.at[idx].set(False, mode="drop"), state, obs.at[idx].set(obs_r, mode="drop")
+        return state_r, obs_r
 
     with jax.named_scope("reset"):
-        _, state, obs = jax.lax.while_loop(lambda c: jnp.any(c[0]), body, (terminated | truncated, new, obs))
+        state, obs = physics.where_chunked(terminated | truncated, fresh, (new, obs), min(reset_chunk, n_worlds))
     return obs, state, r, terminated, truncated, info

@@ -78,21 +78,32 @@ def step_batch(z, state: world.EnvState, action, params: world.EnvParams, params
         if contact_chunk == 0:
             pos, contact = project(new, params, state.alive, pool_wh)
         else:
-            k = min(n_worlds, contact_chunk or max(64, n_worlds // 8))
-
-            def body(carry):
-                pending, pos_out, contact = carry
-                idx = jnp.nonzero(pending, size=k, fill_value=n_worlds)[0]  # (k,), n_worlds = none left
-                safe = jnp.minimum(idx, n_worlds - 1)
+            def chunk(idx, safe):
                 take = lambda x: x[safe]  # noqa: E731
                 p = params if params_axis is None else jax.tree.map(take, params)
-                pp, c = project(jax.tree.map(take, new), p, state.alive[safe], pool_wh[safe])
-                return (pending.at[idx].set(False, mode="drop"), pos_out.at[idx].set(pp, mode="drop"),
-                        contact.at[idx].set(c, mode="drop"))
+                return project(jax.tree.map(take, new), p, state.alive[safe], pool_wh[safe])
 
-            init = (may_touch(pos0, state.alive, pool_wh), pos0, jnp.zeros((n_worlds, n), bool))
-            _, pos, contact = jax.lax.while_loop(lambda c: jnp.any(c[0]), body, init)
+            pos, contact = where_chunked(may_touch(pos0, state.alive, pool_wh), chunk,
+                                         (pos0, jnp.zeros((n_worlds, n), bool)),
+                                         min(n_worlds, contact_chunk or max(64, n_worlds // 8)))
     return jax.vmap(world.settle, in_axes=(0, 0, 0, 0, 0, params_axis))(state, new, pos0, u, pos, params), contact
+
+
+def where_chunked(pending, fn, out, k: int):
+    """`out` (a pytree of (W, ...) arrays) with the rows where pending (W,) is True replaced by fn's,
+    computed k rows at a time: fn(idx (k,), safe (k,)) -> rows (a pytree of (k, ...)); idx holds the
+    rows (W where none is left: those results are dropped), safe the same clamped to valid rows for
+    gathering.  A `while_loop` that runs ceil(sum(pending) / k) times (0 when nothing is pending)."""
+    n = pending.shape[0]
+
+    def body(carry):
+        pending, out = carry
+        idx = jnp.nonzero(pending, size=k, fill_value=n)[0]
+        rows = fn(idx, jnp.minimum(idx, n - 1))
+        out = jax.tree.map(lambda o, r: o.at[idx].set(r, mode="drop"), out, rows)
+        return pending.at[idx].set(False, mode="drop"), out
+
+    return jax.lax.while_loop(lambda c: jnp.any(c[0]), body, (pending, out))[1]
 
 
 def step(z, state: world.EnvState, action, params: world.EnvParams):
