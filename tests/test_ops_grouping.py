@@ -8,7 +8,10 @@ robots back.
 import numpy as np
 import pytest
 
-from fishjax.ops.grouping import MAX_LIMB_PX, fill_missing_parts, group_robots, limb_scores, match_pairs, points_in_boxes
+from fishjax.ops.grouping import (
+    HEAD_LENGTH_RANGE, MAX_LIMB_PX, clip_head_length, fill_missing_parts, group_robots, limb_scores, match_pairs,
+    points_in_boxes,
+)
 from fishjax.ops.heatmaps import find_peaks, keypoint_heatmaps, paf_targets
 
 S = 4
@@ -314,3 +317,28 @@ def test_fill_missing_does_not_take_another_robots_part():
     assert mine["filled"] == [0] and mine["keypoints"][0, 2] == 0.0
     assert np.linalg.norm(mine["keypoints"][0, :2] - a[0, :2]) < 3.0
     assert np.linalg.norm(mine["keypoints"][0, :2] - b[0, :2]) > 5.0
+
+
+def test_clip_head_length_moves_only_heads_out_of_the_rigid_range():
+    """A head pulled 4 px towards its body (as at a contact) goes back to the range's edge along
+    the same direction; a head in range, the tail, the scores and a robot without a body stay."""
+    lo = HEAD_LENGTH_RANGE[0] * L_HB
+    hi = HEAD_LENGTH_RANGE[1] * L_HB
+    ok = robot((100, 100), 30.0, bend_deg=40.0)
+    short = robot((200, 100), 120.0)
+    u = (short[1, :2] - short[0, :2]) / L_HB
+    short[0, :2] += 4.0 * u  # 25.2 px long, under lo = 28.0
+    long = robot((300, 100), -60.0)
+    long[0, :2] -= 5.0 * (long[1, :2] - long[0, :2]) / L_HB  # 34.2 px, over hi = 30.9
+    headless = robot((150, 200), 0.0)
+    headless[1] = (np.nan, np.nan, 0.0)
+    robots = [{"keypoints": r.copy(), "score": 0.5} for r in (ok, short, long, headless)]
+    out = clip_head_length(robots)
+    assert np.array_equal(out[0]["keypoints"], ok)
+    for r, truth, want in ((out[1], short, lo), (out[2], long, hi)):
+        v, v0 = r["keypoints"][0, :2] - r["keypoints"][1, :2], truth[0, :2] - truth[1, :2]
+        assert np.isclose(np.linalg.norm(v), want)
+        assert np.isclose(np.dot(v, v0) / (np.linalg.norm(v) * np.linalg.norm(v0)), 1.0)  # same direction
+        assert np.array_equal(r["keypoints"][1:], truth[1:]) and r["keypoints"][0, 2] == truth[0, 2]
+    assert np.array_equal(out[3]["keypoints"], headless, equal_nan=True)
+    assert robots[1]["keypoints"][0, 0] == short[0, 0]  # the input is not edited

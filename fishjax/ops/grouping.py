@@ -50,6 +50,8 @@ __all__ = [
     "group_robots",
     "group_by_limb_scores",
     "fill_missing_parts",
+    "HEAD_LENGTH_RANGE",
+    "clip_head_length",
 ]
 
 ROBOT_LENGTH_PX = 53.0  # head-to-tail midline in network px (95-100 native px x 416/752)
@@ -60,6 +62,11 @@ MAX_LIMB_PX = tuple(1.5 * f * ROBOT_LENGTH_PX for f in LIMB_FRACTIONS)  # (43.7,
 # ... and below 0.6x it is no limb: the head is rigid, and a strong bend shortens the body->tail
 # chord by well under 40 % (synthetic labels: head->body 0.98-1.04x, body->tail 0.86-1.04x).
 MIN_LIMB_PX = tuple(0.6 * f * ROBOT_LENGTH_PX for f in LIMB_FRACTIONS)  # (17.5, 14.3)
+# The head is rigid: on the synthetic validation stills (seed 100, 976 robots) head->body is
+# 0.98-1.04x its typical length LIMB_FRACTIONS[0] x ROBOT_LENGTH_PX (0.5 and 99.5 percentiles; robots
+# differ a little in apparent size between scenes, in one video it is 0.999x throughout). A parsed
+# head is held to a slightly wider range (:func:`clip_head_length`).
+HEAD_LENGTH_RANGE = (0.96, 1.06)
 
 
 def limb_scores(
@@ -367,6 +374,37 @@ def fill_missing_parts(
                 kp[k] = (est[0], est[1], 0.0)
             filled.append(k)
         out.append({**r, "keypoints": kp, "filled": filled})
+    return out
+
+
+def clip_head_length(
+    robots: list[dict], robot_length: float = ROBOT_LENGTH_PX, length_range: tuple[float, float] = HEAD_LENGTH_RANGE,
+) -> list[dict]:
+    """Hold each robot's head within the rigid head's length of its body point.
+
+    Where a robot touches another, its head peak often sits short of the true snout, pulled
+    towards the body (synthetic validation stills: heads within 6 px of another robot's midline
+    have a 5.6 px median error, ~2 px of it along the head's own axis). Such a head is moved along
+    the body->head direction to the nearest length in ``length_range x LIMB_FRACTIONS[0] x
+    robot_length``; a head already in range is left exactly as it is, and so is a robot without
+    a body or a head. Tails are not touched: the body->tail chord shortens with the bend, and
+    holding it (0.88-1.035x) raised the tracked tails' error on a video.
+
+    Args:
+      robots: dicts with "keypoints" (3, 3) [x, y, score] in input px (NaN for a missing part).
+    Returns:
+      The robots, with new "keypoints" arrays (scores unchanged).
+    """
+    typical = LIMB_FRACTIONS[0] * robot_length
+    lo, hi = length_range[0] * typical, length_range[1] * typical
+    out = []
+    for r in robots:
+        kp = np.array(r["keypoints"], np.float64, copy=True)
+        v = kp[0, :2] - kp[1, :2]
+        length = float(np.linalg.norm(v)) if np.all(np.isfinite(v)) else np.nan
+        if np.isfinite(length) and length > 1e-6 and not lo <= length <= hi:
+            kp[0, :2] = kp[1, :2] + v * (min(max(length, lo), hi) / length)
+        out.append({**r, "keypoints": kp})
     return out
 
 

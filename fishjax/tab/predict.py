@@ -22,6 +22,9 @@ class ParseConfig:
     peak_threshold: float = 0.15  # heatmap value of a keypoint peak
     min_robot_score: float = 0.05
     fill_missing: bool = True  # place a missing head/tail at limb length along the PAF (grouping.fill_missing_parts)
+    # hold the rigid head's length to the body (grouping.clip_head_length); synthetic validation
+    # stills (seed 100): AP 0.885 -> 0.893, touching frames 0.783 -> 0.801, apart 0.981 -> 0.982
+    clip_head: bool = True
 
 
 class Predictor:
@@ -64,7 +67,7 @@ class Predictor:
         "score", "bbox" [x, y, w, h]}], best first."""
         from fishjax.ops import boxes as box_ops
         from fishjax.ops import heatmaps as hm_ops
-        from fishjax.ops.grouping import fill_missing_parts, group_robots
+        from fishjax.ops.grouping import clip_head_length, fill_missing_parts, group_robots
 
         pc, mc = self.parse_cfg, self.model_cfg
         boxes = np.zeros((0, 5))
@@ -79,6 +82,8 @@ class Predictor:
         robots = group_robots(peaks, paf, boxes, mc.heatmap_stride, keep_unboxed="yolo" not in outputs)
         if pc.fill_missing:
             robots = fill_missing_parts(robots, hm, paf, mc.heatmap_stride)
+        if pc.clip_head:
+            robots = clip_head_length(robots)
         out = []
         for r in robots:
             if r["score"] < pc.min_robot_score:

@@ -189,7 +189,7 @@ class TABDetector:
     def _parse_crop(self, red: dict, b: int, lb) -> list[dict]:
         """Robots of crop b of a reduced ROI batch, in native px (as `Predictor.parse`)."""
         from fishjax.ops import boxes as box_ops
-        from fishjax.ops.grouping import group_robots
+        from fishjax.ops.grouping import clip_head_length, group_robots
         from fishjax.tab.predict import native_keypoints
         from fishjax.track.grouping import group_scored
 
@@ -209,6 +209,8 @@ class TABDetector:
                                   keep_unboxed="boxes" not in red)
         else:
             robots = group_robots(peaks, red["pafs"][b], boxes, mc.heatmap_stride, keep_unboxed="boxes" not in red)
+        if pc.clip_head:
+            robots = clip_head_length(robots)
         out = []
         for r in robots:
             if r["score"] < pc.min_robot_score:
