@@ -120,6 +120,23 @@ def test_ppo_tiny_run_and_weights_roundtrip(tmp_path):
     assert all(jax.tree.leaves(chex))
 
 
+def test_linear_actor_is_affine_in_the_observation_and_roundtrips(tmp_path):
+    """actor_hidden=() gives a policy mean affine in the observation (the value keeps its MLP), and
+    the weights file says so."""
+    from fishjax.formation import ppo
+
+    cfg = ppo.PPOConfig(hidden=(8,), actor_hidden=())
+    net = ppo.network(cfg)
+    params = net.init(jax.random.key(0), jnp.zeros((1, E.OBS_DIM)))
+    assert "actor_0" not in params["params"] and "critic_0" in params["params"]
+    x, y = jax.random.normal(jax.random.key(1), (2, 4, E.OBS_DIM))
+    mean = lambda o: net.apply(params, o)[0]  # noqa: E731
+    np.testing.assert_allclose(mean(0.3 * x + 0.7 * y), 0.3 * mean(x) + 0.7 * mean(y), atol=1e-6)
+    net2, params2 = ppo.load_weights(ppo.save_weights(params, tmp_path / "w.msgpack", cfg))
+    assert net2.actor_hidden == () and net2.hidden == (8,)
+    np.testing.assert_allclose(net2.apply(params2, x)[0], mean(x))
+
+
 def _reference_step(key, state, action, params):
     """The environment step as first written (on `world.step` and `E.contacts`), kept to check that the
     faster physics (fishjax/formation/physics.py) changes no number."""

@@ -48,7 +48,10 @@ class PPOConfig:
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
     reward_scale: float = 0.1
+    w_collision: float | None = None  # the env's contact penalty per robot-step (None: env default, 2)
     hidden: tuple = (64, 64)
+    # The policy mean's own hidden sizes; None: the same as the value's (`hidden`), () a linear policy.
+    actor_hidden: tuple | None = None
     init_log_std: float = -0.7
     # > 0: a residual policy, the robot does baseline action + residual_scale * policy action (the
     # baseline's action is the observation's last two entries); 0: the policy acts alone.
@@ -58,15 +61,21 @@ class PPOConfig:
 
 
 class ActorCritic(nn.Module):
-    """Separate tanh MLPs for the Gaussian policy mean and the value; a state-independent log std."""
+    """Separate tanh MLPs for the Gaussian policy mean and the value; a state-independent log std.
+
+    `actor_hidden` None: the mean's MLP has the value's sizes (`hidden`); () makes the mean linear in
+    the observation.
+    """
 
     hidden: Sequence[int] = (64, 64)
     init_log_std: float = -0.7
     residual_scale: float = 0.0
+    actor_hidden: Sequence[int] | None = None
 
     def setup(self):
         ortho = nn.initializers.orthogonal
-        self.actor = [nn.Dense(h, kernel_init=ortho(np.sqrt(2))) for h in self.hidden]
+        sizes = self.hidden if self.actor_hidden is None else self.actor_hidden
+        self.actor = [nn.Dense(h, kernel_init=ortho(np.sqrt(2))) for h in sizes]
         # A residual policy starts as exactly the baseline (zero mean residual): "no worse" from update 0.
         zero = self.residual_scale > 0
         self.mu = nn.Dense(E.ACT_DIM, kernel_init=nn.initializers.zeros if zero else ortho(0.01))
@@ -96,13 +105,15 @@ class ActorCritic(nn.Module):
 
 
 def network(config: PPOConfig) -> ActorCritic:
+    actor = None if config.actor_hidden is None else tuple(config.actor_hidden)
     return ActorCritic(hidden=tuple(config.hidden), init_log_std=config.init_log_std,
-                       residual_scale=config.residual_scale)
+                       residual_scale=config.residual_scale, actor_hidden=actor)
 
 
 def env_params(config: PPOConfig):
     """Per-world params (leading axis num_envs) for the chosen noise."""
-    none, full = E.make_params("none"), E.make_params("full")
+    kw = {} if config.w_collision is None else {"w_collision": config.w_collision}
+    none, full = E.make_params("none", **kw), E.make_params("full", **kw)
     if config.noise == "none":
         pick = np.zeros(config.num_envs, bool)
     elif config.noise == "full":
@@ -259,8 +270,11 @@ def save_weights(params, path, config: PPOConfig):
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_bytes(serialization.to_bytes(params))
-    path.with_suffix(".json").write_text(json.dumps({"hidden": list(config.hidden), "init_log_std": config.init_log_std,
-                                                     "residual_scale": config.residual_scale}))
+    meta = {"hidden": list(config.hidden), "init_log_std": config.init_log_std,
+            "residual_scale": config.residual_scale}
+    if config.actor_hidden is not None:
+        meta["actor_hidden"] = list(config.actor_hidden)
+    path.with_suffix(".json").write_text(json.dumps(meta))
     return path
 
 
@@ -275,7 +289,8 @@ def load_weights(path):
         raise FileNotFoundError(f"no policy weights at {path}")
     meta = json.loads(path.with_suffix(".json").read_text()) if path.with_suffix(".json").exists() else {}
     config = PPOConfig(hidden=tuple(meta.get("hidden", (64, 64))), init_log_std=meta.get("init_log_std", -0.7),
-                       residual_scale=meta.get("residual_scale", 0.0))
+                       residual_scale=meta.get("residual_scale", 0.0),
+                       actor_hidden=None if meta.get("actor_hidden") is None else tuple(meta["actor_hidden"]))
     net = network(config)
     target = net.init(jax.random.key(0), jnp.zeros((1, E.OBS_DIM)))
     return net, serialization.from_bytes(target, path.read_bytes())
