@@ -83,6 +83,29 @@ def test_cli_eval_baseline_reaches_the_noise_free_targets_after_a_switch(capsys)
         assert r["radius_rmse_m"] < 0.02 and r["gap_rmse_deg"] < 2.0 and r["converge_s"] < 15.0, r
 
 
+def test_cli_eval_the_shipped_from_scratch_policy_holds_every_noise_free_formation(capsys):
+    """fishjax/weights/formation_policy_linear.msgpack (PPO from random weights,
+    experiments/formation/ppo_linear.py) on 2 random starts, noise-free: every formation within the
+    targets (2 cm, 2 deg, converged within 30 s / 15 s after a switch), no contact."""
+    import argparse
+    from pathlib import Path
+
+    import fishjax
+    from fishjax.formation import cli
+
+    weights = Path(fishjax.__file__).parent / "weights" / "formation_policy_linear.msgpack"
+    parser = argparse.ArgumentParser()
+    cli.add_parser(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["formation", "eval", "--json", "--starts", "2", "--controller", "policy",
+                              "--weights", str(weights), "--noise", "none"])
+    assert cli.main(args) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [r["formation"] for r in rows] == list(E.FORMATIONS)
+    for r, limit_s in zip(rows, (30.0, 15.0, 15.0)):
+        assert r["radius_rmse_m_max"] < 0.02 and r["gap_rmse_deg_max"] < 2.0, r
+        assert r["converge_s_p90"] < limit_s and r["converged_frac"] == 1.0 and r["collisions"] == 0.0, r
+
+
 def test_phase_metrics_known_answer():
     from fishjax.formation.evaluate import phase_metrics
 
