@@ -20,8 +20,10 @@ met, on every start: radius RMSE <= 0.23 cm (max over starts), gap RMSE <= 0.39 
 64/64 (median 9.3 s, max 16.4 s from the random start; 2.9 s and 1.8 s after the switches), 0 contacts.
 On two other sets of 64 starts (`--seed 1`, `--seed 2`), one start each touches (97 % touch-free) and
 in one (seed 1) the first formation settles after 32.6 s (> 30 s) with 4.6 cm radius RMSE. Under full
-noise this policy, trained without noise, is worse than the baseline on the radius; see
-ppo_linear_mix.py for the one trained with noise. Curve: experiments/formation/curve_ppo_linear.png.
+noise this policy, trained without noise, is worse than the baseline on the radius (4.3-4.4 cm vs
+2.7-2.9); `--set noise=mix` (half the worlds with full noise) was worse still (16-18 deg gap error).
+The weights ship as fishjax/weights/formation_policy_linear.msgpack. Curve:
+experiments/formation/curve_ppo_linear.png; README "PPO from random weights".
 """
 
 from fishjax.formation.ppo import PPOConfig
