@@ -62,7 +62,7 @@ MAX_LIMB_PX = tuple(1.5 * f * ROBOT_LENGTH_PX for f in LIMB_FRACTIONS)  # (43.7,
 # ... and below 0.6x it is no limb: the head is rigid, and a strong bend shortens the body->tail
 # chord by well under 40 % (synthetic labels: head->body 0.98-1.04x, body->tail 0.86-1.04x).
 MIN_LIMB_PX = tuple(0.6 * f * ROBOT_LENGTH_PX for f in LIMB_FRACTIONS)  # (17.5, 14.3)
-# The head is rigid: on the synthetic validation stills (seed 100, 976 robots) head->body is
+# The head is rigid: on the synthetic validation stills (seed 100, 776 robots) head->body is
 # 0.98-1.04x its typical length LIMB_FRACTIONS[0] x ROBOT_LENGTH_PX (0.5 and 99.5 percentiles; robots
 # differ a little in apparent size between scenes, in one video it is 0.999x throughout). A parsed
 # head is held to a slightly wider range (:func:`clip_head_length`).
