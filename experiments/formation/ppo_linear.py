@@ -15,7 +15,8 @@ update, random initial weights, no residual: the policy acts alone) with three c
 1500 updates = 24.6 M world steps (74 M robot steps).
 
 Session 6 (14 Dec, nothing else running): 12.3 min wall (`/usr/bin/time`: 12:16 including start-up and
-compile). `formation eval --noise none --starts 64` (the evaluation's starts, seed 0): every formation
+compile); the command above, rerun later, took 11.9 min (11:59) and wrote weights byte-identical to the
+shipped fishjax/weights/formation_policy_linear.msgpack. `formation eval --noise none --starts 64` (the evaluation's starts, seed 0): every formation
 met, on every start: radius RMSE <= 0.23 cm (max over starts), gap RMSE <= 0.39 deg (max), converged
 64/64 (median 9.3 s, max 16.4 s from the random start; 2.9 s and 1.8 s after the switches), 0 contacts.
 On two other sets of 64 starts (`--seed 1`, `--seed 2`), one start each touches (97 % touch-free) and
