@@ -64,19 +64,22 @@ def test_reset_step_contract_and_vmap():
     assert np.all(f[:, 1:] != f[:, :-1])
 
 
-def test_cli_eval_baseline_reaches_the_noise_free_targets_after_a_switch(capsys):
-    """End to end: `formation eval --json` on 2 random starts; after a switch the baseline holds the
-    noise-free targets (2 cm, 2 deg) in the settled part."""
+def _cli_eval_rows(capsys, *argv):
+    """Rows printed by `fishjax formation eval --json ARGV...` (through the CLI's own parser)."""
     import argparse
 
     from fishjax.formation import cli
 
     parser = argparse.ArgumentParser()
     cli.add_parser(parser.add_subparsers(dest="command"))
-    args = parser.parse_args(["formation", "eval", "--json", "--starts", "2", "--controller", "baseline",
-                              "--noise", "none"])
-    assert cli.main(args) == 0
-    rows = json.loads(capsys.readouterr().out)
+    assert cli.main(parser.parse_args(["formation", "eval", "--json", *argv])) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_cli_eval_baseline_reaches_the_noise_free_targets_after_a_switch(capsys):
+    """End to end: `formation eval --json` on 2 random starts; after a switch the baseline holds the
+    noise-free targets (2 cm, 2 deg) in the settled part."""
+    rows = _cli_eval_rows(capsys, "--starts", "2", "--controller", "baseline", "--noise", "none")
     assert [r["formation"] for r in rows] == list(E.FORMATIONS)
     assert {"controller", "noise", "radius_rmse_m", "gap_rmse_deg", "converge_s", "collisions"} <= set(rows[0])
     for r in rows[1:]:
@@ -87,19 +90,13 @@ def test_cli_eval_the_shipped_from_scratch_policy_holds_every_noise_free_formati
     """fishjax/weights/formation_policy_linear.msgpack (PPO from random weights,
     experiments/formation/ppo_linear.py) on 2 random starts, noise-free: every formation within the
     targets (2 cm, 2 deg, converged within 30 s / 15 s after a switch), no contact."""
-    import argparse
     from pathlib import Path
 
     import fishjax
-    from fishjax.formation import cli
 
     weights = Path(fishjax.__file__).parent / "weights" / "formation_policy_linear.msgpack"
-    parser = argparse.ArgumentParser()
-    cli.add_parser(parser.add_subparsers(dest="command"))
-    args = parser.parse_args(["formation", "eval", "--json", "--starts", "2", "--controller", "policy",
-                              "--weights", str(weights), "--noise", "none"])
-    assert cli.main(args) == 0
-    rows = json.loads(capsys.readouterr().out)
+    rows = _cli_eval_rows(capsys, "--starts", "2", "--controller", "policy", "--weights", str(weights),
+                          "--noise", "none")
     assert [r["formation"] for r in rows] == list(E.FORMATIONS)
     for r, limit_s in zip(rows, (30.0, 15.0, 15.0)):
         assert r["radius_rmse_m_max"] < 0.02 and r["gap_rmse_deg_max"] < 2.0, r

@@ -400,9 +400,9 @@ def clip_head_length(
     out = []
     for r in robots:
         kp = np.array(r["keypoints"], np.float64, copy=True)
-        v = kp[0, :2] - kp[1, :2]
-        length = float(np.linalg.norm(v)) if np.all(np.isfinite(v)) else np.nan
-        if np.isfinite(length) and length > 1e-6 and not lo <= length <= hi:
+        v = kp[0, :2] - kp[1, :2]  # NaN when the head or the body is missing
+        length = float(np.linalg.norm(v))
+        if length > 1e-6 and not lo <= length <= hi:  # False for NaN
             kp[0, :2] = kp[1, :2] + v * (min(max(length, lo), hi) / length)
         out.append({**r, "keypoints": kp})
     return out
