@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from fishjax.ops.grouping import (
-    HEAD_LENGTH_RANGE, MAX_LIMB_PX, clip_head_length, fill_missing_parts, group_robots, limb_scores, match_pairs,
-    points_in_boxes,
+    HEAD_LENGTH_RANGE, MAX_LIMB_PX, ROBOT_LENGTH_PX, clip_head_length, fill_missing_parts, fit_robot_length,
+    group_robots, limb_length_bounds, limb_scores, match_pairs, points_in_boxes,
 )
 from fishjax.ops.heatmaps import find_peaks, keypoint_heatmaps, paf_targets
 
@@ -342,3 +342,45 @@ def test_clip_head_length_moves_only_heads_out_of_the_rigid_range():
         assert np.array_equal(r["keypoints"][1:], truth[1:]) and r["keypoints"][0, 2] == truth[0, 2]
     assert np.array_equal(out[3]["keypoints"], headless, equal_nan=True)
     assert robots[1]["keypoints"][0, 0] == short[0, 0]  # the input is not edited
+
+
+# --------------------------------------------------------------------------------------------
+# Robots of another size (another camera, another input scale)
+# --------------------------------------------------------------------------------------------
+def _scaled_scene(k):
+    """Two bent robots k x the default length, and their boxes."""
+    truth = []
+    for head, angle, bend in (((40, 60), 10.0, 25.0), ((260, 200), 190.0, -20.0)):
+        r = robot(head, angle, bend)
+        r[:, :2] = r[0, :2] + k * (r[:, :2] - r[0, :2])
+        truth.append(r)
+    return truth, np.stack([box_of(r) for r in truth])
+
+
+def test_length_gates_follow_the_robot_length():
+    """Robots 0.6x the default length: the default gates refuse their body->tail limb (14.3 px, at
+    the 14.3 px floor); 1.6x: the default head range pulls their 46.6 px heads in to 30.9 px.  Gates
+    from their own length (`limb_length_bounds`, `robot_length=`) keep both whole."""
+    small, boxes = _scaled_scene(0.6)
+    assert all(not np.isfinite(r["keypoints"][2, 0]) for r in parse(small, boxes))
+    found = parse(small, boxes, **limb_length_bounds(0.6 * ROBOT_LENGTH_PX))
+    assert len(found) == 2 and errors(found, small).max() < 0.3
+
+    big, boxes = _scaled_scene(1.6)
+    found = parse(big, boxes, **limb_length_bounds(1.6 * ROBOT_LENGTH_PX))
+    assert len(found) == 2 and errors(found, big).max() < 0.3
+    assert errors(clip_head_length(found, robot_length=1.6 * ROBOT_LENGTH_PX), big).max() < 0.3
+    assert errors(clip_head_length(found), big).max() > 10
+
+
+def test_fit_robot_length_reads_the_rigid_head():
+    """The median head->body distance / 0.55, whatever the bodies' bends; unlabelled heads are left out."""
+    rng = np.random.default_rng(0)
+    kps = np.stack([robot((100, 100), rng.uniform(0, 360), rng.uniform(-60, 60))[:, :2] for _ in range(50)])
+    kps = 100.0 + 0.7 * (kps - 100.0)  # robots 0.7x the default length
+    vis = np.ones((50, 3), bool)
+    kps[:5, 0] += 40.0
+    vis[:5, 0] = False  # these heads are wrong, and not labelled
+    assert fit_robot_length(kps, vis) == pytest.approx(0.7 * 53.0)
+    with pytest.raises(ValueError, match="head and body"):
+        fit_robot_length(kps, np.zeros((50, 3), bool))

@@ -35,6 +35,14 @@ def test_train_resume_and_predict(data, tmp_path, capsys):
     log = [json.loads(line) for line in (work / "log.jsonl").read_text().splitlines()]
     assert [r["step"] for r in log if r["kind"] == "train"] == [1, 2]
     assert np.isfinite(log[-1]["loss"])
+    # The robot length parsing uses was measured on the training labels, in input px.
+    from fishjax.data import load_split
+    from fishjax.data.pipeline import letterbox_params
+
+    heads = [np.linalg.norm(k[0, :2] - k[1, :2]) * letterbox_params((s.width, s.height), (416, 288)).scale
+             for s in load_split(data, "trainImages").samples for k in s.keypoints if (k[:2, 2] > 0).all()]
+    fitted = json.loads((work / "model_config.json").read_text())["robot_length_px"]
+    assert fitted == pytest.approx(np.median(heads) / 0.55, abs=0.01) and 45 < fitted < 60
     assert (work / "loss.png").is_file() and (work / "tab_weights.msgpack").is_file()
     # A rerun in the same workdir resumes at step 2 and goes on.
     assert _train(data, work, 3) == 0
@@ -131,3 +139,39 @@ print(json.dumps({{"devices": len(jax.devices()), "loss": float(m["loss"])}}))
         assert r["devices"] == n
         losses[n] = r["loss"]
     assert losses[2] == pytest.approx(losses[1], rel=1e-4)
+
+
+def test_parsing_follows_the_models_robot_length():
+    """Predictor.parse gates limbs by its model's robot_length_px: robots 0.6x the default length
+    come out right under a model that says so, and with parts misplaced under the default 53 px."""
+    import dataclasses
+
+    import jax
+
+    from fishjax.data.pipeline import letterbox_params
+    from fishjax.models.tab import TABConfig, make_tab
+    from fishjax.ops.heatmaps import keypoint_heatmaps, paf_targets
+    from fishjax.tab.predict import Predictor
+
+    k = 0.6
+    truth = []
+    for head, angle, bend in (((60, 80), 15.0, 30.0), ((300, 200), 200.0, -25.0)):
+        a, b = np.deg2rad(angle), np.deg2rad(angle + bend)
+        body = np.add(head, k * 0.55 * 53 * np.array([np.cos(a), np.sin(a)]))
+        tail = body + k * 0.45 * 53 * np.array([np.cos(b), np.sin(b)])
+        truth.append(np.array([[*head, 2], [*body, 2], [*tail, 2]], float))
+    kps, mask = np.stack(truth), np.ones(2, bool)
+    outputs = {"heatmaps": keypoint_heatmaps(kps, mask, (72, 104), 4, 4.0)[None],
+               "pafs": paf_targets(kps, mask, (72, 104), 4, 4.0)[None]}
+    cfg = TABConfig(backbone="tiny", detector=False, estimator_features=(16, 16, 16), robot_length_px=k * 53.0)
+    variables = jax.jit(make_tab(cfg).init)(jax.random.key(0), np.zeros((1, 288, 416, 3), np.float32))
+    lb = letterbox_params((752, 480))
+    own = Predictor(cfg, variables).parse(outputs, 0, lb)
+    default = Predictor(dataclasses.replace(cfg, robot_length_px=53.0), variables).parse(outputs, 0, lb)
+    want = [t[:, :2] / lb.scale for t in kps]  # native px, heads left to right
+    got = sorted((r["keypoints"][:, :2] for r in own), key=lambda p: p[0, 0])
+    assert len(got) == 2 and all(np.abs(g - w).max() < 1.0 for g, w in zip(got, want))
+    # The default refuses the short tail limbs (filling places them a default limb away) and pushes
+    # the short heads out to a default head's length: every robot has a part > 10 native px off.
+    got = sorted((r["keypoints"][:, :2] for r in default), key=lambda p: p[0, 0])
+    assert len(got) == 2 and all(not np.linalg.norm(g - w, axis=1).max() < 10.0 for g, w in zip(got, want))

@@ -58,6 +58,9 @@ class TABConfig:
     backbone: str = "b0"
     input_hw: tuple[int, int] = (288, 416)
     anchors: tuple[tuple[float, float], ...] = DEFAULT_ANCHORS  # 9 x (w, h) input px, small to large
+    # A typical robot's length in input px (parsing's limb and head-length gates scale with it);
+    # training fits it to the labels with the anchors (`ops.grouping.fit_robot_length`).
+    robot_length_px: float = 53.0
     num_keypoints: int = 3
     num_limbs: int = 2
     detector: bool = True
@@ -75,6 +78,8 @@ class TABConfig:
             raise ValueError(f"unknown backbone {self.backbone!r}; choose from {sorted(VARIANTS)}")
         if len(self.anchors) != ANCHORS_PER_SCALE * len(STRIDES):
             raise ValueError(f"need {ANCHORS_PER_SCALE * len(STRIDES)} anchors, got {len(self.anchors)}")
+        if not self.robot_length_px > 0:
+            raise ValueError(f"robot_length_px must be > 0, got {self.robot_length_px}")
         if self.heatmap_stride not in (1, 2, 4, 8, 16):
             raise ValueError(f"heatmap_stride must be a power of 2 below 32, got {self.heatmap_stride}")
         if not (self.detector or self.estimator):

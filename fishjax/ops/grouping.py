@@ -52,16 +52,44 @@ __all__ = [
     "fill_missing_parts",
     "HEAD_LENGTH_RANGE",
     "clip_head_length",
+    "limb_length_bounds",
+    "fit_robot_length",
 ]
 
-ROBOT_LENGTH_PX = 53.0  # head-to-tail midline in network px (95-100 native px x 416/752)
+# A robot's length in network px: the default is the platform's at the bundled input scale (95-100
+# native px x 416/752); a model trained on other labels carries its own (`TABConfig.robot_length_px`,
+# fitted by `fit_robot_length`), and every length gate below scales with it.
+ROBOT_LENGTH_PX = 53.0
 LIMB_FRACTIONS = (0.55, 0.45)  # head->body, body->tail shares of the length (DESIGN.md)
 # A limb may be 1.5x its typical length before it is penalised: robots vary a little in
 # apparent size, and bending only shortens the head-body and body-tail chords.
-MAX_LIMB_PX = tuple(1.5 * f * ROBOT_LENGTH_PX for f in LIMB_FRACTIONS)  # (43.7, 35.8)
+MAX_LIMB_FACTOR = 1.5
 # ... and below 0.6x it is no limb: the head is rigid, and a strong bend shortens the body->tail
 # chord by well under 40 % (synthetic labels: head->body 0.98-1.04x, body->tail 0.86-1.04x).
-MIN_LIMB_PX = tuple(0.6 * f * ROBOT_LENGTH_PX for f in LIMB_FRACTIONS)  # (17.5, 14.3)
+MIN_LIMB_FACTOR = 0.6
+
+
+def limb_length_bounds(robot_length: float = ROBOT_LENGTH_PX) -> dict:
+    """{"max_lengths", "min_lengths"}: (2,) px each, the limb-length gates of `group_robots` (and
+    `track.grouping.group_scored`) for robots `robot_length` px long."""
+    return dict(max_lengths=tuple(MAX_LIMB_FACTOR * f * robot_length for f in LIMB_FRACTIONS),
+                min_lengths=tuple(MIN_LIMB_FACTOR * f * robot_length for f in LIMB_FRACTIONS))
+
+
+def fit_robot_length(keypoints, visible) -> float:
+    """Typical robot length (px) from labels: keypoints (N, 3, 2) head, body, tail and visible (N, 3)
+    bool.  The head is rigid, so its median head->body distance / LIMB_FRACTIONS[0] measures the
+    length however the bodies bend (synthetic stills: 53.7 network px, 1-99 % of robots 52.1-55.2).
+    Raises ValueError without a robot whose head and body are both labelled."""
+    keypoints, visible = np.asarray(keypoints, float), np.asarray(visible, bool)
+    ok = visible[:, 0] & visible[:, 1]
+    if not ok.any():
+        raise ValueError("no labelled robot with both head and body visible: cannot measure the robot length")
+    return float(np.median(np.linalg.norm(keypoints[ok, 0] - keypoints[ok, 1], axis=-1)) / LIMB_FRACTIONS[0])
+
+
+MAX_LIMB_PX = limb_length_bounds()["max_lengths"]  # (43.7, 35.8)
+MIN_LIMB_PX = limb_length_bounds()["min_lengths"]  # (17.5, 14.3)
 # The head is rigid: on the synthetic validation stills (seed 100, 776 robots) head->body is
 # 0.98-1.04x its typical length LIMB_FRACTIONS[0] x ROBOT_LENGTH_PX (0.5 and 99.5 percentiles; robots
 # differ a little in apparent size between scenes, in one video it is 0.999x throughout). A parsed

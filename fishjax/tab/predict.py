@@ -67,7 +67,7 @@ class Predictor:
         "score", "bbox" [x, y, w, h]}], best first."""
         from fishjax.ops import boxes as box_ops
         from fishjax.ops import heatmaps as hm_ops
-        from fishjax.ops.grouping import clip_head_length, fill_missing_parts, group_robots
+        from fishjax.ops.grouping import clip_head_length, fill_missing_parts, group_robots, limb_length_bounds
 
         pc, mc = self.parse_cfg, self.model_cfg
         boxes = np.zeros((0, 5))
@@ -79,11 +79,13 @@ class Predictor:
             raise ValueError("this TAB has no estimator (TAB-w/o-E): it finds boxes, not keypoints")
         hm, paf = outputs["heatmaps"][b], outputs["pafs"][b]
         peaks = [hm_ops.find_peaks(hm[..., k], pc.peak_threshold, 1, mc.heatmap_stride) for k in range(3)]
-        robots = group_robots(peaks, paf, boxes, mc.heatmap_stride, keep_unboxed="yolo" not in outputs)
+        length = mc.robot_length_px
+        robots = group_robots(peaks, paf, boxes, mc.heatmap_stride, keep_unboxed="yolo" not in outputs,
+                              **limb_length_bounds(length))
         if pc.fill_missing:
-            robots = fill_missing_parts(robots, hm, paf, mc.heatmap_stride)
+            robots = fill_missing_parts(robots, hm, paf, mc.heatmap_stride, robot_length=length)
         if pc.clip_head:
-            robots = clip_head_length(robots)
+            robots = clip_head_length(robots, robot_length=length)
         out = []
         for r in robots:
             if r["score"] < pc.min_robot_score:

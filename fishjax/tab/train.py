@@ -49,6 +49,7 @@ class TrainConfig:
     eval_every: int = 2000
     eval_images: int = 100
     fit_anchors: bool = True  # k-means the 9 anchors on the training boxes before step 0
+    fit_robot_length: bool = True  # measure model.robot_length_px on the training keypoints before step 0
     init_from: str | None = None  # start from these weights (export_weights file; anchors kept from it)
 
     def replace(self, **kw) -> "TrainConfig":
@@ -173,18 +174,30 @@ def make_state_and_step(cfg: TrainConfig, model_cfg: TABConfig):
     return init_state, jax.jit(train_step, donate_argnums=(0,)), model
 
 
-def _fit_anchors(coco, model_cfg: TABConfig) -> TABConfig:
+def _fit_to_labels(coco, model_cfg: TABConfig, anchors: bool, robot_length: bool) -> TABConfig:
+    """model_cfg with the 9 anchors k-means-fitted to the training boxes and/or the robot length
+    measured on the training keypoints, both in input px (letterbox scale applied)."""
     from fishjax.data.pipeline import letterbox_params
     from fishjax.models.anchors import fit_anchors
+    from fishjax.ops.grouping import fit_robot_length
 
     h, w = model_cfg.input_hw
-    wh = []
+    wh, kp, vis = [], [], []
     for s in coco.samples:
         lb = letterbox_params((s.width, s.height), (w, h))
         if len(s.boxes):
             wh.append(s.boxes[:, 2:4] * lb.scale)
-    anchors = fit_anchors(np.concatenate(wh), k=9)
-    return dataclasses.replace(model_cfg, anchors=tuple(tuple(round(float(v), 2) for v in a) for a in anchors))
+            kp.append(s.keypoints[:, :, :2] * lb.scale)
+            vis.append(s.keypoints[:, :, 2] > 0)
+    if not wh:
+        raise ValueError("the training set has no labelled robot")
+    if anchors:
+        fitted = fit_anchors(np.concatenate(wh), k=9)
+        model_cfg = dataclasses.replace(model_cfg, anchors=tuple(tuple(round(float(v), 2) for v in a) for a in fitted))
+    if robot_length:
+        length = fit_robot_length(np.concatenate(kp), np.concatenate(vis))
+        model_cfg = dataclasses.replace(model_cfg, robot_length_px=round(length, 2))
+    return model_cfg
 
 
 def train_and_evaluate(cfg: TrainConfig, workdir, progress: bool = True) -> dict:
@@ -253,7 +266,7 @@ def train_and_evaluate(cfg: TrainConfig, workdir, progress: bool = True) -> dict
 
 
 def _resolve_model_config(cfg: TrainConfig, coco, workdir: Path) -> TABConfig:
-    """The model config of this run, fixed at step 0 (anchors fitted) and reused when resuming."""
+    """The model config of this run, fixed at step 0 (anchors and robot length fitted) and reused when resuming."""
     path = workdir / "model_config.json"
     if path.exists():
         return model_config_from_json(json.loads(path.read_text()))
@@ -261,14 +274,14 @@ def _resolve_model_config(cfg: TrainConfig, coco, workdir: Path) -> TABConfig:
         from fishjax.tab.predict import load_weights
 
         model_cfg, _ = load_weights(cfg.init_from)
-        mine, theirs = (dict(model_config_to_json(m), anchors=None) for m in (cfg.model, model_cfg))
+        fitted = dict(anchors=None, robot_length_px=None)
+        mine, theirs = (dict(model_config_to_json(m), **fitted) for m in (cfg.model, model_cfg))
         if mine != theirs:
             raise ValueError(f"init_from {cfg.init_from}: its model config differs from this run's "
-                             f"beyond the anchors:\n  file: {model_cfg}\n  run:  {cfg.model}")
-    elif cfg.fit_anchors and cfg.model.detector:
-        model_cfg = _fit_anchors(coco, cfg.model)
+                             f"beyond the anchors and robot length:\n  file: {model_cfg}\n  run:  {cfg.model}")
     else:
-        model_cfg = cfg.model
+        model_cfg = _fit_to_labels(coco, cfg.model, anchors=cfg.fit_anchors and cfg.model.detector,
+                                   robot_length=cfg.fit_robot_length)
     path.write_text(json.dumps(model_config_to_json(model_cfg), indent=1))
     return model_cfg
 

@@ -189,7 +189,7 @@ class TABDetector:
     def _parse_crop(self, red: dict, b: int, lb) -> list[dict]:
         """Robots of crop b of a reduced ROI batch, in native px (as `Predictor.parse`)."""
         from fishjax.ops import boxes as box_ops
-        from fishjax.ops.grouping import clip_head_length, group_robots
+        from fishjax.ops.grouping import clip_head_length, group_robots, limb_length_bounds
         from fishjax.tab.predict import native_keypoints
         from fishjax.track.grouping import group_scored
 
@@ -204,13 +204,15 @@ class TABDetector:
         # top_k_peaks sorts by score, so the peaks above threshold are a prefix of the k slots
         peaks = [np.asarray(p, np.float64)[:int(np.sum(np.asarray(p)[:, 2] > pc.peak_threshold))]
                  for p in red["peaks"][b]]
+        bounds = limb_length_bounds(mc.robot_length_px)
         if "limb_mean" in red:
             robots = group_scored(peaks, red["limb_mean"][b], red["limb_frac"][b], boxes,
-                                  keep_unboxed="boxes" not in red)
+                                  keep_unboxed="boxes" not in red, **bounds)
         else:
-            robots = group_robots(peaks, red["pafs"][b], boxes, mc.heatmap_stride, keep_unboxed="boxes" not in red)
+            robots = group_robots(peaks, red["pafs"][b], boxes, mc.heatmap_stride, keep_unboxed="boxes" not in red,
+                                  **bounds)
         if pc.clip_head:
-            robots = clip_head_length(robots)
+            robots = clip_head_length(robots, robot_length=mc.robot_length_px)
         out = []
         for r in robots:
             if r["score"] < pc.min_robot_score:
