@@ -63,23 +63,3 @@ def test_straight_outline_has_the_platform_size():
     tips = np.asarray(fin)[[2, 4]]
     np.testing.assert_allclose(np.asarray(fin)[3], [1.0 - (kin.S_TAIL_M - kin.HEAD_LEN_M), 1.0], atol=1e-6)
     assert np.all(tips[:, 0] < np.asarray(fin)[3, 0])
-
-
-def test_mod_2pi_and_wrap_angle_equal_jnp_mod_bit_for_bit():
-    """The remainder-free angle reduction the simulator and the formation environment use gives
-    jnp.mod's very floats, across the callers' range and where rounding is hardest (tiny negatives,
-    multiples of 2 pi)."""
-    rng = np.random.default_rng(0)
-    two_pi = np.float32(2 * np.pi)
-    x = np.concatenate([
-        rng.uniform(-4 * np.pi, 4 * np.pi, 600_000),
-        rng.uniform(-1e-3, 1e-3, 200_000),
-        np.concatenate([k * two_pi + rng.uniform(-1e-4, 1e-4, 50_000) for k in (-1, 1, 2, 3)]),
-        [0.0, -0.0, np.pi, -np.pi, two_pi, -two_pi, 1e-30, -1e-30],
-    ]).astype(np.float32)
-    got_mod = np.asarray(jax.jit(kin.mod_2pi)(x))
-    got_wrap = np.asarray(jax.jit(kin.wrap_angle)(x))
-    x = jnp.asarray(x)
-    np.testing.assert_array_equal(got_mod, np.asarray(jnp.mod(x, 2 * jnp.pi)))
-    np.testing.assert_array_equal(got_wrap, np.asarray(jnp.mod(x + jnp.pi, 2 * jnp.pi) - jnp.pi))
-    assert got_mod.min() >= 0 and got_wrap.min() >= -np.pi and got_wrap.max() < np.pi

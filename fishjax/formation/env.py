@@ -142,7 +142,7 @@ class FormationState:
 
 
 def wrap(a):
-    return kin.wrap_angle(a)
+    return jnp.mod(a + jnp.pi, 2 * jnp.pi) - jnp.pi
 
 
 def phase_index(state: FormationState):
@@ -178,11 +178,11 @@ def circle_geometry(pose, params: FormationParams):
     theta = jnp.arctan2(d[:, 1], d[:, 0])
     psi = wrap(pose[:, 2] - theta - jnp.pi / 2)
     n = pose.shape[0]
-    diff = kin.mod_2pi(theta[None, :] - theta[:, None])  # (i, j): how far j is ahead of i
+    diff = jnp.mod(theta[None, :] - theta[:, None], 2 * jnp.pi)  # (i, j): how far j is ahead of i
     eye = jnp.eye(n, dtype=bool)
     gap_ahead = jnp.min(jnp.where(eye, 2 * jnp.pi, diff), axis=1)
     gap_behind = 2 * jnp.pi - jnp.max(jnp.where(eye, 0.0, diff), axis=1)
-    rel0 = kin.mod_2pi(theta - theta[0])
+    rel0 = jnp.mod(theta - theta[0], 2 * jnp.pi)
     rank = jnp.sum(rel0[None, :] < rel0[:, None], axis=1)
     return dict(rho=rho, theta=theta, psi=psi, gap_ahead=gap_ahead, gap_behind=gap_behind, rank=rank)
 
@@ -190,7 +190,7 @@ def circle_geometry(pose, params: FormationParams):
 def desired_gaps(geo, formation, assign, n):
     """Desired (ahead, behind) gaps (R,), (R,) of the chosen sequence `assign` of `formation`."""
     seq = jnp.asarray(_candidates(n))[formation, assign]  # (n,) gap ahead of the robot of rank k
-    return seq[geo["rank"]], seq[jnp.where(geo["rank"] == 0, n - 1, geo["rank"] - 1)]
+    return seq[geo["rank"]], seq[jnp.mod(geo["rank"] - 1, n)]
 
 
 def best_assignment(geo, formation, assign, params: FormationParams):

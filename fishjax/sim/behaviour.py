@@ -51,7 +51,7 @@ def init_behaviour(key, env_state: EnvState, bp: BehaviourParams = BehaviourPara
 
 
 def _wrap(a):
-    return kin.wrap_angle(a)
+    return jnp.mod(a + jnp.pi, 2 * jnp.pi) - jnp.pi
 
 
 def make_scripted_policy(bp: BehaviourParams = BehaviourParams()):

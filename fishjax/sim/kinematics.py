@@ -52,28 +52,6 @@ WALL_S = np.array([0.0, 0.03, 0.08, 0.13, 0.18, 0.23, 0.28, 0.33, 0.39, ROBOT_LE
 WALL_R = np.array([0.0, 0.029, 0.037, 0.037, 0.033, 0.027, 0.019, 0.012, 0.026, 0.040])
 
 
-_TWO_PI = np.float32(2 * np.pi)
-
-
-def mod_2pi(x):
-    """`jnp.mod(x, 2 pi)` for float32 angles (...,) -> [0, 2 pi], without the remainder op.
-
-    XLA:CPU computes a float remainder by a scalar library call, ~40x an add per element (measured on
-    this machine); this is a floor, a multiply-add and a fix-up, all vectorised.  For |x| < 4 pi
-    (every caller's range) x - k * 2pi is exact where fmod is (k * 2pi is exact for k in -1..2), and
-    a tiny negative x gives x + 2pi as jnp.mod does (which may round to 2pi itself), so the result
-    equals jnp.mod's bit for bit except, possibly by one ulp, where x / 2pi rounds onto an integer
-    (tests/test_kinematics.py checks equality on a million angles).
-    """
-    r = x - jnp.floor(x / _TWO_PI) * _TWO_PI
-    return jnp.where(r < 0, r + _TWO_PI, r)
-
-
-def wrap_angle(a):
-    """Angles (...,) -> [-pi, pi): `jnp.mod(a + pi, 2 pi) - pi` by `mod_2pi`."""
-    return mod_2pi(a + np.float32(np.pi)) - np.float32(np.pi)
-
-
 def unit(angle):
     """Unit vectors of angles: (...,) -> (..., 2)."""
     return jnp.stack([jnp.cos(angle), jnp.sin(angle)], axis=-1)

@@ -180,7 +180,7 @@ def integrate(z, state: EnvState, action, params: EnvParams):
     dt = params.dt_s
     cmd = jnp.clip(action, jnp.array([0.0, 0.0, -0.8]), jnp.array([3.0, 0.8, 0.8]))
     cpg = state.cpg + (cmd - state.cpg) * (dt / params.cpg_tau_s)
-    phase = kin.mod_2pi(state.phase + 2 * jnp.pi * cpg[:, 0] * dt)
+    phase = jnp.mod(state.phase + 2 * jnp.pi * cpg[:, 0] * dt, 2 * jnp.pi)
     freq, amp, offset = cpg[:, 0], cpg[:, 1], cpg[:, 2]
 
     speed_star = jnp.minimum(params.k_speed * freq * amp, params.max_speed_mps)
@@ -195,7 +195,7 @@ def integrate(z, state: EnvState, action, params: EnvParams):
     w_noise = params.noise_turn_radps * z[2 + 2 * n:]
 
     heading = state.heading + (turn_rate + w_noise) * dt
-    heading = kin.wrap_angle(heading)
+    heading = jnp.mod(heading + jnp.pi, 2 * jnp.pi) - jnp.pi
     u = kin.unit(heading)
     vel = speed[:, None] * u + current + v_noise
     pos = state.pos + vel * dt
