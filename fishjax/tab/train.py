@@ -189,8 +189,8 @@ def _fit_to_labels(coco, model_cfg: TABConfig, anchors: bool, robot_length: bool
             wh.append(s.boxes[:, 2:4] * lb.scale)
             kp.append(s.keypoints[:, :, :2] * lb.scale)
             vis.append(s.keypoints[:, :, 2] > 0)
-    if not wh:
-        raise ValueError("the training set has no labelled robot")
+    if not wh and (anchors or robot_length):
+        raise ValueError("the training set has no labelled robot to fit the anchors and robot length to")
     if anchors:
         fitted = fit_anchors(np.concatenate(wh), k=9)
         model_cfg = dataclasses.replace(model_cfg, anchors=tuple(tuple(round(float(v), 2) for v in a) for a in fitted))
