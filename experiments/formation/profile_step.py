@@ -14,6 +14,7 @@ import argparse
 import dataclasses
 import json
 import time
+import types
 
 import jax
 import jax.numpy as jnp
@@ -32,6 +33,18 @@ def make_variants(params, n_worlds):
 
     def full_ungated(k, s, a):  # the contact projection on every world (before collide_gated)
         obs, s2, r, term, trunc, info = E.step_batch(k, s, a, params, contact_chunk=0)
+        return s2, r.sum() + trunc.sum() + obs.sum()
+
+    def full_free_reset(k, s, a):  # finished worlds restart from world 0's state: what resets cost
+        def restart_from_first(pending, fn, out, k):
+            return jax.tree.map(lambda o: jnp.where(pending.reshape((-1,) + (1,) * (o.ndim - 1)), o[:1], o), out)
+
+        real = E.physics  # env's reference only: the contact projection keeps the real where_chunked
+        E.physics = types.SimpleNamespace(**{**vars(real), "where_chunked": restart_from_first})
+        try:
+            obs, s2, r, term, trunc, info = E.step_batch(k, s, a, params)
+        finally:
+            E.physics = real
         return s2, r.sum() + trunc.sum() + obs.sum()
 
     def full_no_obs(k, s, a):  # what `formation bench` sums
@@ -117,7 +130,7 @@ def make_variants(params, n_worlds):
     for v in variants_wl.values():
         v.worlds_last = True
 
-    return {**variants_wl, "full": full, "full_ungated": full_ungated, "measure": measure_only, "full_no_obs": full_no_obs, "noise": noise_only, "integrate": integrate_only,
+    return {**variants_wl, "full": full, "full_ungated": full_ungated, "full_free_reset": full_free_reset, "measure": measure_only, "full_no_obs": full_no_obs, "noise": noise_only, "integrate": integrate_only,
             "physics_iters2": physics_only(params.world.collide_iters), "physics_iters0": physics_only(0),
             "after_physics": after_only, "observe": observe_only, "baseline": baseline_only,
             "reward_errors": reward_errors_only}
