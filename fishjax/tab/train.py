@@ -171,7 +171,8 @@ def make_state_and_step(cfg: TrainConfig, model_cfg: TABConfig):
         return State(step=state.step + 1, params=params, batch_stats=aux.get("batch_stats", state.batch_stats),
                      opt_state=opt_state), metrics
 
-    return init_state, jax.jit(train_step, donate_argnums=(0,)), model
+    # init jitted: run op by op it took 27 s for the tiny test model (one compile: 6 s), same values.
+    return jax.jit(init_state), jax.jit(train_step, donate_argnums=(0,)), model
 
 
 def _fit_to_labels(coco, model_cfg: TABConfig, anchors: bool, robot_length: bool) -> TABConfig:
