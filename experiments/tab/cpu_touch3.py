@@ -1,0 +1,36 @@
+"""TAB stage 5 (a candidate for the bundled weights): stage 4's weights trained on, on a set with the
+touching stills of one more unseen seed (105), the stage-4 loss (heatmap error weighted 1 + 4 x target).
+
+Why: each stage that added fresh touching stills raised touching-frame AP (stage 2 -> 3: +0.019 on
+seed 7), and the network's own peaks on parts over or under another robot are where the touching
+gap is (experiments/tab/README.md).
+
+    fishjax synth --out data/synth_tab105 --seed 105 --train-images 3000 --test-images 0 --train-frames 0 --test-frames 0
+    python experiments/tab/touching_set.py --base data/synth_tab --extra data/synth_tab103 data/synth_tab104 data/synth_tab105 --out data/synth_tab_touch3
+    fishjax train tab --config experiments/tab/cpu_touch3.py --workdir experiments/tab/runs/cpu_touch3
+    python experiments/tab/evaluate.py --weights experiments/tab/runs/cpu_touch3/tab_weights.msgpack --name cpu_touch3
+
+Needs stage 4 (experiments/tab/cpu_peak.py) in experiments/tab/runs/cpu_peak (its
+tab_weights.msgpack is fishjax/weights/tab.msgpack as of session 5).  2500 steps at batch 8 on
+256x192 windows, lr 8e-4 after 100 warm-up steps, cut 4x at 1700 and 2200.
+Expected: see experiments/tab/README.md (stage 5).
+"""
+
+from dataclasses import replace
+from pathlib import Path
+
+from fishjax.config import load_config
+
+
+def get_config():
+    base = load_config(Path(__file__).with_name("cpu_synth.py"))
+    return base.replace(
+        data="data/synth_tab_touch3",
+        init_from="experiments/tab/runs/cpu_peak/tab_weights.msgpack",
+        loss=replace(base.loss, w_heatmap_peak=4.0),
+        steps=2500,
+        lr=8e-4,
+        warmup_steps=100,
+        decay_steps=(1700, 2200),
+        seed=5,  # a data order of its own
+    )
