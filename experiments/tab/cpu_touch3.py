@@ -12,8 +12,10 @@ gap is (experiments/tab/README.md).
 
 Needs stage 4 (experiments/tab/cpu_peak.py) in experiments/tab/runs/cpu_peak (its
 tab_weights.msgpack is fishjax/weights/tab.msgpack as of session 5).  2500 steps at batch 8 on
-256x192 windows, lr 8e-4 after 100 warm-up steps, cut 4x at 1700 and 2200.
-Expected: see experiments/tab/README.md (stage 5).
+256x192 windows, lr 8e-4 after 100 warm-up steps, cut 4x at 1700 and 2200; 46 min here (session 8).
+Expected (experiments/tab/evaluate.py, 300 unseen stills of seed 7): AP 0.923, AP50 0.980, touching
+frames 0.845, apart 0.982.  Bundled as fishjax/weights/tab.msgpack (session 8).  Scores:
+experiments/tab/README.md.
 """
 
 from dataclasses import replace
