@@ -268,7 +268,31 @@ def test_no_peaks_no_robots():
 
 
 def test_max_limb_defaults():
-    np.testing.assert_allclose(MAX_LIMB_PX, [1.5 * 0.55 * 53, 1.5 * 0.45 * 53])
+    np.testing.assert_allclose(MAX_LIMB_PX, [1.5 * 0.55 * 53, 1.15 * 0.45 * 53])
+
+
+def test_another_robots_tail_past_the_body_tail_gate_is_not_taken():
+    """Robot A's own tail peak is missing, and so is the body peak of robot B, whose tail lies 1.38x
+    A's body->tail length from A's body, 20 degrees off A's axis (B stands across A's tail).  Too
+    weakly supported for a confirmed limb, that tail was attached to A by limb completion under the
+    1.5x gate of before (as seen where two bodies overlap in the seed-101 video, session 8); under
+    the body->tail gate (1.15x) it is no candidate, and A's tail is left to `fill_missing_parts`."""
+    a = robot((60, 100), 0.0)
+    tail_b = a[1, :2] + 1.38 * L_BT * np.array([np.cos(np.deg2rad(20)), np.sin(np.deg2rad(20))])
+    b = robot_from_tail(tail_b, 90.0)
+    hm, paf = render([a, b])
+    peaks = peaks_of(hm)
+    for k, r in ((2, a), (1, b)):  # A's tail and B's body go unseen
+        near = np.linalg.norm(peaks[k][:, :2] - r[k, :2], axis=1) < 4
+        assert near.sum() == 1
+        peaks[k] = peaks[k][~near]
+    boxes = np.stack([box_of(a, b)])
+    old = dict(max_lengths=(1.5 * L_HB, 1.5 * L_BT), min_lengths=limb_length_bounds()["min_lengths"])
+    for bounds, a_takes_it in ((old, True), (limb_length_bounds(), False)):
+        found = group_robots(peaks, paf, boxes, S, **bounds)
+        rob_a = min(found, key=lambda r: np.linalg.norm(r["keypoints"][1, :2] - a[1, :2]))
+        assert np.linalg.norm(rob_a["keypoints"][:2, :2] - a[:2, :2], axis=1).max() < 0.5
+        assert (np.linalg.norm(rob_a["keypoints"][2, :2] - tail_b) < 2) == a_takes_it
 
 
 # --------------------------------------------------------------------------------------------

@@ -61,9 +61,14 @@ __all__ = [
 # fitted by `fit_robot_length`), and every length gate below scales with it.
 ROBOT_LENGTH_PX = 53.0
 LIMB_FRACTIONS = (0.55, 0.45)  # head->body, body->tail shares of the length (DESIGN.md)
-# A limb may be 1.5x its typical length before it is penalised: robots vary a little in
-# apparent size, and bending only shortens the head-body and body-tail chords.
-MAX_LIMB_FACTOR = 1.5
+# How far past its typical length a limb may reach before it is penalised, per limb.  Bending only
+# shortens the chords (synthetic labels: body->tail 0.86-1.04x) and robots differ by a few % in
+# apparent size.  Head->body 1.5x (a parsed head is held to the rigid range anyway,
+# :func:`clip_head_length`); body->tail 1.15x: where two bodies overlap, the other robot's tail
+# 1.3-1.45x away on a field that supports it was taken for a robot's own (session 8; 1.15 vs
+# 1.5 on the bundled model: tracking tails' RMSE 4.73 -> 2.38 px on the seed-101 video, touching
+# AP50 on the seed-100 stills 0.938 -> 0.948, nothing lower on either test set).
+MAX_LIMB_FACTORS = (1.5, 1.15)
 # ... and below 0.6x it is no limb: the head is rigid, and a strong bend shortens the body->tail
 # chord by well under 40 % (synthetic labels: head->body 0.98-1.04x, body->tail 0.86-1.04x).
 MIN_LIMB_FACTOR = 0.6
@@ -72,7 +77,7 @@ MIN_LIMB_FACTOR = 0.6
 def limb_length_bounds(robot_length: float = ROBOT_LENGTH_PX) -> dict:
     """{"max_lengths", "min_lengths"}: (2,) px each, the limb-length gates of `group_robots` (and
     `track.grouping.group_scored`) for robots `robot_length` px long."""
-    return dict(max_lengths=tuple(MAX_LIMB_FACTOR * f * robot_length for f in LIMB_FRACTIONS),
+    return dict(max_lengths=tuple(m * f * robot_length for m, f in zip(MAX_LIMB_FACTORS, LIMB_FRACTIONS)),
                 min_lengths=tuple(MIN_LIMB_FACTOR * f * robot_length for f in LIMB_FRACTIONS))
 
 
@@ -88,7 +93,7 @@ def fit_robot_length(keypoints, visible) -> float:
     return float(np.median(np.linalg.norm(keypoints[ok, 0] - keypoints[ok, 1], axis=-1)) / LIMB_FRACTIONS[0])
 
 
-MAX_LIMB_PX = limb_length_bounds()["max_lengths"]  # (43.7, 35.8)
+MAX_LIMB_PX = limb_length_bounds()["max_lengths"]  # (43.7, 27.4)
 MIN_LIMB_PX = limb_length_bounds()["min_lengths"]  # (17.5, 14.3)
 # The head is rigid: on the synthetic validation stills (seed 100, 776 robots) head->body is
 # 0.98-1.04x its typical length LIMB_FRACTIONS[0] x ROBOT_LENGTH_PX (0.5 and 99.5 percentiles; robots
