@@ -18,18 +18,15 @@ frames 0.845, apart 0.982.  Bundled as fishjax/weights/tab.msgpack (session 8). 
 experiments/tab/README.md.
 """
 
-from dataclasses import replace
 from pathlib import Path
 
 from fishjax.config import load_config
 
 
-def get_config():
-    base = load_config(Path(__file__).with_name("cpu_synth.py"))
-    return base.replace(
+def get_config():  # stage 4's recipe (its loss, windows, batch) on the new set, from its weights
+    return load_config(Path(__file__).with_name("cpu_peak.py")).replace(
         data="data/synth_tab_touch3",
         init_from="experiments/tab/runs/cpu_peak/tab_weights.msgpack",
-        loss=replace(base.loss, w_heatmap_peak=4.0),
         steps=2500,
         lr=8e-4,
         warmup_steps=100,
