@@ -175,3 +175,35 @@ def test_parsing_follows_the_models_robot_length():
     # the short heads out to a default head's length: every robot has a part > 10 native px off.
     got = sorted((r["keypoints"][:, :2] for r in default), key=lambda p: p[0, 0])
     assert len(got) == 2 and all(not np.linalg.norm(g - w, axis=1).max() < 10.0 for g, w in zip(got, want))
+
+
+def test_a_model_run_at_another_input_size_parses_robots_in_native_px():
+    """at_input_size: anchors and robot length follow the letterbox's zoom (752x480 -> 448x288:
+    x1.077), the config refuses sizes the 1/32 map cannot tile, and robots drawn at the new scale
+    parse back to their native-pixel keypoints."""
+    import jax
+
+    from fishjax.data.pipeline import letterbox_params
+    from fishjax.models.tab import TABConfig, make_tab
+    from fishjax.ops.heatmaps import keypoint_heatmaps, paf_targets
+    from fishjax.tab.predict import Predictor, at_input_size
+
+    cfg = TABConfig(backbone="tiny", detector=False, estimator_features=(16, 16, 16))
+    big = at_input_size(cfg, (288, 448))
+    zoom = (448 / 752) / (416 / 752)
+    assert big.input_hw == (288, 448)
+    assert np.isclose(big.robot_length_px, cfg.robot_length_px * zoom)
+    assert np.allclose(np.asarray(big.anchors), np.asarray(cfg.anchors) * zoom)
+    with pytest.raises(ValueError, match="multiples of 32"):
+        at_input_size(cfg, (288, 440))
+
+    lb = letterbox_params((752, 480), (448, 288))
+    native = [np.array([[100.0, 150.0], [153.0, 162.0], [195.0, 185.0]]),
+              np.array([[600.0, 300.0], [548.0, 318.0], [505.0, 300.0]])]  # head, body, tail; ~97 px robots
+    kps = np.stack([np.concatenate([lb.to_net(p), np.full((3, 1), 2.0)], 1) for p in native])
+    mask = np.ones(2, bool)
+    outputs = {"heatmaps": keypoint_heatmaps(kps, mask, (72, 112), 4, 4.0)[None],
+               "pafs": paf_targets(kps, mask, (72, 112), 4, 4.0)[None]}
+    variables = jax.jit(make_tab(big).init)(jax.random.key(0), np.zeros((1, 288, 448, 3), np.float32))
+    got = sorted((r["keypoints"][:, :2] for r in Predictor(big, variables).parse(outputs, 0, lb)), key=lambda p: p[0, 0])
+    assert len(got) == 2 and all(np.abs(g - w).max() < 1.0 for g, w in zip(got, native))

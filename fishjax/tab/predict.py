@@ -194,6 +194,29 @@ def to_coco_results(image_id, robots: list[dict]) -> list[dict]:
 BUNDLED = Path(__file__).resolve().parents[1] / "weights" / "tab.msgpack"
 
 
+def at_input_size(model_cfg, input_hw, native_wh: tuple[int, int] = (752, 480)):
+    """The same network run on letterboxed inputs of another size (h, w), each a multiple of 32.
+
+    The network is fully convolutional, so only what is measured in input pixels changes: the
+    anchors and the typical robot length (parsing's limb and head-length gates) scale with the
+    letterbox's zoom of a `native_wh` frame.  The bundled model was trained on 416x288 crops zoomed
+    0.85-1.2x and runs at 448x288 (1.077x): on the seed-7 test stills touching-frame AP rose 0.846
+    -> 0.865 at that size (experiments/tab/README.md, "Inference input size").
+    """
+    import dataclasses
+
+    from fishjax.data.pipeline import letterbox_params
+
+    h, w = (int(v) for v in input_hw)
+    if h % 32 or w % 32 or h <= 0 or w <= 0:
+        raise ValueError(f"input size {h}x{w}: both must be positive multiples of 32 (the 1/32 feature map)")
+    zoom = (letterbox_params(native_wh, (w, h)).scale
+            / letterbox_params(native_wh, tuple(model_cfg.input_hw[::-1])).scale)
+    return dataclasses.replace(model_cfg, input_hw=(h, w),
+                               anchors=tuple(tuple(float(v) * zoom for v in a) for a in model_cfg.anchors),
+                               robot_length_px=float(model_cfg.robot_length_px) * zoom)
+
+
 def load_weights(path=None):
     """(TABConfig, variables) from a file written by `fishjax.tab.train.export_weights`."""
     from flax import serialization

@@ -12,11 +12,11 @@ edge that is not the frame's edge: the robot may be cut, and a whole copy from a
 preferred).  `detector.times` accumulates the seconds of the frame's stages (prepare, tab_frame,
 tab_roi, parse); the tracker reads and clears it.
 
-ROI geometry: the frame is letterboxed once to the network image (416x288 for 752x480, 0.553 net
-px per native px, the scale TAB is trained at), and S fixed-size crops (`crop` net px square,
-default 96: a robot is ~53 net px long and its body point ~29 net px from the snout, so a 96 crop
-centred on a predicted body point holds the whole robot with ~19 net px (~34 native px) to spare
-for prediction error) are cut from it inside one jitted call (`vmap` of `lax.dynamic_slice`) and
+ROI geometry: the frame is letterboxed once to the network image (the model's input size: 448x288
+for 752x480 with the bundled weights, 0.596 net px per native px), and S fixed-size crops (`crop`
+net px square, default 96: a robot is ~57 net px long and its body point ~31 net px from the snout,
+so a 96 crop centred on a predicted body point holds the whole robot with ~17 net px (~28 native px)
+to spare for prediction error) are cut from it inside one jitted call (`vmap` of `lax.dynamic_slice`) and
 go through TAB as one (S, crop, crop, 3) batch.  S is fixed (`slots`), unused slots are padding,
 so the call compiles once.  The slots are split into near-equal groups of at most `group_size`
 (5 -> 3 + 2, 8 -> 3 + 3 + 2) run as concurrent calls from as many threads: XLA:CPU keeps only ~1.5
