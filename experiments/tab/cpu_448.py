@@ -12,7 +12,10 @@ top of its training zoom.
     python experiments/tab/evaluate.py --weights experiments/tab/runs/cpu_448/tab_weights.msgpack --name cpu_448
 
 Needs stage 5 (experiments/tab/cpu_touch3.py) and data/synth_tab_touch3.  2000 steps at batch 8 on
-256x192 windows, lr 5e-4 after 100 warm-up steps, cut 4x at 1400 and 1800.
+256x192 windows, lr 5e-4 after 100 warm-up steps, cut 4x at 1400 and 1800; 32 min 49 s here.
+Measured (session 9; AP all / touching / apart): seed 7 0.936 / 0.870 / 0.985; validation (seed 100)
+0.918 / 0.849 / 0.986, against stage 5 at 448x288's 0.921 / 0.854 / 0.985.  Not bundled: the sets
+disagree, and validation is the one we choose on.
 """
 
 from dataclasses import replace
