@@ -10,6 +10,7 @@ from fishjax.ops.heatmaps import (
     find_peaks,
     keypoint_heatmaps,
     keypoint_heatmaps_jnp,
+    near_other_robots,
     paf_targets,
     paf_targets_jnp,
     px_to_cell,
@@ -61,6 +62,28 @@ def test_heatmaps_jnp_matches_numpy_under_jit():
     want = np.stack([keypoint_heatmaps(k, m, (12, 16)) for k, m in zip(kps, mask)])
     assert got.shape == (2, 12, 16, 3) and np.isfinite(got).all()
     np.testing.assert_allclose(got, want, atol=1e-6)
+
+
+def test_near_other_robots_flags_parts_against_another_midline():
+    # Robot 0 lies along y = 20 from x = 10 to 70. Robot 1's head touches its side from below
+    # (3 px off the body->tail segment), its tail is 30 px away; robot 2 is far; robot 3 is padding
+    # (NaN, masked) lying right on robot 0, and must not count.
+    r0 = [[10, 20, 2], [40, 20, 2], [70, 20, 2]]
+    r1 = [[55, 23, 2], [55, 40, 2], [55, 50, 2]]
+    r2 = [[200, 200, 2], [230, 200, 2], [260, 200, 2]]
+    r3 = [[np.nan, np.nan, 0]] * 3
+    kps = np.array([r0, r1, r2, r3], np.float32)
+    mask = np.array([True, True, True, False])
+    near = np.asarray(jax.jit(near_other_robots, static_argnums=2)(kps, mask, 5.0))
+    want = np.zeros((4, 3), bool)
+    want[1, 0] = True  # robot 1's head
+    want[0, 1] = False  # robot 0's body (40, 20) is 15 px from robot 1's head->body segment
+    np.testing.assert_array_equal(near, want)
+    kps[1, 0, 2] = 0  # the head hidden: no point and no segments of it
+    assert not np.asarray(near_other_robots(kps, mask, 5.0)).any()
+    # A robot is never near itself, however it bends; a batch axis is fine.
+    bent = np.array([[[10, 10, 2], [30, 10, 2], [12, 12, 2]]], np.float32)
+    assert not np.asarray(near_other_robots(bent[None], np.array([[True]]), 5.0)).any()
 
 
 def test_paf_single_limb():

@@ -207,3 +207,28 @@ def test_a_model_run_at_another_input_size_parses_robots_in_native_px():
     variables = jax.jit(make_tab(big).init)(jax.random.key(0), np.zeros((1, 288, 448, 3), np.float32))
     got = sorted((r["keypoints"][:, :2] for r in Predictor(big, variables).parse(outputs, 0, lb)), key=lambda p: p[0, 0])
     assert len(got) == 2 and all(np.abs(g - w).max() < 1.0 for g, w in zip(got, native))
+
+
+def test_contact_weight_adds_error_only_at_parts_against_another_robot():
+    from dataclasses import replace
+
+    from fishjax.ops.heatmaps import keypoint_heatmaps
+    from fishjax.tab.loss import LossConfig, estimator_loss
+
+    apart = np.array([[[10, 20, 2], [40, 20, 2], [70, 20, 2]], [[20, 60, 2], [50, 60, 2], [80, 60, 2]]], np.float32)
+    touching = apart.copy()
+    touching[1, 0, :2] = (55, 23)  # robot 1's head against robot 0's side
+    mask = np.array([True, True])
+    base = replace(LossConfig(), w_heatmap_peak=4.0)
+    plus = replace(base, w_heatmap_contact=8.0, contact_px=5.0)
+    stride, hw = 4, (24, 32)
+    for kps, extra in ((apart, False), (touching, True)):
+        hm = np.zeros((1, *hw, 3), np.float32)  # a network that sees nothing
+        paf = np.zeros((1, *hw, 4), np.float32)
+        l0 = float(estimator_loss(hm, paf, kps[None], mask[None], stride, base)[1]["heatmap"])
+        l1 = float(estimator_loss(hm, paf, kps[None], mask[None], stride, plus)[1]["heatmap"])
+        if not extra:
+            assert l1 == l0  # nothing near another robot: the loss is stage 4's
+        else:  # the extra term is 8 x target x error at that one head: sum of t^3 for its Gaussian
+            t = keypoint_heatmaps(kps[1:2, :1], mask[:1], hw, stride, base.heatmap_sigma_px)
+            np.testing.assert_allclose(l1 - l0, 8.0 * float(np.sum(t**3)), rtol=1e-4)

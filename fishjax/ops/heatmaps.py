@@ -34,6 +34,7 @@ __all__ = [
     "keypoint_heatmaps_jnp",
     "paf_targets",
     "paf_targets_jnp",
+    "near_other_robots",
     "find_peaks",
     "top_k_peaks",
     "sample_bilinear",
@@ -99,6 +100,37 @@ def keypoint_heatmaps(kps, mask, out_hw: tuple[int, int], stride: float = 4, sig
 def keypoint_heatmaps_jnp(kps, mask, out_hw: tuple[int, int], stride: float = 4, sigma: float = 4.0) -> jax.Array:
     """:func:`keypoint_heatmaps` in jax.numpy (jittable; ``out_hw`` static), e.g. (B, R, 3, 3)."""
     return _keypoint_heatmaps(jnp, kps, mask, out_hw, stride, sigma)
+
+
+def near_other_robots(kps, mask, radius: float) -> jax.Array:
+    """Which keypoints lie within ``radius`` px of another robot's labelled midline.
+
+    The midline is the polyline head -> body -> tail of the labels (segments with a hidden end
+    are skipped), so a snout pressed against, over or under another robot's side is "near".
+    Jittable, any leading batch dimensions.
+
+    Args:
+      kps: (..., R, K, 3) [x, y, v] input px; points with v = 0 are never near (NaN allowed there).
+      mask: (..., R) bool, True where a robot is.
+      radius: px.
+    Returns:
+      bool (..., R, K).
+    """
+    kps = jnp.asarray(kps, jnp.float32)
+    pt_ok = jnp.asarray(mask, bool)[..., None] & (kps[..., 2] > 0)  # (..., R, K)
+    xy = jnp.where(pt_ok[..., None], kps[..., :2], 0.0)
+    a, b = xy[..., :-1, :], xy[..., 1:, :]  # (..., R, J, 2) segments, J = K - 1
+    seg_ok = pt_ok[..., :-1] & pt_ok[..., 1:]
+    d = b - a
+    p = xy[..., :, :, None, None, :]  # (..., R, K, 1, 1, 2) against every robot's segments
+    a_, d_ = a[..., None, None, :, :, :], d[..., None, None, :, :, :]  # (..., 1, 1, R', J, 2)
+    t = jnp.sum((p - a_) * d_, -1) / jnp.maximum(jnp.sum(d_**2, -1), 1e-6)
+    dist2 = jnp.sum((p - a_ - jnp.clip(t, 0.0, 1.0)[..., None] * d_) ** 2, -1)  # (..., R, K, R', J)
+    n = kps.shape[-3]
+    other = ~jnp.eye(n, dtype=bool)[:, None, :, None]  # (R, 1, R', 1): not the robot itself
+    ok = other & seg_ok[..., None, None, :, :]
+    near = jnp.any(ok & (dist2 <= radius**2), axis=(-2, -1))
+    return near & pt_ok
 
 
 def _paf_targets(xp, kps, mask, out_hw, stride, limb_width, limbs):

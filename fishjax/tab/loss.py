@@ -25,6 +25,11 @@ class LossConfig:
     # Heatmap squared error weighted by 1 + w_heatmap_peak * target: 0 is the paper's plain loss;
     # > 0 pushes harder on the few pixels at keypoints (parts the network fails to fire on).
     w_heatmap_peak: float = 0.0
+    # ... and + w_heatmap_contact * (the target of only the keypoints within contact_px of another
+    # robot's labelled midline): the parts over, under or against another robot, where the
+    # touching-frame misses are (experiments/tab/README.md).  0: off.
+    w_heatmap_contact: float = 0.0
+    contact_px: float = 8.0  # input px; ~14 native px at 416x288
     w_paf: float = 1.0
     ignore_iou: float = 0.5  # YOLOv3: no objectness loss for negatives overlapping a GT this much
 
@@ -64,7 +69,12 @@ def estimator_loss(heatmaps, pafs, keypoints, mask, stride, cfg: LossConfig):
     b, h, w = heatmaps.shape[:3]
     t_hm = hm_ops.keypoint_heatmaps_jnp(keypoints, mask, (h, w), stride, cfg.heatmap_sigma_px)
     t_paf = hm_ops.paf_targets_jnp(keypoints, mask, (h, w), stride, cfg.paf_width_px)
-    l_hm = jnp.sum((1.0 + cfg.w_heatmap_peak * t_hm) * (heatmaps - t_hm) ** 2) / b
+    weight = 1.0 + cfg.w_heatmap_peak * t_hm
+    if cfg.w_heatmap_contact:
+        near = hm_ops.near_other_robots(keypoints, mask, cfg.contact_px)  # (B, R, K)
+        kps_near = jnp.asarray(keypoints).at[..., 2].set(jnp.where(near, keypoints[..., 2], 0.0))
+        weight = weight + cfg.w_heatmap_contact * hm_ops.keypoint_heatmaps_jnp(kps_near, mask, (h, w), stride, cfg.heatmap_sigma_px)
+    l_hm = jnp.sum(weight * (heatmaps - t_hm) ** 2) / b
     l_paf = jnp.sum((pafs - t_paf) ** 2) / b
     return cfg.w_heatmap * l_hm + cfg.w_paf * l_paf, {"heatmap": l_hm, "paf": l_paf}
 
