@@ -1,0 +1,94 @@
+"""Where TAB's touching-frame AP goes: each label matched to the predicted robot whose body point is
+nearest (within 8 px), and every visible head and tail more than 4 px off put in one category; then
+the upper bound of rescoring (each prediction's score set to its true OKS).
+
+    python experiments/tab/touching_errors.py [--weights W] [--data data/synth_tab]
+
+Session 10, bundled weights, validation stills (seed 100): 394 robots in 78 touching frames, 8 missed,
+41 heads > 4 px off (25 within 8 px), 19 tails; oracle rescoring: touching AP 0.854 -> 0.869.
+~2 min here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections import Counter
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from evaluate import touching_images  # noqa: E402
+
+OFF_PX, MATCH_PX, NEAR_PX = 4.0, 8.0, 8.0
+VAR = (2 * 0.063) ** 2  # pycocotools: (2 sigma)^2
+
+
+def categories(samples, robots_per_image) -> Counter:
+    """Counts of missed robots and of head / tail errors by kind, over the given samples."""
+    out = Counter()
+    for s, robots in zip(samples, robots_per_image):
+        out["robots"] += len(s.keypoints)
+        pred = np.array([r["keypoints"] for r in robots]).reshape(-1, 3, 3)
+        for g in s.keypoints:
+            d = np.linalg.norm(pred[:, 1, :2] - g[1, :2], axis=1) if len(pred) else np.zeros(0)
+            if not len(d) or d.min() > MATCH_PX:
+                out["robot missed"] += 1
+                continue
+            j = int(np.argmin(d))
+            p = pred[j]
+            for k, name in ((0, "head"), (2, "tail")):
+                e = float(np.linalg.norm(p[k, :2] - g[k, :2]))
+                if g[k, 2] == 0 or e <= OFF_PX:
+                    continue
+                if np.allclose(p[k, :2], p[1, :2]) and p[k, 2] == 0:
+                    kind = "missing (reported at the body)"
+                elif any(np.linalg.norm(p[k, :2] - h[k, :2]) <= OFF_PX for h in s.keypoints if h is not g and h[k, 2] > 0):
+                    kind = "on another robot's part"
+                else:
+                    kind = f"within {NEAR_PX:.0f} px" if e <= NEAR_PX else "further off"
+                out[f"{name}: {kind}"] += 1
+    return out
+
+
+def best_oks(result, sample) -> float:
+    """The prediction's highest OKS with a label of its image (pycocotools' formula)."""
+    p = np.asarray(result["keypoints"], float).reshape(3, 3)
+    best = 0.0
+    for g, area in zip(sample.keypoints, sample.areas):
+        vis = g[:, 2] > 0
+        if vis.any():
+            e = np.sum((p[:, :2] - g[:, :2]) ** 2, 1) / VAR / (area + np.spacing(1)) / 2
+            best = max(best, float(np.exp(-e)[vis].mean()))
+    return best
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--weights", default=None)
+    ap.add_argument("--data", default="data/synth_tab")
+    args = ap.parse_args()
+    from fishjax.data import load_split
+    from fishjax.eval import evaluate_pose
+    from fishjax.tab.predict import Predictor, to_coco_results
+
+    coco = load_split(args.data, "testImages")
+    touch = touching_images(coco)
+    predictor = Predictor.from_file(args.weights)
+    samples = [s for s in coco.samples if s.image_id in touch]
+    robots = [predictor.predict_images([cv2.imread(str(s.path))])[0] for s in samples]
+    print(f"{len(samples)} touching frames")
+    for k, v in sorted(categories(samples, robots).items()):
+        print(f"{v:5d}  {k}")
+    results = [r for s, rs in zip(samples, robots) for r in to_coco_results(s.image_id, rs)]
+    by_id = {s.image_id: s for s in samples}
+    oracle = [dict(r, score=best_oks(r, by_id[r["image_id"]])) for r in results]
+    ap_now = evaluate_pose(coco, results, image_ids=touch)["AP"]
+    ap_oracle = evaluate_pose(coco, oracle, image_ids=touch)["AP"]
+    print(f"touching AP {ap_now:.4f}; with every score its true OKS {ap_oracle:.4f}")
+
+
+if __name__ == "__main__":
+    main()
