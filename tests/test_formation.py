@@ -122,6 +122,24 @@ def test_phase_metrics_known_answer():
     assert rows[0]["converged_frac"] == 1.0 or rows[0]["converged_frac"] == 0.5
 
 
+def test_phase_metrics_rejects_a_settled_part_shorter_than_one_step():
+    from fishjax.formation.cli import add_parser
+    from fishjax.formation.evaluate import phase_metrics
+
+    p = E.make_params("none", eval_schedule=True)
+    out = dict(radius_err_m=np.zeros((1, 9, 3)), gap_err_rad=np.zeros((1, 9, 3)), contact=np.zeros((1, 9, 3), bool),
+               phase=np.repeat(np.arange(3), 3)[None])
+    for settle_s in (0.0, -1.0, 0.01):  # idx[-0:] would be the whole phase
+        with pytest.raises(ValueError, match="settle_s"):
+            phase_metrics(out, p, settle_s=settle_s)
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    add_parser(parser.add_subparsers(dest="command"))
+    with pytest.raises(SystemExit):
+        parser.parse_args(["formation", "eval", "--vision", "--settle-s", "0"])
+
+
 def test_ppo_tiny_run_and_weights_roundtrip(tmp_path):
     from fishjax.formation import ppo
 
@@ -138,6 +156,36 @@ def test_ppo_tiny_run_and_weights_roundtrip(tmp_path):
     assert a.shape == (3, 2) and np.all(np.abs(np.asarray(a)) <= 1.0)
     chex = jax.tree.map(lambda x, y: np.allclose(x, y), params, runner["params"])
     assert all(jax.tree.leaves(chex))
+
+
+def test_train_runs_exactly_num_updates_and_a_rerun_on_the_finished_run_reports_it(tmp_path, monkeypatch, capsys):
+    """The chunk loop with a stub runner (no PPO): 50 updates in chunks of 20 are 20 + 20 + 10."""
+    import argparse
+
+    import fishjax.config
+    from fishjax.formation import cli, ppo
+
+    def stub_make_runner(config):
+        def init(key):
+            return dict(params={"params": {"log_std": jnp.zeros(2)}}, update=jnp.zeros((), jnp.int32))
+
+        def run(r, n):
+            m = {k: jnp.arange(n, dtype=jnp.float32) + r["update"] for k in ("reward", "radius_err_m", "gap_err_deg")}
+            return dict(r, update=r["update"] + n), m
+        return init, run
+
+    monkeypatch.setattr(ppo, "make_runner", stub_make_runner)
+    monkeypatch.setattr(ppo, "_curve", lambda *a, **k: None)
+    cfg = ppo.PPOConfig(num_updates=50, chunk_updates=20)
+    out = ppo.train_and_evaluate(cfg, tmp_path, progress=False)
+    assert out["updates"] == out["updates_run"] == 50 and out["reward"] == 49.0
+    steps = [json.loads(line)["step"] for line in (tmp_path / "log.jsonl").read_text().splitlines()]
+    assert steps == list(range(1, 51))
+    again = ppo.train_and_evaluate(cfg, tmp_path, progress=False)  # finished: nothing runs, the log's last record
+    assert again["updates"] == 50 and again["updates_run"] == 0 and again["reward"] == 49.0
+    monkeypatch.setattr(fishjax.config, "load_config", lambda *a, **k: cfg)
+    assert cli._train(argparse.Namespace(config="x", set=[], workdir=str(tmp_path), quiet=True, json=False)) == 0
+    assert "already finished at update 50" in capsys.readouterr().out
 
 
 def test_linear_actor_is_affine_in_the_observation_and_roundtrips(tmp_path):

@@ -1,6 +1,7 @@
 """`fishjax formation train | eval | demo | bench`: circle-formation control (issue 5).
 
-Wired into the main CLI by `formation_cli.add_parser(sub)`; until then `python -m fishjax.formation.cli ...`.
+Wired into the main CLI (fishjax/cli.py calls `add_parser(sub)`): `fishjax formation ...`, or
+`python -m fishjax.formation.cli formation ...`.
 Each subcommand parses its arguments and calls one library function.
 """
 
@@ -20,6 +21,10 @@ def _train(args) -> int:
 
     cfg = load_config(args.config, args.set)
     last = train_and_evaluate(cfg, args.workdir, progress=not args.quiet)
+    if not args.json and last["updates_run"] == 0:  # nothing to train; the log's metrics may be absent
+        print(f"already finished at update {last['updates']} (num_updates {cfg.num_updates}); "
+              f"weights, log.jsonl and curve.png in {args.workdir}")
+        return 0
     print(json.dumps(last) if args.json else
           f"{last['updates']} updates, {last['env_steps'] / 1e6:.1f} M world steps in {last['wall_s'] / 60:.1f} min: "
           f"reward {last['reward']:.3f}, |radius error| {100 * last['radius_err_m']:.1f} cm, |gap error| "
@@ -121,6 +126,14 @@ def _bench(args) -> int:
     return 0
 
 
+def _positive_float(text: str) -> float:
+    """argparse type: a float > 0 (a settled part of 0 s would make the metrics use the whole phase)."""
+    x = float(text)
+    if not x > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return x
+
+
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Add the `formation` command (train / eval / demo / bench) to an argparse subparsers object."""
     p = subparsers.add_parser("formation", help="circle-formation control: train | eval | demo | bench",
@@ -149,7 +162,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                        description="Every start runs equilateral (40 s) -> isosceles right (25 s) -> 30-60-90 (25 s). "
                                    "Per phase: worst robot's radius and gap RMSE over the settled part (the last 10 s), "
                                    "mean over starts; time to converge (all robots within 5 cm and 5 deg until the "
-                                   "phase ends), median over starts; contact onsets per start.")
+                                   "phase ends), median over starts; collisions: robot contact onsets per "
+                                   "start, summed over robots (a robot starting to touch another counts 1, so "
+                                   "one touch between two robots counts 2).")
     q.add_argument("--controller", nargs="+", default=["policy", "baseline"], choices=["policy", "baseline"])
     q.add_argument("--noise", nargs="+", default=["none", "full"], choices=["none", "full"])
     q.add_argument("--starts", type=int, default=64, help="random starts per row (default 64)")
@@ -163,7 +178,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "slow on a CPU: use few --starts; a shorter schedule (--first-s, --next-s)")
     q.add_argument("--first-s", type=float, default=30.0, help="--vision: first phase length (s)")
     q.add_argument("--next-s", type=float, default=15.0, help="--vision: length of the phases after a switch (s)")
-    q.add_argument("--settle-s", type=float, default=5.0, help="--vision: settled part of each phase (s)")
+    q.add_argument("--settle-s", type=_positive_float, default=5.0, help="--vision: settled part of each phase (s)")
     q.add_argument("--video", default=None, help="--vision: mp4 of the first start (frames, tracked poses)")
     q.set_defaults(func=_eval)
 

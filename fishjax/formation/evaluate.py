@@ -6,8 +6,8 @@ Every start runs the evaluation schedule (equilateral 40 s -> isosceles right 25
   true poses; the worst robot's value is the start's value; rows give the mean over starts (and p90, max);
 - converge_s: time from the phase start after which every robot stays within `band_m` of the circle and
   `band_deg` of its gap until the phase ends (the phase length when it never does);
-- collisions: contact onsets (a robot starting to touch another) during the phase, summed over robots,
-  mean per start.
+- collisions: robot contact onsets (a robot starting to touch another) during the phase, summed over
+  robots, mean per start: one touch between two robots counts 2.
 """
 
 from __future__ import annotations
@@ -84,8 +84,11 @@ def episode_steps(params) -> int:
 
 
 def phase_metrics(out: dict, params, settle_s=10.0, band_m=0.05, band_deg=5.0) -> list[dict]:
-    """Rows per phase from a rollout (numpy dicts with (W, T, R) arrays)."""
+    """Rows per phase from a rollout (numpy dicts with (W, T, R) arrays); settle_s must be >= one step."""
     dt = params.world.dt_s
+    n_settle = int(round(settle_s / dt))
+    if n_settle < 1:  # idx[-0:] would be the whole phase, approach included
+        raise ValueError(f"settle_s must be at least one step ({dt} s), got {settle_s}")
     er = np.asarray(out["radius_err_m"])
     eg = np.rad2deg(np.asarray(out["gap_err_rad"]))
     contact = np.asarray(out["contact"]).astype(bool)
@@ -94,7 +97,7 @@ def phase_metrics(out: dict, params, settle_s=10.0, band_m=0.05, band_deg=5.0) -
     rows = []
     for p in range(E.N_PHASES):
         idx = np.nonzero(phase == p)[0]
-        settle = idx[-int(round(settle_s / dt)):]
+        settle = idx[-n_settle:]
         r_rmse = np.sqrt((er[:, settle] ** 2).mean(1)).max(1)  # (W,) worst robot
         g_rmse = np.sqrt((eg[:, settle] ** 2).mean(1)).max(1)
         ok = (np.abs(er[:, idx]).max(2) <= band_m) & (np.abs(eg[:, idx]).max(2) <= band_deg)  # (W, Tp)

@@ -299,7 +299,9 @@ def load_weights(path):
 def train_and_evaluate(config: PPOConfig, workdir, progress: bool = True) -> dict:
     """Train in `workdir` (resumes from its checkpoint); writes log.jsonl, curve.png, weights.msgpack.
 
-    Returns the last update's metrics plus wall time and steps.
+    Runs exactly `num_updates` updates in all: chunks of `chunk_updates`, the last one the remainder.
+    Returns the last update's metrics (from log.jsonl when the run had already finished) plus wall time,
+    steps and `updates_run`, the updates this call ran (0 on a finished run).
     """
     from fishjax.training.checkpoint import Checkpointer
     from fishjax.training.metrics import RunLog, progress as bar
@@ -309,28 +311,30 @@ def train_and_evaluate(config: PPOConfig, workdir, progress: bool = True) -> dic
     (workdir / "config.json").write_text(json.dumps(dataclasses.asdict(config), indent=1))
     init, run = make_runner(config)
     chunk = max(1, min(config.chunk_updates, config.num_updates))
-    run_chunk = jax.jit(lambda r: run(r, chunk), donate_argnums=(0,))
+    # n static: one compile per chunk length (the full chunk and, when num_updates % chunk, the remainder).
+    run_chunk = jax.jit(run, static_argnums=(1,), donate_argnums=(0,))
     runner = jax.jit(init)(jax.random.key(config.seed))
     ckpt = Checkpointer(workdir, every=1, max_to_keep=2)
     runner, start = ckpt.restore_or(runner)
     log = RunLog(workdir)
     steps_per_update = config.num_envs * config.num_steps
     pb = bar(config.num_updates, int(runner["update"]), f"ppo {config.name}", unit="update", disable=not progress)
-    last, t_start, compile_s = {}, time.perf_counter(), None
-    while int(runner["update"]) < config.num_updates:
+    last, t_start, compile_s = _last_logged(log), time.perf_counter(), None
+    while (done := int(runner["update"])) < config.num_updates:
+        n = min(chunk, config.num_updates - done)
         t0 = time.perf_counter()
-        runner, metrics = run_chunk(runner)
+        runner, metrics = run_chunk(runner, n)
         metrics = jax.device_get(metrics)
         dt = time.perf_counter() - t0
         if compile_s is None:
             compile_s = dt
         u_end = int(runner["update"])
-        for i in range(chunk):
+        for i in range(n):
             rec = {k: float(v[i]) for k, v in metrics.items()}
-            log.write(kind="train", step=u_end - chunk + i + 1, env_steps=(u_end - chunk + i + 1) * steps_per_update, **rec)
+            log.write(kind="train", step=u_end - n + i + 1, env_steps=(u_end - n + i + 1) * steps_per_update, **rec)
         last = {k: float(v[-1]) for k, v in metrics.items()}
         ckpt.save(u_end, {k: v for k, v in runner.items()}, force=True)
-        pb.update(chunk)
+        pb.update(n)
         pb.set_postfix(reward=f"{last['reward']:.3f}", rad_cm=f"{100 * last['radius_err_m']:.1f}",
                        gap=f"{last['gap_err_deg']:.1f}")
         _curve(log, workdir / "curve.png", config)
@@ -339,7 +343,14 @@ def train_and_evaluate(config: PPOConfig, workdir, progress: bool = True) -> dic
     save_weights(runner["params"], workdir / "weights.msgpack", config)
     _curve(log, workdir / "curve.png", config)
     return dict(last, updates=int(runner["update"]), env_steps=int(runner["update"]) * steps_per_update,
+                updates_run=int(runner["update"]) - start,
                 wall_s=time.perf_counter() - t_start, first_chunk_s=compile_s)
+
+
+def _last_logged(log) -> dict:
+    """Metrics of the last train record in `log` ({} if none): what a rerun on a finished run reports."""
+    recs = log.records("train")
+    return {k: v for k, v in recs[-1].items() if k not in ("kind", "step", "env_steps", "time")} if recs else {}
 
 
 def export_weights(config: PPOConfig, workdir, out) -> tuple[Path, int]:
