@@ -139,6 +139,65 @@ def test_identities_through_noise_flips_and_misses(video, tmp_path, robots):
     assert 0.5 < summary["roi_share"] < 1.0  # whole frames at the start, on misses and every K
 
 
+class _Zoomed:
+    """A detector on frames `k` x the camera's 752x480 (the same view): the labels' detections at k
+    times the size, and the frame scale TABDetector would report for such frames."""
+
+    def __init__(self, base, k: float):
+        self.base, self.k, self.slots, self.times = base, k, base.slots, {}
+
+    @property
+    def file_name(self):
+        return self.base.file_name
+
+    @file_name.setter
+    def file_name(self, name):
+        self.base.file_name = name
+
+    def frame_scale(self, image_hw):
+        from fishjax.track.detector import frame_scale
+
+        return frame_scale(image_hw, (288, 448))
+
+    def _camera_frame(self, image):
+        return np.zeros((480, 752, 3), np.uint8)
+
+    def whole(self, image):
+        return self.base.whole(self._camera_frame(image)).scaled(self.k)
+
+    def rois(self, image, centres_px):
+        return self.base.rois(self._camera_frame(image), np.asarray(centres_px) / self.k).scaled(self.k)
+
+
+def test_frames_of_another_size_are_tracked_as_the_camera_frames_scaled():
+    """Every px figure of TrackerConfig is for 752x480 frames; 1504x960 frames of the same view
+    must give the same tracks, twice as large (before, their 2x robots broke every length gate)."""
+    from fishjax.data.synth import SynthConfig, write_dataset
+    from fishjax.track.detector import frame_scale
+
+    assert frame_scale((480, 752), (288, 448)) == 1.0
+    assert frame_scale((960, 1504), (288, 448)) == pytest.approx(2.0)
+    assert frame_scale((720, 1280), (288, 448)) == pytest.approx(1280 / 752)  # width-limited
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as root:
+        write_dataset(root, 11, SynthConfig(train_images=0, test_images=0, train_frames=0, test_frames=20, robots=3,
+                                            workers=1), progress=False)
+        coco = load_coco(Path(root) / "testing" / "testVideos.json")
+    runs = []
+    for k, hw in ((1.0, (480, 752)), (2.0, (960, 1504))):
+        det = LabelDetector(coco, noise_px=0.5, seed=5)
+        tracker = Tracker(_Zoomed(det, k) if k != 1.0 else det, FusedIOL(KalmanPredictor()), TrackerConfig(robots=3))
+        frame = np.zeros((*hw, 3), np.uint8)
+        runs.append([tracker.step(frame, i, s.file_name) for i, s in enumerate(coco.samples)])
+        assert tracker.stats["parts_hidden"] == 0
+    for a, b in zip(*runs):
+        assert a.path == b.path
+        np.testing.assert_array_equal(a.track_ids, b.track_ids)
+        assert len(a.track_ids) == 3
+        np.testing.assert_allclose(b.kps[..., :2], 2.0 * a.kps[..., :2], atol=1e-6)
+
+
 def _worst_head_error(gt, tracks_csv, from_frame):
     from fishjax.data.coco import video_frames
     from fishjax.track.evaluate import read_tracks

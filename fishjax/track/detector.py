@@ -53,6 +53,12 @@ class Detections:
     def select(self, idx) -> "Detections":
         return Detections(self.kps[idx], self.score[idx], self.truncated[idx])
 
+    def scaled(self, factor: float) -> "Detections":
+        """The same detections with their coordinates multiplied by `factor` (scores unchanged)."""
+        kps = self.kps.copy()
+        kps[..., :2] *= factor
+        return Detections(kps, self.score, self.truncated)
+
     @staticmethod
     def concat(parts: list["Detections"]) -> "Detections":
         parts = [p for p in parts if len(p)]
@@ -89,6 +95,23 @@ def _robots_to_detections(robots: list[dict], truncated: list[bool] | None = Non
     score = np.array([r["score"] for r in robots], np.float64)
     trunc = np.array(truncated if truncated is not None else [False] * len(robots), bool)
     return Detections(kps, score, trunc)
+
+
+REFERENCE_WH = (752, 480)  # the camera's frame size: the one every px figure of TrackerConfig is for
+
+
+def frame_scale(image_hw: tuple[int, int], input_hw: tuple[int, int], reference_wh: tuple[int, int] = REFERENCE_WH) -> float:
+    """Frame px per px of a `reference_wh` frame of the same view, for a network of input `input_hw`.
+
+    Both frames are letterboxed into the network's input, where TAB sees robots at the size it was
+    trained on; so a robot `L` px long in a 752x480 frame is `L * frame_scale` px long in an
+    (h, w) frame (1280x720 into 448x288: 1.70; 752x480: exactly 1).
+    """
+    from fishjax.data.pipeline import letterbox_params
+
+    (h, w), (in_h, in_w) = image_hw, input_hw
+    ref = letterbox_params(reference_wh, (in_w, in_h)).scale
+    return ref / letterbox_params((w, h), (in_w, in_h)).scale
 
 
 def crop_offsets(centres_net: np.ndarray, crop: int, net_wh: tuple[int, int]) -> np.ndarray:
@@ -265,6 +288,10 @@ class TABDetector:
         if len(outs) == 1:
             return outs[0]
         return {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
+
+    def frame_scale(self, image_hw: tuple[int, int]) -> float:
+        """Frame px per 752x480-frame px for frames of `image_hw` (:func:`frame_scale`)."""
+        return frame_scale(image_hw, self.predictor.model_cfg.input_hw)
 
     def prepare(self, image: np.ndarray) -> None:
         """Letterbox `image` now (the tracker calls this while IOL's last step is still running);

@@ -24,6 +24,11 @@ Per frame t (`Tracker.step`):
 5. One IOL step for all track slots (matched ones observe their keypoints, the others are fed
    back their prediction) gives the Gaussians for frame t + 1.
 
+Every px figure of `TrackerConfig` (and IOL's training) is for the camera's 752x480 frames. A
+frame of another size showing the same view (robots the same size in the network's input) is
+tracked in 752x480-frame px: detections are divided by `detector.frame_scale(frame hw)` on the
+way in, and the poses reported multiplied by it on the way out (frame px, as always).
+
 Identities are kept through collisions (the gate and the predicted covariance), through short
 occlusions (stage b) and across leaving and re-entering the view (stage b with a growing radius,
 stage c in exactly-N mode; with N unknown a lost identity waits `max_lost` frames).
@@ -68,7 +73,7 @@ class TrackerConfig:
     back_frames: int = 10
     back_px: float = 12.0  # simulated robots: at most 9.4 px backwards in 10 frames (collisions)
     back_checks: int = 3
-    robot_px: float = 97.0  # robot length head to tail in frame px (parts implying another size are hidden)
+    robot_px: float = 97.0  # robot length head to tail in 752x480-frame px (parts implying another size are hidden)
     complete_after: int = 2  # a part unseen for more frames is completed from the body (see _complete_parts)
     # two robots seen as one detection (one slides under the other): a seen track left without a
     # detection, whose predicted body is within merge_px both of a track that took a detection
@@ -329,6 +334,14 @@ class Tracker:
         order.sort(key=lambda i: self.missed[i])  # seen tracks first
         return self.mean[np.array(order[:slots], int), 1]
 
+    def _frame_scale(self, image: np.ndarray) -> float:
+        """Frame px per 752x480-frame px for this image's size (1 for detectors without a scale)."""
+        hw = tuple(image.shape[:2])
+        if getattr(self, "_scale_hw", None) != hw:
+            fn = getattr(self.detector, "frame_scale", None)
+            self._scale_hw, self._scale = hw, (1.0 if fn is None else float(fn(hw)))
+        return self._scale
+
     # -- one frame --------------------------------------------------------------------------------
     def step(self, image: np.ndarray, index: int | None = None, file_name: str = "") -> FrameResult:
         cfg = self.cfg
@@ -340,13 +353,16 @@ class Tracker:
         if hasattr(self.detector, "file_name"):
             self.detector.file_name = file_name
         path = self._choose_path()
+        scale = self._frame_scale(image)
         if path == "full":
             det = self.detector.whole(image)
             self.last_full = self.frames
             self.stats["full_frames"] += 1
         else:
-            det = self.detector.rois(image, self._roi_centres())
+            det = self.detector.rois(image, self._roi_centres() * scale)
             self.stats["roi_frames"] += 1
+        if scale != 1.0:
+            det = det.scaled(1.0 / scale)  # into the px the tracker's figures are for
         t0 = time.perf_counter()
         self.stats["parts_hidden"] += sanitize(det, cfg.robot_px)
         det = dedupe(det, cfg.dedupe_px)
@@ -404,7 +420,7 @@ class Tracker:
         self.stats["merged_frames"] += int(merged_now.sum())
         self.merged = np.where(merged_now, self.merged + 1, 0)
         # coasting: a robot hidden for a moment (under another, at a crop edge) is where IOL says
-        h, w = image.shape[:2]
+        h, w = image.shape[0] / scale, image.shape[1] / scale
         coast = self.alive & ~matched & (((self.missed < cfg.coast_frames) & self._ready()) | merged_now)
         for slot in np.flatnonzero(coast):
             bx, by = self.mean[slot, 1]
@@ -435,9 +451,11 @@ class Tracker:
         times["assoc"] = (t1 - t0) + (t2 - t1)
         times["iol"] = t_sync + (t3 - t2)  # waiting for the last prediction + dispatching the next
         order = np.argsort(ids) if ids else np.zeros(0, int)
+        kps_frame = np.asarray(kps_out, np.float64).reshape(-1, 3, 3)[order]
+        kps_frame[..., :2] *= scale  # back to this frame's px
         return FrameResult(index=index, file_name=file_name, path=path,
                            track_ids=np.asarray(ids, int)[order],
-                           kps=np.asarray(kps_out, np.float64).reshape(-1, 3, 3)[order],
+                           kps=kps_frame,
                            scores=np.asarray(scores)[order], times=times)
 
     def _associate(self, det: Detections, path: str):
