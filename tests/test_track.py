@@ -359,6 +359,62 @@ def test_video_source_reports_a_truncated_video(tmp_path):
     if src.total:  # the header still announces 20 frames: the missing ones are counted
         assert len(frames) + len(src.skipped) == src.total
         assert any("truncated" in str(x.message) for x in w)
+        # ... but only up to --max-frames: frames past it were not asked for
+        src = open_source(str(cut), max_frames=len(frames) + 3)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            assert len(list(src)) == len(frames)
+        assert [i for i, _, _ in src.skipped] == [len(frames), len(frames) + 1, len(frames) + 2]
+    assert src.fps == pytest.approx(25.0)  # from the header, for the overlay video
+
+
+def test_coco_source_reports_dropped_records_and_wants_one_video(video, tmp_path):
+    from fishjax.track.sources import open_source
+
+    data = json.loads(Path(video).read_text())
+    frames = Path(video).with_suffix("")  # testVideos/ beside testVideos.json
+
+    def write(name, d):
+        path = tmp_path / f"{name}.json"
+        path.write_text(json.dumps(d))
+        (tmp_path / name).symlink_to(frames, target_is_directory=True)
+        return str(path)
+
+    bad = json.loads(json.dumps(data))
+    bad["images"][3]["file_name"] = "missing.jpg"  # no such file: dropped by the json loader
+    with pytest.warns(UserWarning, match="skipped"):
+        src = open_source(write("bad", bad))
+    assert len(src.skipped) == 1 and src.skipped[0][0] == -1 and src.total == len(data["images"]) - 1
+    two = json.loads(json.dumps(data))
+    for im in two["images"][:10]:
+        im["video"] = "other"
+    path = write("two", two)
+    with pytest.raises(ValueError, match="2 videos.*--video"):
+        open_source(path)
+    assert open_source(path, video="other").total == 10
+    with pytest.raises(ValueError, match="no video 'nope'"):
+        open_source(path, video="nope")
+    with pytest.raises(ValueError, match="no usable frames"):
+        open_source(write("empty", dict(data, images=[], annotations=[])))
+
+
+def test_a_stopped_run_still_writes_its_tracks_and_summary(video, tmp_path):
+    from fishjax.track.pipeline import TrackingInterrupted, summary_path, track_source
+
+    class StopAfter(Tracker):
+        def step(self, image, index=None, file_name=""):
+            if self.frames == 5:
+                raise KeyboardInterrupt
+            return super().step(image, index, file_name)
+
+    tracker = StopAfter(LabelDetector(load_coco(video)), FusedIOL(KalmanPredictor()), TrackerConfig(robots=4))
+    out = tmp_path / "t.csv"
+    with pytest.raises(TrackingInterrupted) as stop:
+        track_source(video, out, tracker, render=tmp_path / "t.mp4", progress=False)
+    summary = json.loads(summary_path(out).read_text())
+    assert summary["interrupted"] and summary["frames"] == 5 and stop.value.summary["frames"] == 5
+    assert len(out.read_text().splitlines()) == 1 + 5 * 4  # header + 4 robots in each of 5 frames
+    assert (tmp_path / "t.mp4").stat().st_size > 0
 
 
 # ---------------------------------------------------------------------------------------------
@@ -377,6 +433,22 @@ def tiny_tab(tmp_path_factory):
     path = tmp_path_factory.mktemp("tab") / "tiny.msgpack"
     export_weights(SimpleNamespace(params=v["params"], batch_stats=v.get("batch_stats", {})), cfg, path)
     return path
+
+
+def test_predict_folder_skips_a_truncated_jpeg(tiny_tab, tmp_path):
+    import cv2
+
+    from fishjax.tab.predict import Predictor
+
+    img = np.random.default_rng(0).integers(0, 255, (480, 752, 3), np.uint8)
+    for name in ("a", "b"):
+        cv2.imwrite(str(tmp_path / f"{name}.jpg"), img)
+    data = (tmp_path / "b.jpg").read_bytes()
+    (tmp_path / "b.jpg").write_bytes(data[: len(data) // 2])  # OpenCV would half-decode it, grey below
+    predictor = Predictor.from_file(tiny_tab)
+    with pytest.warns(UserWarning, match="skipping .*b.jpg: .*truncated"):
+        predictor.predict_folder(tmp_path, progress=False)
+    assert [Path(n).name for n, _ in predictor.skipped] == ["b.jpg"]
 
 
 def _cli(capsys, *args):

@@ -118,12 +118,19 @@ class Predictor:
         return self._predict_items(items, batch_size, progress, DatasetError)
 
     def predict_folder(self, folder, batch_size: int = 4, progress: bool = True) -> list[dict]:
-        """Results for the images of a folder (sorted by name); image_id = file stem."""
-        import cv2
+        """Results for the images of a folder (sorted by name); image_id = file stem.  Unreadable
+        ones (truncated JPEGs too, which OpenCV would half-decode) are skipped as in predict_coco."""
+        from fishjax.data.coco import _decode
+
+        def read(p):
+            img = _decode(p)
+            if isinstance(img, str):
+                raise OSError(img)
+            return img
 
         files = sorted(p for p in Path(folder).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
-        items = [(p.stem, lambda p=p: cv2.imread(str(p)), str(p)) for p in files]
-        return self._predict_items(items, batch_size, progress, Exception)
+        items = [(p.stem, lambda p=p: read(p), str(p)) for p in files]
+        return self._predict_items(items, batch_size, progress, OSError)
 
     def _predict_items(self, items, batch_size, progress, read_error) -> list[dict]:
         from tqdm import tqdm

@@ -33,14 +33,18 @@ def _tracker_config(args):
 
 
 def run_track(args) -> int:
-    from fishjax.track.pipeline import build_tracker, format_summary, summary_path, track_source
+    from fishjax.track.pipeline import TrackingInterrupted, build_tracker, format_summary, summary_path, track_source
 
     _warnings_to_stderr()
     if args.robots is not None and args.robots < 1:
         raise ValueError(f"--robots must be >= 1, got {args.robots}")
     tracker = build_tracker(args.checkpoint, iol=args.iol, cfg=_tracker_config(args))
-    summary = track_source(args.source, args.out, tracker, render=args.render, progress=not args.quiet,
-                           max_frames=args.max_frames)
+    try:
+        summary = track_source(args.source, args.out, tracker, render=args.render, progress=not args.quiet,
+                               max_frames=args.max_frames, video=args.video)
+    except TrackingInterrupted as stop:  # Ctrl-C, how a camera run ends: what was tracked is written
+        summary = stop.summary
+        print(f"stopped (Ctrl-C) after {summary['frames']} frames", file=sys.stderr)
     if args.json:
         print(json.dumps({k: v for k, v in summary.items() if k not in ("paths", "skipped_frames")}))
     else:
@@ -92,6 +96,8 @@ def add_track_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--crop", type=int, default=96, help="ROI crop side in network px, a multiple of 32 (default 96)")
     p.add_argument("--max-tracks", type=int, default=8, help="track slots when --robots is not given (default 8)")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many source positions")
+    p.add_argument("--video", default=None, metavar="NAME",
+                   help="the video to track, when SOURCE is a COCO json holding several (their 'video' fields)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run_track)

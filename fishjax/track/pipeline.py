@@ -3,8 +3,9 @@
     tracker = build_tracker(checkpoint=None, robots=5)
     summary = track_source("testing/testVideos.json", "tracks.csv", tracker, render="overlay.mp4")
 
-tracks.csv: one row per robot seen in a frame, columns `CSV_COLUMNS`, native px, frame = 0-based
-position in the source; a part TAB did not find is written at its IOL prediction.  Beside it,
+tracks.csv: one row per robot tracked in a frame, columns `CSV_COLUMNS`, native px, frame = 0-based
+position in the source; a robot hidden for a moment is written at its IOL prediction with score 0,
+and a part TAB did not find at its prediction, or completed from the body when it stays unseen.  Beside it,
 `<stem>.summary.json`: the counts (frames, skipped and why, ROI share, identities, flips) and the
 path ("full" / "roi") of every frame, which `fishjax eval track` reads for the ROI share.
 """
@@ -21,6 +22,15 @@ import numpy as np
 
 CSV_COLUMNS = ["frame", "file_name", "track_id", "head_x", "head_y", "body_x", "body_y", "tail_x", "tail_y", "score"]
 STAGES = ("decode", "prepare", "tab_frame", "tab_roi", "parse", "iol", "assoc")
+
+
+class TrackingInterrupted(KeyboardInterrupt):
+    """Ctrl-C during `track_source`, raised after the csv, the overlay and the summary of the
+    frames tracked so far were written; `.summary` is that summary."""
+
+    def __init__(self, summary: dict):
+        super().__init__(f"stopped after {summary['frames']} frames; their tracks and summary are written")
+        self.summary = summary
 
 
 def summary_path(tracks_csv) -> Path:
@@ -50,16 +60,19 @@ def _row(frame: int, name: str, tid: int, kp: np.ndarray, score: float) -> list:
 
 
 def track_source(source, out_csv, tracker, render=None, progress: bool = True, max_frames: int | None = None,
-                 keep_times: bool = False) -> dict:
+                 keep_times: bool = False, video: str | None = None) -> dict:
     """Track every frame of `source` (a path / camera index, or a FrameSource) into `out_csv`.
 
     Returns the summary (also written to `<stem>.summary.json`): frames, skipped, roi_share,
     identities, per-stage median ms, fps; with keep_times the per-frame stage seconds too.
+    Stopped early (Ctrl-C: the way a camera run ends), it still closes the csv and the overlay
+    and writes the summary of the frames tracked, with "interrupted": true, then re-raises.
+    `video` picks one video of a COCO json that holds several.
     """
     from fishjax.training.metrics import progress as progress_bar
     from fishjax.track.sources import FrameSource, open_source
 
-    src = source if isinstance(source, FrameSource) else open_source(source, max_frames=max_frames)
+    src = source if isinstance(source, FrameSource) else open_source(source, max_frames=max_frames, video=video)
     out_csv = Path(out_csv)
     out_csv.parent.mkdir(parents=True, exist_ok=True)
     renderer = None
@@ -67,31 +80,35 @@ def track_source(source, out_csv, tracker, render=None, progress: bool = True, m
     bar = progress_bar(src.total or 0, 0, "track", unit="frame", disable=not progress)
     t_start = time.perf_counter()
     n_rows = 0
+    interrupted = False
     with out_csv.open("w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(CSV_COLUMNS)
         t_loop = time.perf_counter()
-        for frame in src:
-            res = tracker.step(frame.image, frame.index, frame.file_name)
-            for tid, kp, sc in zip(res.track_ids, res.kps, res.scores):
-                writer.writerow(_row(frame.index, frame.file_name, int(tid), kp, float(sc)))
-                n_rows += 1
-            times = dict(res.times)
-            times["decode"] = frame.decode_s
-            now = time.perf_counter()
-            times["loop"] = now - t_loop  # wall time since the previous frame's end: reading and writing included
-            t_loop = now
-            per_frame.append(times)
-            paths.append([frame.index, res.path])
-            if render:
-                if renderer is None:
-                    from fishjax.track.render import OverlayWriter
+        try:
+            for frame in src:
+                res = tracker.step(frame.image, frame.index, frame.file_name)
+                for tid, kp, sc in zip(res.track_ids, res.kps, res.scores):
+                    writer.writerow(_row(frame.index, frame.file_name, int(tid), kp, float(sc)))
+                    n_rows += 1
+                times = dict(res.times)
+                times["decode"] = frame.decode_s
+                now = time.perf_counter()
+                times["loop"] = now - t_loop  # wall time since the previous frame's end: reading and writing included
+                t_loop = now
+                per_frame.append(times)
+                paths.append([frame.index, res.path])
+                if render:
+                    if renderer is None:
+                        from fishjax.track.render import OverlayWriter
 
-                    renderer = OverlayWriter(render, (frame.image.shape[1], frame.image.shape[0]))
-                renderer.write(frame.image, res)
-            if progress:
-                bar.update(1)
-                bar.set_postfix_str(f"{res.path} {len(res.track_ids)} robots")
+                        renderer = OverlayWriter(render, (frame.image.shape[1], frame.image.shape[0]), fps=src.fps or 25.0)
+                    renderer.write(frame.image, res)
+                if progress:
+                    bar.update(1)
+                    bar.set_postfix_str(f"{res.path} {len(res.track_ids)} robots")
+        except KeyboardInterrupt:
+            interrupted = True
     bar.close()
     if renderer is not None:
         renderer.close()
@@ -108,7 +125,11 @@ def track_source(source, out_csv, tracker, render=None, progress: bool = True, m
         "median_ms": stage_medians(per_frame), "wall_s": round(wall_s, 2),
         "fps_wall": round(stats["frames"] / max(wall_s, 1e-9), 2), "paths": paths,
     }
+    if interrupted:
+        summary["interrupted"] = True
     summary_path(out_csv).write_text(json.dumps(summary))
+    if interrupted:
+        raise TrackingInterrupted(summary)
     if keep_times:
         summary["per_frame"] = per_frame
     return summary

@@ -50,6 +50,7 @@ class FrameSource:
         self.max_frames = max_frames
         self.skipped: list[tuple[int, str, str]] = []
         self.total: int | None = None  # frames the source announces, when it knows
+        self.fps: float | None = None  # frames per second, when the source says (a video file's header)
 
     def _raw(self) -> Iterator[tuple[int, str, object, float]]:
         raise NotImplementedError
@@ -101,19 +102,32 @@ class FolderSource(FrameSource):
 
 
 class CocoVideoSource(FrameSource):
-    """A COCO video json's frames in (video, frame_index) order; records the json itself could not
-    use are reported too (they have no position)."""
+    """A COCO video json's frames in frame_index order; records the json itself could not use are
+    reported too (index -1: they have no position).  A json holding several videos (their `video`
+    fields differ) needs `video` to name the one to track: one tracker run is one sequence."""
 
     kind = "coco"
 
-    def __init__(self, json_path, **kw):
+    def __init__(self, json_path, video: str | None = None, **kw):
         from fishjax.data.coco import load_coco, video_frames
 
         super().__init__(str(json_path), **kw)
         self.coco = load_coco(json_path, on_error="skip")
         for record, reason in self.coco.skipped:
             warnings.warn(f"{json_path}: skipped {record}: {reason}", stacklevel=2)
-        self.samples = video_frames(self.coco)
+            self.skipped.append((-1, str(record), reason))
+        samples = video_frames(self.coco)
+        videos = sorted({s.video for s in samples if s.video is not None})
+        if video is not None:
+            if video not in videos:
+                raise ValueError(f"{json_path}: no video {video!r}; it holds {', '.join(videos) or 'no named videos'}")
+            samples = [s for s in samples if s.video == video]
+        elif len(videos) > 1:
+            shown = ", ".join(videos[:8]) + (", ..." if len(videos) > 8 else "")
+            raise ValueError(f"{json_path}: {len(videos)} videos ({shown}); name the one to track (--video NAME)")
+        if not samples:
+            raise ValueError(f"{json_path}: no usable frames ({len(self.coco.skipped)} records skipped)")
+        self.samples = samples
         self.total = len(self.samples)
 
     def _raw(self):
@@ -142,6 +156,8 @@ class VideoSource(FrameSource):
         if not self.cap.isOpened():
             what = f"camera {spec}" if self.camera else f"{spec}"
             raise ValueError(f"{what}: OpenCV cannot open it")
+        fps = float(self.cap.get(cv2.CAP_PROP_FPS))
+        self.fps = fps if 0 < fps < 1000 else None  # the header's rate, for the overlay video
         n = int(self.cap.get(cv2.CAP_PROP_FRAME_COUNT))
         self.total = n if (n > 0 and not self.camera) else None
         self.stem = "camera" if self.camera else Path(str(spec)).name
@@ -170,15 +186,15 @@ class VideoSource(FrameSource):
                 i += 1
         finally:
             self.cap.release()
-        if self.total is not None and i < self.total and (self.max_frames is None or i < self.max_frames):
-            missing = self.total - i
+        end = self.total if self.max_frames is None or self.total is None else min(self.total, self.max_frames)
+        if end is not None and i < end:  # frames the header promised, within --max-frames
             warnings.warn(f"{self.name}: truncated video: it ended after {i} of {self.total} frames", stacklevel=2)
-            self.skipped.extend((j, f"{self.stem}#{j}", "truncated video") for j in range(i, self.total))
-            del missing
+            self.skipped.extend((j, f"{self.stem}#{j}", "truncated video") for j in range(i, end))
 
 
-def open_source(spec, expect_wh=None, max_frames: int | None = None) -> FrameSource:
-    """The `FrameSource` for a path or a camera index (an int, or a string of digits)."""
+def open_source(spec, expect_wh=None, max_frames: int | None = None, video: str | None = None) -> FrameSource:
+    """The `FrameSource` for a path or a camera index (an int, or a string of digits); `video` picks
+    one video of a COCO json that holds several."""
     kw = dict(expect_wh=expect_wh, max_frames=max_frames)
     if isinstance(spec, int) or (isinstance(spec, str) and spec.isdigit() and not Path(spec).exists()):
         return VideoSource(int(spec), **kw)
@@ -187,8 +203,10 @@ def open_source(spec, expect_wh=None, max_frames: int | None = None) -> FrameSou
         return FolderSource(path, **kw)
     if not path.exists():
         raise FileNotFoundError(f"{spec}: no such file, folder or camera")
+    if video is not None and path.suffix.lower() != ".json":
+        raise ValueError(f"{spec}: --video picks a video of a COCO json, and this is not one")
     if path.suffix.lower() == ".json":
-        return CocoVideoSource(path, **kw)
+        return CocoVideoSource(path, video=video, **kw)
     if path.suffix.lower() in VIDEO_SUFFIXES or path.suffix.lower() not in IMAGE_SUFFIXES:
         return VideoSource(str(path), **kw)
     raise ValueError(f"{spec}: a single image is not a video; give its folder")
