@@ -44,6 +44,10 @@ class PPOConfig:
     gamma: float = 0.99
     gae_lambda: float = 0.95
     clip_eps: float = 0.2
+    # Clip the value update to +-clip_eps of the rollout's value (PPO2's value clipping).  Returns here
+    # are in the tens, so the clipped critic moves ~0.2 per update towards errors of ~8 (session-10
+    # review); False: the plain squared error.  True keeps the shipped policies' recipe.
+    clip_value: bool = True
     ent_coef: float = 0.0
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
@@ -204,8 +208,11 @@ def make_runner(config: PPOConfig):
         ratio = jnp.exp(logp - mb["logp"])
         adv = (mb["adv"] - mb["adv"].mean()) / (mb["adv"].std() + 1e-8)
         pg = -jnp.mean(jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - config.clip_eps, 1 + config.clip_eps) * adv))
-        v_clip = mb["value"] + jnp.clip(value - mb["value"], -config.clip_eps, config.clip_eps)
-        vf = 0.5 * jnp.mean(jnp.maximum((value - mb["ret"]) ** 2, (v_clip - mb["ret"]) ** 2))
+        vf_err = (value - mb["ret"]) ** 2
+        if config.clip_value:
+            v_clip = mb["value"] + jnp.clip(value - mb["value"], -config.clip_eps, config.clip_eps)
+            vf_err = jnp.maximum(vf_err, (v_clip - mb["ret"]) ** 2)
+        vf = 0.5 * jnp.mean(vf_err)
         entropy = jnp.sum(log_std + 0.5 * jnp.log(2 * jnp.pi * jnp.e))
         total = pg + config.vf_coef * vf - config.ent_coef * entropy
         kl = 0.5 * jnp.mean((logp - mb["logp"]) ** 2)
