@@ -23,7 +23,6 @@ sys.path.insert(0, str(Path(__file__).parent))
 from evaluate import touching_images  # noqa: E402
 
 OFF_PX, MATCH_PX, NEAR_PX = 4.0, 8.0, 8.0
-VAR = (2 * 0.063) ** 2  # pycocotools: (2 sigma)^2
 
 
 def categories(samples, robots_per_image) -> Counter:
@@ -54,15 +53,12 @@ def categories(samples, robots_per_image) -> Counter:
 
 
 def best_oks(result, sample) -> float:
-    """The prediction's highest OKS with a label of its image (pycocotools' formula)."""
+    """The prediction's highest OKS with a label of its image (the protocol's `eval.pose.oks`)."""
+    from fishjax.eval.pose import oks
+
     p = np.asarray(result["keypoints"], float).reshape(3, 3)
-    best = 0.0
-    for g, area in zip(sample.keypoints, sample.areas):
-        vis = g[:, 2] > 0
-        if vis.any():
-            e = np.sum((p[:, :2] - g[:, :2]) ** 2, 1) / VAR / (area + np.spacing(1)) / 2
-            best = max(best, float(np.exp(-e)[vis].mean()))
-    return best
+    scores = [oks(p, g, area) for g, area in zip(sample.keypoints, sample.areas) if (g[:, 2] > 0).any()]
+    return max(scores, default=0.0)
 
 
 def main() -> None:

@@ -44,9 +44,8 @@ class PPOConfig:
     gamma: float = 0.99
     gae_lambda: float = 0.95
     clip_eps: float = 0.2
-    # Clip the value update to +-clip_eps of the rollout's value (PPO2's value clipping).  Returns here
-    # are in the tens, so the clipped critic moves ~0.2 per update towards errors of ~8 (session-10
-    # review); False: the plain squared error.  True keeps the shipped policies' recipe.
+    # Clip the value update to +-clip_eps of the rollout's value (PPO2's value clipping); False: the
+    # plain squared error.  Unclipped did worse on ppo_linear (experiments/formation/ppo_linear_vf.py).
     clip_value: bool = True
     ent_coef: float = 0.0
     vf_coef: float = 0.5

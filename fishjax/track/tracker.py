@@ -291,6 +291,7 @@ class Tracker:
         self.frames = 0
         self.last_full = -10**9
         self.need_full = True
+        self._scale_hw, self._scale = None, 1.0  # frame (h, w) and its frame_scale, set on the first frame
         self.stats = {"frames": 0, "full_frames": 0, "roi_frames": 0, "flips_corrected": 0,
                       "flips_rejected": 0, "track_flips": 0, "parts_dropped": 0, "parts_hidden": 0, "new_tracks": 0, "reacquired": 0, "lost_events": 0, "expired": 0,
                       "merged_frames": 0, "merge_events": 0}
@@ -337,7 +338,7 @@ class Tracker:
     def _frame_scale(self, image: np.ndarray) -> float:
         """Frame px per 752x480-frame px for this image's size (1 for detectors without a scale)."""
         hw = tuple(image.shape[:2])
-        if getattr(self, "_scale_hw", None) != hw:
+        if self._scale_hw != hw:
             fn = getattr(self.detector, "frame_scale", None)
             self._scale_hw, self._scale = hw, (1.0 if fn is None else float(fn(hw)))
         return self._scale
