@@ -144,6 +144,25 @@ def test_heatmap_stride_option(x):
     assert out["heatmaps"].shape == (2, H // 8, W // 8, 3)
 
 
+def test_estimator_skips_start_at_zero_so_grown_weights_compute_the_same(full, x):
+    from fishjax.tab.train import _grow
+
+    tab, variables = full
+    grown_tab = tiny(drop_path_rate=0.5, estimator_skips=True)
+    fresh = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), jax.eval_shape(grown_tab.init, jax.random.key(1), x))
+    est = fresh["params"]["estimator"]
+    assert est["skip16"]["kernel"].shape[-1] == 16 and est["skip8"]["kernel"].shape[-1] == 8  # stage widths
+    grown = _grow(variables, fresh)
+    before, after = tab.apply(variables, x)[0], grown_tab.apply(grown, x)[0]
+    np.testing.assert_allclose(after["heatmaps"], before["heatmaps"], atol=1e-6)
+    np.testing.assert_allclose(after["pafs"], before["pafs"], atol=1e-6)
+    # a nonzero skip does reach the heatmaps
+    grown["params"]["estimator"]["skip8"]["kernel"] = normal(3, est["skip8"]["kernel"].shape)
+    assert not np.allclose(grown_tab.apply(grown, x)[0]["heatmaps"], before["heatmaps"], atol=1e-3)
+    with pytest.raises(ValueError, match="beyond the estimator skips"):
+        _grow({"params": {}}, fresh)
+
+
 def test_rejects_bad_inputs_and_configs(full):
     tab, variables = full
     with pytest.raises(ValueError, match="multiples of 32"):

@@ -92,6 +92,12 @@ def _check_weights_files(data, work, tmp_path, capsys):
     capsys.readouterr()
     assert _train(data, tmp_path / "ft2", 1, [f"init_from='{src}'", "model.estimator_features=(32, 16, 16)"]) != 0
     assert "its model config differs" in capsys.readouterr().err
+    # ... but may grow estimator skips, which start at zero.
+    assert _train(data, tmp_path / "ft3", 0, [f"init_from='{src}'", "model.estimator_skips=True"]) == 0
+    grown_cfg, grown = load_weights(tmp_path / "ft3" / "tab_weights.msgpack")
+    skips = {k: grown["params"]["estimator"].pop(k) for k in ("skip16", "skip8")}
+    assert grown_cfg.estimator_skips and all(not np.any(v["kernel"]) for v in skips.values())
+    jax.tree.map(np.testing.assert_array_equal, grown, final)
 
     jpegs = [p.read_bytes() for p in sorted((data / "testing" / "testImages").glob("*.jpg"))[:2]]
     r = bench_tab(work, frames=jpegs, reps=1)
@@ -122,7 +128,7 @@ from fishjax.config import load_config
 from fishjax.data import load_split
 from fishjax.tab.train import _Batches, make_state_and_step
 from fishjax.training import parallel
-cfg = load_config({CONFIG!r}, {[f"data='{data}'", *TINY]!r})
+cfg = load_config({CONFIG!r}, {[f"data='{data}'", *TINY, "model.detector_blocks=0"]!r})  # a third less to compile
 coco = load_split({str(data)!r}, "trainImages")
 init_state, step, _ = make_state_and_step(cfg, cfg.model)
 mesh = parallel.data_mesh()
@@ -131,11 +137,15 @@ batch = parallel.shard_batch(next(_Batches(coco, cfg, cfg.model).from_step(0)), 
 _, m = step(state, batch)
 print(json.dumps({{"devices": len(jax.devices()), "loss": float(m["loss"])}}))
 """
+    procs = {n: subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                 env=dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={n}",
+                                          FISHJAX_CACHE="off"))
+             for n in (1, 2)}  # side by side: each is one compile, mostly on one core
     losses = {}
-    for n in (1, 2):
-        env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={n}", FISHJAX_CACHE="off")
-        out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, check=True)
-        r = json.loads(out.stdout.strip().splitlines()[-1])
+    for n, proc in procs.items():
+        out, err = proc.communicate()
+        assert proc.returncode == 0, err
+        r = json.loads(out.strip().splitlines()[-1])
         assert r["devices"] == n
         losses[n] = r["loss"]
     assert losses[2] == pytest.approx(losses[1], rel=1e-4)

@@ -71,6 +71,10 @@ class TABConfig:
     detector_blocks: int = 2  # MBConv blocks per detector path
     detector_expand: int = 2
     estimator_features: tuple[int, ...] = (256, 128, 64)
+    # Beyond the paper: add the backbone's 1/16 and 1/8 maps (1x1 conv, zero at init) to the
+    # estimator's stages at those strides, so heatmaps see more than the 1/32 map, whose cells are
+    # ~54 native px (two touching heads share one).  False is the paper's head.
+    estimator_skips: bool = False
     drop_path_rate: float = 0.0  # stochastic depth in the backbone; needs `key` in apply when > 0
 
     def __post_init__(self):
@@ -167,10 +171,15 @@ class Detector(nn.Module):
 
 
 class Estimator(nn.Module):
-    """OpenPose-style head on the 1/32 map: (B, H/32, W/32, C) -> heatmaps, pafs at 1/heatmap_stride.
+    """OpenPose-style head on the 1/32 map: feats (1/8, 1/16, 1/32 maps) -> heatmaps, pafs at
+    1/heatmap_stride.
 
     Each stage is a 4x4 stride-2 transposed conv + BatchNorm + activation; then two 1x1 convs give
-    (B, h, w, num_keypoints) heatmaps and (B, h, w, 2 * num_limbs) part affinity fields.
+    (B, h, w, num_keypoints) heatmaps and (B, h, w, 2 * num_limbs) part affinity fields.  With
+    `skips`, the stages at 1/16 and 1/8 add a 1x1 projection of the backbone's map of that stride
+    before their BatchNorm; its kernel starts at zero, so weights trained without skips load
+    unchanged.  The projection is an nn.Dense on the channels: as a 1x1 nn.Conv it cost the 448x288
+    `cpu` network +15 % here (27.8 -> 31.9 ms), as a Dense +1 % (27.3 -> 27.7 ms).
     """
 
     features: tuple[int, ...]
@@ -178,12 +187,19 @@ class Estimator(nn.Module):
     num_limbs: int = 2
     act: str = "swish"
     dtype: jnp.dtype = jnp.float32
+    skips: bool = False
 
     @nn.compact
-    def __call__(self, x, train: bool):
+    def __call__(self, feats, train: bool):
+        x, stride = feats[2], 32
+        lateral = {16: feats[1], 8: feats[0]} if self.skips else {}
         for f in self.features:
             x = nn.ConvTranspose(f, (4, 4), (2, 2), padding="SAME", use_bias=False, kernel_init=conv_init,
                                  dtype=self.dtype)(x)
+            stride //= 2
+            if stride in lateral:
+                x = x + nn.Dense(f, use_bias=False, kernel_init=nn.initializers.zeros, dtype=self.dtype,
+                                name=f"skip{stride}")(lateral[stride])
             x = ACTIVATIONS[self.act](batch_norm(train, self.dtype)(x))
         heatmaps = nn.Conv(self.num_keypoints, (1, 1), kernel_init=lecun, dtype=self.dtype, name="heatmaps")(x)
         pafs = nn.Conv(2 * self.num_limbs, (1, 1), kernel_init=lecun, dtype=self.dtype, name="pafs")(x)
@@ -214,7 +230,7 @@ class TAB(nn.Module):
             n = cfg.upsampling_stages
             widths = (tuple(cfg.estimator_features) + (cfg.estimator_features[-1],) * n)[:n]
             out["heatmaps"], out["pafs"] = Estimator(widths, cfg.num_keypoints, cfg.num_limbs, spec.act, cfg.dtype,
-                                                     name="estimator")(feats[2], train)
+                                                     cfg.estimator_skips, name="estimator")(feats, train)
         return jax.tree.map(lambda a: a.astype(jnp.float32), out)
 
 

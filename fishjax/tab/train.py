@@ -276,6 +276,8 @@ def _resolve_model_config(cfg: TrainConfig, coco, workdir: Path) -> TABConfig:
 
         model_cfg, _ = load_weights(cfg.init_from)
         fitted = dict(anchors=None, robot_length_px=None)
+        if cfg.model.estimator_skips and not model_cfg.estimator_skips:  # grown: the skips start at zero
+            model_cfg = dataclasses.replace(model_cfg, estimator_skips=True)
         mine, theirs = (dict(model_config_to_json(m), **fitted) for m in (cfg.model, model_cfg))
         if mine != theirs:
             raise ValueError(f"init_from {cfg.init_from}: its model config differs from this run's "
@@ -291,9 +293,25 @@ def _load_initial_weights(state, model, model_cfg: TABConfig, path):
     """state with params and batch stats from an exported weights file (optimizer state fresh)."""
     from fishjax.tab.predict import check_variables, load_weights
 
-    _, variables = load_weights(path)
+    file_cfg, variables = load_weights(path)
+    if model_cfg.estimator_skips and not file_cfg.estimator_skips:
+        variables = _grow(variables, {"params": state.params, "batch_stats": state.batch_stats})
     check_variables(model, model_cfg, variables)
     return state.replace(params=variables["params"], batch_stats=variables.get("batch_stats", {}))
+
+
+def _grow(loaded: dict, fresh: dict) -> dict:
+    """fresh variables with every leaf of `loaded` put in; the leaves only `fresh` has must be the
+    estimator's skip convs (zero at init, so the grown network computes what the loaded one did)."""
+    from flax import traverse_util
+
+    flat_loaded = traverse_util.flatten_dict(loaded)
+    flat = dict(traverse_util.flatten_dict(fresh))
+    new = [k for k in flat if k not in flat_loaded]
+    if any(not any(part.startswith("skip") for part in k) for k in new):
+        raise ValueError(f"cannot grow these weights: the run has parameters beyond the estimator skips: {new}")
+    flat.update(flat_loaded)
+    return traverse_util.unflatten_dict(flat)
 
 
 def model_config_to_json(mc: TABConfig) -> dict:
