@@ -148,10 +148,10 @@ def test_estimator_skips_start_at_zero_so_grown_weights_compute_the_same(full, x
     from fishjax.tab.train import _grow
 
     tab, variables = full
-    grown_tab = tiny(drop_path_rate=0.5, estimator_skips=True)
+    grown_tab = tiny(drop_path_rate=0.5, estimator_skips=(16, 8, 4))
     fresh = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), jax.eval_shape(grown_tab.init, jax.random.key(1), x))
     est = fresh["params"]["estimator"]
-    assert est["skip16"]["kernel"].shape[-1] == 16 and est["skip8"]["kernel"].shape[-1] == 8  # stage widths
+    assert [est[f"skip{s}"]["kernel"].shape[-1] for s in (16, 8, 4)] == [16, 8, 8]  # the stages' widths
     grown = _grow(variables, fresh)
     before, after = tab.apply(variables, x)[0], grown_tab.apply(grown, x)[0]
     np.testing.assert_allclose(after["heatmaps"], before["heatmaps"], atol=1e-6)
@@ -161,6 +161,8 @@ def test_estimator_skips_start_at_zero_so_grown_weights_compute_the_same(full, x
     assert not np.allclose(grown_tab.apply(grown, x)[0]["heatmaps"], before["heatmaps"], atol=1e-3)
     with pytest.raises(ValueError, match="beyond the estimator skips"):
         _grow({"params": {}}, fresh)
+    with pytest.raises(ValueError, match="estimator_skips must be"):
+        TABConfig(backbone="tiny", heatmap_stride=8, estimator_skips=(4,))
 
 
 def test_rejects_bad_inputs_and_configs(full):

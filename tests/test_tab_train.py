@@ -93,7 +93,7 @@ def _check_weights_files(data, work, tmp_path, capsys):
     assert _train(data, tmp_path / "ft2", 1, [f"init_from='{src}'", "model.estimator_features=(32, 16, 16)"]) != 0
     assert "its model config differs" in capsys.readouterr().err
     # ... but may grow estimator skips, which start at zero.
-    assert _train(data, tmp_path / "ft3", 0, [f"init_from='{src}'", "model.estimator_skips=True"]) == 0
+    assert _train(data, tmp_path / "ft3", 0, [f"init_from='{src}'", "model.estimator_skips=(16, 8)"]) == 0
     grown_cfg, grown = load_weights(tmp_path / "ft3" / "tab_weights.msgpack")
     skips = {k: grown["params"]["estimator"].pop(k) for k in ("skip16", "skip8")}
     assert grown_cfg.estimator_skips and all(not np.any(v["kernel"]) for v in skips.values())

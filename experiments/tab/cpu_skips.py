@@ -25,4 +25,4 @@ from fishjax.config import load_config
 
 def get_config():  # stage 6 with the skips
     base = load_config(Path(__file__).with_name("cpu_448.py"))
-    return base.replace(model=replace(base.model, estimator_skips=True))
+    return base.replace(model=replace(base.model, estimator_skips=(16, 8)))

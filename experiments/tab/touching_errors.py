@@ -61,6 +61,34 @@ def best_oks(result, sample) -> float:
     return max(scores, default=0.0)
 
 
+def peak_misses(predictor, samples, images) -> dict:
+    """Fraction of visible labelled parts with no heatmap peak of their kind within OFF_PX native px,
+    for the network's heatmaps and for the target heatmaps training regresses to (same peak finder).
+
+    Returns {("network" | "target", part): fraction}.  Parsing plays no part: this is the heatmaps.
+    """
+    from fishjax.ops import heatmaps as hm_ops
+    from fishjax.tab.loss import LossConfig
+
+    mc, pc, sigma = predictor.model_cfg, predictor.parse_cfg, LossConfig().heatmap_sigma_px
+    far = {(src, k): [] for src in ("network", "target") for k in range(3)}
+    for s, img in zip(samples, images):
+        net, lb = predictor.preprocess(img)
+        maps = {"network": predictor.forward(net[None])["heatmaps"][0]}
+        g = np.asarray(s.keypoints, float)
+        g_in = g.copy()
+        g_in[..., :2] = lb.to_net(g[..., :2])
+        maps["target"] = hm_ops.keypoint_heatmaps(g_in[None], np.ones((1, len(g)), bool), maps["network"].shape[:2],
+                                                  mc.heatmap_stride, sigma)[0]
+        for src, m in maps.items():
+            for k in range(3):
+                peaks = hm_ops.find_peaks(m[..., k], pc.peak_threshold, 1, mc.heatmap_stride)
+                xy = lb.to_native(peaks[:, :2]) if len(peaks) else np.zeros((0, 2))
+                for r in g[g[:, k, 2] > 0]:
+                    far[src, k].append(not len(xy) or np.linalg.norm(xy - r[k, :2], axis=1).min() > OFF_PX)
+    return {(src, ("head", "body", "tail")[k]): float(np.mean(v)) for (src, k), v in far.items()}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--weights", default=None)
@@ -74,8 +102,15 @@ def main() -> None:
     touch = touching_images(coco)
     predictor = Predictor.from_file(args.weights)
     samples = [s for s in coco.samples if s.image_id in touch]
-    robots = [predictor.predict_images([cv2.imread(str(s.path))])[0] for s in samples]
+    images = [cv2.imread(str(s.path)) for s in samples]
+    robots = [predictor.predict_images([im])[0] for im in images]
     print(f"{len(samples)} touching frames")
+    apart = [s for s in coco.samples if s.image_id not in touch]
+    misses = {"touching": peak_misses(predictor, samples, images),
+              "apart": peak_misses(predictor, apart, [cv2.imread(str(s.path)) for s in apart])}
+    for frames, m in misses.items():
+        print(f"{frames} frames, parts with no peak within {OFF_PX:.0f} px, network / target heatmaps: " + ", ".join(
+            f"{part} {m['network', part]:.3f} / {m['target', part]:.3f}" for part in ("head", "body", "tail")))
     for k, v in sorted(categories(samples, robots).items()):
         print(f"{v:5d}  {k}")
     results = [r for s, rs in zip(samples, robots) for r in to_coco_results(s.image_id, rs)]

@@ -214,16 +214,18 @@ class MBConv(nn.Module):
 
 
 class EfficientNet(nn.Module):
-    """(B, H, W, C_in) normalised image -> (c8, c16, c32) feature maps at strides 8, 16, 32.
+    """(B, H, W, C_in) normalised image -> feature maps at `strides` (default 8, 16, 32: c8, c16, c32).
 
     Each map is the output of the last stage at that stride, e.g. for B0 (B, H/8, W/8, 40),
-    (B, H/16, W/16, 112), (B, H/32, W/32, 320).  `drop_path_rate` is the stochastic-depth rate of
-    the last block (linearly less for earlier ones); 0 turns it off.
+    (B, H/16, W/16, 112), (B, H/32, W/32, 320); stride 4 gives (B, H/4, W/4, 24).
+    `drop_path_rate` is the stochastic-depth rate of the last block (linearly less for earlier
+    ones); 0 turns it off.
     """
 
     spec: BackboneSpec
     drop_path_rate: float = 0.0
     dtype: jnp.dtype = jnp.float32
+    strides: tuple[int, ...] = (8, 16, 32)
 
     @nn.compact
     def __call__(self, x, train: bool) -> Sequence:
@@ -240,5 +242,5 @@ class EfficientNet(nn.Module):
                 stride *= s
                 b += 1
             taps[stride] = x  # a later stage at the same stride overwrites: keep the last
-        return taps[8], taps[16], taps[32]
+        return tuple(taps[s] for s in self.strides)
 

@@ -71,10 +71,11 @@ class TABConfig:
     detector_blocks: int = 2  # MBConv blocks per detector path
     detector_expand: int = 2
     estimator_features: tuple[int, ...] = (256, 128, 64)
-    # Beyond the paper: add the backbone's 1/16 and 1/8 maps (1x1 conv, zero at init) to the
-    # estimator's stages at those strides, so heatmaps see more than the 1/32 map, whose cells are
-    # ~54 native px (two touching heads share one).  False is the paper's head.
-    estimator_skips: bool = False
+    # Beyond the paper: the strides (of 16, 8, 4) whose backbone map is added to the estimator's
+    # stage at that stride (a 1x1 projection, zero at init), so heatmaps see more than the 1/32
+    # map, whose cells are ~54 native px at 448x288 (two touching heads share one).  () is the
+    # paper's head.
+    estimator_skips: tuple[int, ...] = ()
     drop_path_rate: float = 0.0  # stochastic depth in the backbone; needs `key` in apply when > 0
 
     def __post_init__(self):
@@ -86,6 +87,9 @@ class TABConfig:
             raise ValueError(f"robot_length_px must be > 0, got {self.robot_length_px}")
         if self.heatmap_stride not in (1, 2, 4, 8, 16):
             raise ValueError(f"heatmap_stride must be a power of 2 below 32, got {self.heatmap_stride}")
+        if not set(self.estimator_skips) <= {s for s in (16, 8, 4) if s >= self.heatmap_stride}:
+            raise ValueError(f"estimator_skips must be strides of the estimator's stages (16, 8, 4 down to "
+                             f"heatmap_stride {self.heatmap_stride}), got {self.estimator_skips}")
         if not (self.detector or self.estimator):
             raise ValueError("TAB needs the detector, the estimator or both")
 
@@ -171,15 +175,14 @@ class Detector(nn.Module):
 
 
 class Estimator(nn.Module):
-    """OpenPose-style head on the 1/32 map: feats (1/8, 1/16, 1/32 maps) -> heatmaps, pafs at
-    1/heatmap_stride.
+    """OpenPose-style head on the 1/32 map: (B, H/32, W/32, C) -> heatmaps, pafs at 1/heatmap_stride.
 
     Each stage is a 4x4 stride-2 transposed conv + BatchNorm + activation; then two 1x1 convs give
-    (B, h, w, num_keypoints) heatmaps and (B, h, w, 2 * num_limbs) part affinity fields.  With
-    `skips`, the stages at 1/16 and 1/8 add a 1x1 projection of the backbone's map of that stride
-    before their BatchNorm; its kernel starts at zero, so weights trained without skips load
-    unchanged.  The projection is an nn.Dense on the channels: as a 1x1 nn.Conv it cost the 448x288
-    `cpu` network +15 % here (27.8 -> 31.9 ms), as a Dense +1 % (27.3 -> 27.7 ms).
+    (B, h, w, num_keypoints) heatmaps and (B, h, w, 2 * num_limbs) part affinity fields.
+    `lateral` {stride: backbone map (B, H/stride, W/stride, C_s)}: the stage at that stride adds a
+    1x1 projection of it before its BatchNorm.  The projection starts at zero, so weights trained
+    without it load unchanged; it is an nn.Dense on the channels, since as a 1x1 nn.Conv the 1/16
+    and 1/8 ones cost the 448x288 `cpu` network +15 % here (27.8 -> 31.9 ms), as a Dense +1 %.
     """
 
     features: tuple[int, ...]
@@ -187,12 +190,10 @@ class Estimator(nn.Module):
     num_limbs: int = 2
     act: str = "swish"
     dtype: jnp.dtype = jnp.float32
-    skips: bool = False
 
     @nn.compact
-    def __call__(self, feats, train: bool):
-        x, stride = feats[2], 32
-        lateral = {16: feats[1], 8: feats[0]} if self.skips else {}
+    def __call__(self, x, lateral: dict, train: bool):
+        stride = 32
         for f in self.features:
             x = nn.ConvTranspose(f, (4, 4), (2, 2), padding="SAME", use_bias=False, kernel_init=conv_init,
                                  dtype=self.dtype)(x)
@@ -221,16 +222,18 @@ class TAB(nn.Module):
         cfg = self.config
         x = ((x - INPUT_MEAN) / INPUT_STD).astype(cfg.dtype)
         spec = VARIANTS[cfg.backbone]
-        feats = EfficientNet(spec, cfg.drop_path_rate, cfg.dtype, name="backbone")(x, train)
+        strides = tuple(sorted({*cfg.estimator_skips, *STRIDES}))
+        feats = dict(zip(strides, EfficientNet(spec, cfg.drop_path_rate, cfg.dtype, strides, name="backbone")(x, train)))
         out = {}
         if cfg.detector:
             out["yolo"] = Detector(cfg.detector_features, cfg.detector_blocks, cfg.detector_expand, spec.act,
-                                   cfg.dtype, name="detector")(feats, train)
+                                   cfg.dtype, name="detector")(tuple(feats[s] for s in STRIDES), train)
         if cfg.estimator:
             n = cfg.upsampling_stages
             widths = (tuple(cfg.estimator_features) + (cfg.estimator_features[-1],) * n)[:n]
             out["heatmaps"], out["pafs"] = Estimator(widths, cfg.num_keypoints, cfg.num_limbs, spec.act, cfg.dtype,
-                                                     cfg.estimator_skips, name="estimator")(feats, train)
+                                                     name="estimator")(feats[32], {s: feats[s] for s in cfg.estimator_skips},
+                                                                       train)
         return jax.tree.map(lambda a: a.astype(jnp.float32), out)
 
 

@@ -276,8 +276,8 @@ def _resolve_model_config(cfg: TrainConfig, coco, workdir: Path) -> TABConfig:
 
         model_cfg, _ = load_weights(cfg.init_from)
         fitted = dict(anchors=None, robot_length_px=None)
-        if cfg.model.estimator_skips and not model_cfg.estimator_skips:  # grown: the skips start at zero
-            model_cfg = dataclasses.replace(model_cfg, estimator_skips=True)
+        if set(cfg.model.estimator_skips) > set(model_cfg.estimator_skips):  # grown: new skips start at zero
+            model_cfg = dataclasses.replace(model_cfg, estimator_skips=cfg.model.estimator_skips)
         mine, theirs = (dict(model_config_to_json(m), **fitted) for m in (cfg.model, model_cfg))
         if mine != theirs:
             raise ValueError(f"init_from {cfg.init_from}: its model config differs from this run's "
@@ -294,7 +294,7 @@ def _load_initial_weights(state, model, model_cfg: TABConfig, path):
     from fishjax.tab.predict import check_variables, load_weights
 
     file_cfg, variables = load_weights(path)
-    if model_cfg.estimator_skips and not file_cfg.estimator_skips:
+    if set(model_cfg.estimator_skips) > set(file_cfg.estimator_skips):
         variables = _grow(variables, {"params": state.params, "batch_stats": state.batch_stats})
     check_variables(model, model_cfg, variables)
     return state.replace(params=variables["params"], batch_stats=variables.get("batch_stats", {}))
@@ -325,7 +325,7 @@ def model_config_from_json(d: dict) -> TABConfig:
 
     d = dict(d)
     d["dtype"] = jnp.dtype(d.get("dtype", "float32"))
-    for k in ("input_hw", "detector_features", "estimator_features"):
+    for k in ("input_hw", "detector_features", "estimator_features", "estimator_skips"):
         if k in d:
             d[k] = tuple(d[k])
     d["anchors"] = tuple(tuple(a) for a in d["anchors"])
