@@ -1,12 +1,16 @@
 """Where TAB's touching-frame AP goes: each label matched to the predicted robot whose body point is
-nearest (within 8 px), and every visible head and tail more than 4 px off put in one category; then
-the upper bound of rescoring (each prediction's score set to its true OKS).
+nearest (within 8 px), and every visible head and tail more than 4 px off put in one category; the
+parts with no heatmap peak of their kind within 4 px, in the network's heatmaps and in the targets
+(so parsing apart); then the upper bound of rescoring (each prediction's score set to its true OKS).
 
     python experiments/tab/touching_errors.py [--weights W] [--data data/synth_tab]
 
 Session 10, bundled weights, validation stills (seed 100): 394 robots in 78 touching frames, 8 missed,
-41 heads > 4 px off (25 within 8 px), 19 tails; oracle rescoring: touching AP 0.854 -> 0.869.
-~2 min here.
+41 heads > 4 px off (25 within 8 px), 19 tails; no peak within 4 px, network / target heatmaps:
+heads 14.8 % / 1.1 % (0.5 % / 0 in frames without contact), bodies 4.1 % / 0, tails 4.7 % / 0;
+oracle rescoring: touching AP 0.854 -> 0.869; keypoints 2-8 px off moved to 2 px: 0.908, to 1 px
+(1-8 px off): 0.930; 2-4 px off to 2 px: 0.876.  Stage 8 (cpu_skips.py): 7 missed, 41 heads, heads
+without a peak 13.4 %, oracle 0.869 -> 0.882.  ~3 min here.
 """
 
 from __future__ import annotations
@@ -89,6 +93,23 @@ def peak_misses(predictor, samples, images) -> dict:
     return {(src, ("head", "body", "tail")[k]): float(np.mean(v)) for (src, k), v in far.items()}
 
 
+def moved_closer(result, sample, cap: float, within: float) -> dict:
+    """The prediction with each keypoint that is cap..within px from the label it matches best
+    (by OKS) moved along the error to cap px from it: an upper bound on better precision."""
+    from fishjax.eval.pose import oks
+
+    p = np.asarray(result["keypoints"], float).reshape(3, 3).copy()
+    scores = [oks(p, g, area) for g, area in zip(sample.keypoints, sample.areas)]
+    if scores:
+        g = sample.keypoints[int(np.argmax(scores))]
+        for k in range(3):
+            d = g[k, :2] - p[k, :2]
+            e = float(np.linalg.norm(d))
+            if g[k, 2] > 0 and cap < e <= within:
+                p[k, :2] = g[k, :2] - d / e * cap
+    return dict(result, keypoints=p.reshape(-1).tolist())
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--weights", default=None)
@@ -119,6 +140,10 @@ def main() -> None:
     ap_now = evaluate_pose(coco, results, image_ids=touch)["AP"]
     ap_oracle = evaluate_pose(coco, oracle, image_ids=touch)["AP"]
     print(f"touching AP {ap_now:.4f}; with every score its true OKS {ap_oracle:.4f}")
+    for cap, within in ((2, 8), (1, 8), (2, 4)):
+        closer = [moved_closer(r, by_id[r["image_id"]], cap, within) for r in results]
+        ap = evaluate_pose(coco, closer, image_ids=touch)["AP"]
+        print(f"touching AP with keypoints {cap}-{within} px off moved to {cap} px: {ap:.4f}")
 
 
 if __name__ == "__main__":
