@@ -163,6 +163,13 @@ def test_estimator_skips_start_at_zero_so_grown_weights_compute_the_same(full, x
         _grow({"params": {}}, fresh)
     with pytest.raises(ValueError, match="estimator_skips must be"):
         TABConfig(backbone="tiny", heatmap_stride=8, estimator_skips=(4,))
+    # one spelling, whatever the order or form given, and it survives the weights file's JSON
+    from fishjax.tab.train import model_config_from_json, model_config_to_json
+
+    assert TABConfig(estimator_skips=[8, 16, 8]).estimator_skips == (16, 8) == TABConfig(estimator_skips=(16, 8)).estimator_skips
+    assert TABConfig(estimator_skips=4).estimator_skips == (4,)
+    cfg = TABConfig(estimator_skips=(16, 8, 4))
+    assert model_config_from_json(model_config_to_json(cfg)) == cfg
 
 
 def test_rejects_bad_inputs_and_configs(full):

@@ -96,7 +96,8 @@ def _check_weights_files(data, work, tmp_path, capsys):
     assert _train(data, tmp_path / "ft3", 0, [f"init_from='{src}'", "model.estimator_skips=(16, 8)"]) == 0
     grown_cfg, grown = load_weights(tmp_path / "ft3" / "tab_weights.msgpack")
     skips = {k: grown["params"]["estimator"].pop(k) for k in ("skip16", "skip8")}
-    assert grown_cfg.estimator_skips and all(not np.any(v["kernel"]) for v in skips.values())
+    assert grown_cfg.estimator_skips == (16, 8) and all(not np.any(v["kernel"]) for v in skips.values())
+    assert json.loads((tmp_path / "ft3" / "model_config.json").read_text())["estimator_skips"] == [16, 8]
     jax.tree.map(np.testing.assert_array_equal, grown, final)
 
     jpegs = [p.read_bytes() for p in sorted((data / "testing" / "testImages").glob("*.jpg"))[:2]]
@@ -142,12 +143,16 @@ print(json.dumps({{"devices": len(jax.devices()), "loss": float(m["loss"])}}))
                                           FISHJAX_CACHE="off"))
              for n in (1, 2)}  # side by side: each is one compile, mostly on one core
     losses = {}
-    for n, proc in procs.items():
-        out, err = proc.communicate()
-        assert proc.returncode == 0, err
-        r = json.loads(out.strip().splitlines()[-1])
-        assert r["devices"] == n
-        losses[n] = r["loss"]
+    try:
+        for n, proc in procs.items():
+            out, err = proc.communicate(timeout=600)
+            assert proc.returncode == 0, err
+            r = json.loads(out.strip().splitlines()[-1])
+            assert r["devices"] == n
+            losses[n] = r["loss"]
+    finally:
+        for proc in procs.values():
+            proc.kill()
     assert losses[2] == pytest.approx(losses[1], rel=1e-4)
 
 

@@ -95,13 +95,14 @@ def peak_misses(predictor, samples, images) -> dict:
 
 def moved_closer(result, sample, cap: float, within: float) -> dict:
     """The prediction with each keypoint that is cap..within px from the label it matches best
-    (by OKS) moved along the error to cap px from it: an upper bound on better precision."""
+    (by OKS) moved along the error to cap px from it: what better precision would give (near an
+    upper bound: COCO's greedy matching by score may pair the prediction with another label)."""
     from fishjax.eval.pose import oks
 
     p = np.asarray(result["keypoints"], float).reshape(3, 3).copy()
-    scores = [oks(p, g, area) for g, area in zip(sample.keypoints, sample.areas)]
-    if scores:
-        g = sample.keypoints[int(np.argmax(scores))]
+    labels = [(g, area) for g, area in zip(sample.keypoints, sample.areas) if (g[:, 2] > 0).any()]
+    if labels:
+        g = labels[int(np.argmax([oks(p, g, area) for g, area in labels]))][0]
         for k in range(3):
             d = g[k, :2] - p[k, :2]
             e = float(np.linalg.norm(d))

@@ -87,6 +87,12 @@ class TABConfig:
             raise ValueError(f"robot_length_px must be > 0, got {self.robot_length_px}")
         if self.heatmap_stride not in (1, 2, 4, 8, 16):
             raise ValueError(f"heatmap_stride must be a power of 2 below 32, got {self.heatmap_stride}")
+        skips = (self.estimator_skips,) if isinstance(self.estimator_skips, int) else self.estimator_skips
+        if not all(isinstance(s, int) for s in skips):
+            raise ValueError(f"estimator_skips must be strides (ints), got {self.estimator_skips!r}")
+        object.__setattr__(self, "estimator_skips", tuple(sorted(set(skips), reverse=True)))  # one spelling
+        if self.estimator_skips and not self.estimator:
+            raise ValueError("estimator_skips need the estimator")
         if not set(self.estimator_skips) <= {s for s in (16, 8, 4) if s >= self.heatmap_stride}:
             raise ValueError(f"estimator_skips must be strides of the estimator's stages (16, 8, 4 down to "
                              f"heatmap_stride {self.heatmap_stride}), got {self.estimator_skips}")

@@ -274,14 +274,15 @@ def _resolve_model_config(cfg: TrainConfig, coco, workdir: Path) -> TABConfig:
     if cfg.init_from:
         from fishjax.tab.predict import load_weights
 
-        model_cfg, _ = load_weights(cfg.init_from)
+        file_cfg, _ = load_weights(cfg.init_from)
+        model_cfg = file_cfg
         fitted = dict(anchors=None, robot_length_px=None)
-        if set(cfg.model.estimator_skips) > set(model_cfg.estimator_skips):  # grown: new skips start at zero
-            model_cfg = dataclasses.replace(model_cfg, estimator_skips=cfg.model.estimator_skips)
+        if set(cfg.model.estimator_skips) > set(file_cfg.estimator_skips):  # grown: new skips start at zero
+            model_cfg = dataclasses.replace(file_cfg, estimator_skips=cfg.model.estimator_skips)
         mine, theirs = (dict(model_config_to_json(m), **fitted) for m in (cfg.model, model_cfg))
         if mine != theirs:
-            raise ValueError(f"init_from {cfg.init_from}: its model config differs from this run's "
-                             f"beyond the anchors and robot length:\n  file: {model_cfg}\n  run:  {cfg.model}")
+            raise ValueError(f"init_from {cfg.init_from}: its model config differs from this run's beyond the "
+                             f"anchors, robot length and added estimator skips:\n  file: {file_cfg}\n  run:  {cfg.model}")
     else:
         model_cfg = _fit_to_labels(coco, cfg.model, anchors=cfg.fit_anchors and cfg.model.detector,
                                    robot_length=cfg.fit_robot_length)
@@ -308,7 +309,7 @@ def _grow(loaded: dict, fresh: dict) -> dict:
     flat_loaded = traverse_util.flatten_dict(loaded)
     flat = dict(traverse_util.flatten_dict(fresh))
     new = [k for k in flat if k not in flat_loaded]
-    if any(not any(part.startswith("skip") for part in k) for k in new):
+    if any(k[:2] != ("params", "estimator") or not k[2].startswith("skip") for k in new):
         raise ValueError(f"cannot grow these weights: the run has parameters beyond the estimator skips: {new}")
     flat.update(flat_loaded)
     return traverse_util.unflatten_dict(flat)
