@@ -1,4 +1,4 @@
-"""TAB stage 4, the bundled weights: stage 3's weights trained on, on the same touching-rich set, with the
+"""TAB stage 4 (bundled in sessions 5-7): stage 3's weights trained on, on the same touching-rich set, with the
 heatmap error weighted towards keypoint pixels (`LossConfig.w_heatmap_peak`).
 
 Why: in touching frames 55 of the 87 wrong heads and tails of stage 3 have no heatmap maximum

@@ -14,7 +14,10 @@ alone, whose cells are ~54 native px wide at 448x288: two touching heads share o
     fishjax train tab --config experiments/tab/cpu_skips.py --workdir experiments/tab/runs/cpu_skips
     python experiments/tab/evaluate.py --weights experiments/tab/runs/cpu_skips/tab_weights.msgpack --name cpu_skips
 
-Needs stage 5 (experiments/tab/cpu_touch3.py) and data/synth_tab_touch3.
+Needs stage 5 (experiments/tab/cpu_touch3.py) and data/synth_tab_touch3.  29 min 25 s here.
+Measured (session 11; AP all / touching / apart): seed 7 0.944 / 0.888 / 0.987; validation (seed
+100) 0.928 / 0.869 / 0.988, against its control stage 6's 0.936 / 0.870 / 0.985 and 0.918 / 0.849
+/ 0.986.  Superseded by stage 9 (cpu_skips4.py), which adds the 1/4 map.
 """
 
 from dataclasses import replace

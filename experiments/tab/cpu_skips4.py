@@ -9,7 +9,11 @@ off (experiments/tab/README.md, "Stage 8").
     fishjax train tab --config experiments/tab/cpu_skips4.py --workdir experiments/tab/runs/cpu_skips4
     python experiments/tab/evaluate.py --weights experiments/tab/runs/cpu_skips4/tab_weights.msgpack --name cpu_skips4
 
-Needs stage 5 at 448x288 (see cpu_skips.py) and data/synth_tab_touch3.
+Needs stage 5 at 448x288 (see cpu_skips.py) and data/synth_tab_touch3.  27 min 23 s here.
+Measured (session 11; AP all / touching / apart): seed 7 0.948 / 0.897 / 0.986 (AP50 0.990);
+validation (seed 100) 0.933 / 0.876 / 0.987, against stage 8's 0.944 / 0.888 / 0.987 and 0.928 /
+0.869 / 0.988.  `fishjax bench tab`, alternating with stage 5: 28.9 and 31.5 ms (stage 5: 35.1,
+31.9).
 """
 
 from dataclasses import replace

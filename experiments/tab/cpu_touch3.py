@@ -14,8 +14,9 @@ Needs stage 4 (experiments/tab/cpu_peak.py) in experiments/tab/runs/cpu_peak (it
 tab_weights.msgpack is fishjax/weights/tab.msgpack as of session 5).  2500 steps at batch 8 on
 256x192 windows, lr 8e-4 after 100 warm-up steps, cut 4x at 1700 and 2200; 46 min here (session 8).
 Expected (experiments/tab/evaluate.py, 300 unseen stills of seed 7): AP 0.923, AP50 0.980, touching
-frames 0.845, apart 0.982.  Bundled as fishjax/weights/tab.msgpack (session 8); since session 9
-exported at 448x288 (experiments/tab/export_at_input.py: touching 0.865, apart 0.984).  Scores:
+frames 0.845, apart 0.982.  Bundled as fishjax/weights/tab.msgpack (session 8); in session 9
+exported at 448x288 (experiments/tab/export_at_input.py: touching 0.865, apart 0.984); since
+session 11 the bundled weights are stage 10 (cpu_skips4_more.py), which starts from that file.  Scores:
 experiments/tab/README.md.
 """
 

@@ -1,9 +1,9 @@
 """Write a TAB weights file that runs the same network at another input size (anchors and robot
-length rescaled: `fishjax.tab.predict.at_input_size`).  The bundled weights are stage 5's, exported
-at 448x288:
+length rescaled: `fishjax.tab.predict.at_input_size`).  Stage 5's weights, exported at
+448x288, were bundled in sessions 9-10 and are where stages 6-9 start:
 
     python experiments/tab/export_at_input.py --weights experiments/tab/runs/cpu_touch3/tab_weights.msgpack \
-        --input-hw 288 448 --out fishjax/weights/tab.msgpack
+        --input-hw 288 448 --out experiments/tab/runs/cpu_touch3/tab_weights_448.msgpack
 
 The sweep behind the choice (each size exported to /tmp and scored with experiments/tab/evaluate.py):
 

@@ -206,9 +206,9 @@ def at_input_size(model_cfg, input_hw, native_wh: tuple[int, int] = (752, 480)):
 
     The network is fully convolutional, so only what is measured in input pixels changes: the
     anchors and the typical robot length (parsing's limb and head-length gates) scale with the
-    letterbox's zoom of a `native_wh` frame.  The bundled model was trained on 416x288 crops zoomed
-    0.85-1.2x and runs at 448x288 (1.077x): on the seed-7 test stills touching-frame AP rose 0.846
-    -> 0.865 at that size (experiments/tab/README.md, "Inference input size").
+    letterbox's zoom of a `native_wh` frame.  Stage 5 was trained on 416x288 crops zoomed 0.85-1.2x
+    and runs at 448x288 (1.077x): on the seed-7 test stills touching-frame AP rose 0.846 -> 0.865
+    at that size (experiments/tab/README.md, "Inference input size").
     """
     import dataclasses
 
