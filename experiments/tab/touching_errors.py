@@ -56,16 +56,30 @@ def categories(samples, robots_per_image) -> Counter:
     return out
 
 
-def best_oks(result, sample) -> float:
-    """The prediction's highest OKS with a label of its image (the protocol's `eval.pose.oks`)."""
+def best_label(p, sample):
+    """(label (3, 3), OKS) of the visible label of the image that prediction p (3, 3) matches best
+    by the protocol's `eval.pose.oks`; (None, 0.0) when the image has none."""
     from fishjax.eval.pose import oks
 
-    p = np.asarray(result["keypoints"], float).reshape(3, 3)
-    scores = [oks(p, g, area) for g, area in zip(sample.keypoints, sample.areas) if (g[:, 2] > 0).any()]
-    return max(scores, default=0.0)
+    scored = [(g, oks(p, g, area)) for g, area in zip(sample.keypoints, sample.areas) if (g[:, 2] > 0).any()]
+    return max(scored, key=lambda gs: gs[1], default=(None, 0.0))
 
 
-def peak_misses(predictor, samples, images) -> dict:
+def best_oks(result, sample) -> float:
+    """The prediction's highest OKS with a label of its image."""
+    return best_label(np.asarray(result["keypoints"], float).reshape(3, 3), sample)[1]
+
+
+def forward_all(predictor, images) -> list:
+    """[(network outputs of a batch of one, Letterbox)] per native image."""
+    out = []
+    for img in images:
+        net, lb = predictor.preprocess(img)
+        out.append((predictor.forward(net[None]), lb))
+    return out
+
+
+def peak_misses(predictor, samples, forwards) -> dict:
     """Fraction of visible labelled parts with no heatmap peak of their kind within OFF_PX native px,
     for the network's heatmaps and for the target heatmaps training regresses to (same peak finder).
 
@@ -76,9 +90,8 @@ def peak_misses(predictor, samples, images) -> dict:
 
     mc, pc, sigma = predictor.model_cfg, predictor.parse_cfg, LossConfig().heatmap_sigma_px
     far = {(src, k): [] for src in ("network", "target") for k in range(3)}
-    for s, img in zip(samples, images):
-        net, lb = predictor.preprocess(img)
-        maps = {"network": predictor.forward(net[None])["heatmaps"][0]}
+    for s, (outputs, lb) in zip(samples, forwards):
+        maps = {"network": outputs["heatmaps"][0]}
         g = np.asarray(s.keypoints, float)
         g_in = g.copy()
         g_in[..., :2] = lb.to_net(g[..., :2])
@@ -97,12 +110,9 @@ def moved_closer(result, sample, cap: float, within: float) -> dict:
     """The prediction with each keypoint that is cap..within px from the label it matches best
     (by OKS) moved along the error to cap px from it: what better precision would give (near an
     upper bound: COCO's greedy matching by score may pair the prediction with another label)."""
-    from fishjax.eval.pose import oks
-
     p = np.asarray(result["keypoints"], float).reshape(3, 3).copy()
-    labels = [(g, area) for g, area in zip(sample.keypoints, sample.areas) if (g[:, 2] > 0).any()]
-    if labels:
-        g = labels[int(np.argmax([oks(p, g, area) for g, area in labels]))][0]
+    g, _ = best_label(p, sample)
+    if g is not None:
         for k in range(3):
             d = g[k, :2] - p[k, :2]
             e = float(np.linalg.norm(d))
@@ -124,12 +134,12 @@ def main() -> None:
     touch = touching_images(coco)
     predictor = Predictor.from_file(args.weights)
     samples = [s for s in coco.samples if s.image_id in touch]
-    images = [cv2.imread(str(s.path)) for s in samples]
-    robots = [predictor.predict_images([im])[0] for im in images]
+    forwards = forward_all(predictor, [cv2.imread(str(s.path)) for s in samples])  # one pass for both uses
+    robots = [predictor.parse(outputs, 0, lb) for outputs, lb in forwards]
     print(f"{len(samples)} touching frames")
     apart = [s for s in coco.samples if s.image_id not in touch]
-    misses = {"touching": peak_misses(predictor, samples, images),
-              "apart": peak_misses(predictor, apart, [cv2.imread(str(s.path)) for s in apart])}
+    misses = {"touching": peak_misses(predictor, samples, forwards),
+              "apart": peak_misses(predictor, apart, forward_all(predictor, [cv2.imread(str(s.path)) for s in apart]))}
     for frames, m in misses.items():
         print(f"{frames} frames, parts with no peak within {OFF_PX:.0f} px, network / target heatmaps: " + ", ".join(
             f"{part} {m['network', part]:.3f} / {m['target', part]:.3f}" for part in ("head", "body", "tail")))
