@@ -172,6 +172,32 @@ def test_estimator_skips_start_at_zero_so_grown_weights_compute_the_same(full, x
     assert model_config_from_json(model_config_to_json(cfg)) == cfg
 
 
+def test_a_wider_head_kernel_grows_from_1x1_weights_and_computes_the_same(full, x):
+    from fishjax.tab.train import _grow
+
+    tab, variables = full
+    grown_tab = tiny(drop_path_rate=0.5, head_kernel=3, estimator_skips=(8,))  # both growths at once
+    fresh = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), jax.eval_shape(grown_tab.init, jax.random.key(1), x))
+    assert fresh["params"]["estimator"]["heatmaps"]["kernel"].shape[:2] == (3, 3)
+    grown = _grow(variables, fresh)
+    k1 = variables["params"]["estimator"]["pafs"]["kernel"]
+    k3 = grown["params"]["estimator"]["pafs"]["kernel"]
+    np.testing.assert_array_equal(k3[1:2, 1:2], k1)  # the old kernel at the centre, zeros around it
+    assert not np.any(k3[0]) and not np.any(k3[:, 2])
+    before, after = tab.apply(variables, x)[0], grown_tab.apply(grown, x)[0]
+    np.testing.assert_allclose(after["heatmaps"], before["heatmaps"], atol=1e-6)
+    np.testing.assert_allclose(after["pafs"], before["pafs"], atol=1e-6)
+    # an off-centre tap does reach the heatmaps: the head sees its neighbouring cells
+    kernel = np.array(grown["params"]["estimator"]["heatmaps"]["kernel"])
+    kernel[0, 0] = 1.0
+    grown["params"]["estimator"]["heatmaps"]["kernel"] = kernel
+    assert not np.allclose(grown_tab.apply(grown, x)[0]["heatmaps"], before["heatmaps"], atol=1e-3)
+    with pytest.raises(ValueError, match="cannot grow"):  # narrower, or another leaf of another shape
+        _grow(grown, jax.tree.map(np.asarray, variables))
+    with pytest.raises(ValueError, match="head_kernel must be"):
+        TABConfig(head_kernel=2)
+
+
 def test_rejects_bad_inputs_and_configs(full):
     tab, variables = full
     with pytest.raises(ValueError, match="multiples of 32"):

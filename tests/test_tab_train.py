@@ -99,6 +99,16 @@ def _check_weights_files(data, work, tmp_path, capsys):
     assert grown_cfg.estimator_skips == (16, 8) and all(not np.any(v["kernel"]) for v in skips.values())
     assert json.loads((tmp_path / "ft3" / "model_config.json").read_text())["estimator_skips"] == [16, 8]
     jax.tree.map(np.testing.assert_array_equal, grown, final)
+    # ... and a wider head kernel, the old one at its centre.
+    assert _train(data, tmp_path / "ft4", 0, [f"init_from='{src}'", "model.head_kernel=3"]) == 0
+    wide_cfg, wide = load_weights(tmp_path / "ft4" / "tab_weights.msgpack")
+    heads = {k: wide["params"]["estimator"].pop(k)["kernel"] for k in ("heatmaps", "pafs")}
+    assert wide_cfg.head_kernel == 3 and all(h.shape[:2] == (3, 3) for h in heads.values())
+    for k, h in heads.items():
+        np.testing.assert_array_equal(h[1:2, 1:2], final["params"]["estimator"][k]["kernel"])
+        assert np.sum(h != 0) == np.sum(final["params"]["estimator"][k]["kernel"] != 0)
+    jax.tree.map(np.testing.assert_array_equal, wide["params"]["estimator"],
+                 {k: v for k, v in final["params"]["estimator"].items() if k not in heads})
 
     jpegs = [p.read_bytes() for p in sorted((data / "testing" / "testImages").glob("*.jpg"))[:2]]
     r = bench_tab(work, frames=jpegs, reps=1)

@@ -76,6 +76,10 @@ class TABConfig:
     # map, whose cells are ~54 native px at 448x288 (two touching heads share one).  () is the
     # paper's head.
     estimator_skips: tuple[int, ...] = ()
+    # Beyond the paper: the kernel of the 1x1 heatmap and PAF convs (odd).  3 lets the last layer
+    # see the neighbouring 1/4 cells, where two touching robots' parts lie; a model grown from
+    # kernel-1 weights starts with the old kernel at the centre and zeros around it.
+    head_kernel: int = 1
     drop_path_rate: float = 0.0  # stochastic depth in the backbone; needs `key` in apply when > 0
 
     def __post_init__(self):
@@ -91,6 +95,8 @@ class TABConfig:
         if not all(isinstance(s, int) for s in skips):
             raise ValueError(f"estimator_skips must be strides (ints), got {self.estimator_skips!r}")
         object.__setattr__(self, "estimator_skips", tuple(sorted(set(skips), reverse=True)))  # one spelling
+        if not (isinstance(self.head_kernel, int) and self.head_kernel >= 1 and self.head_kernel % 2):
+            raise ValueError(f"head_kernel must be an odd int >= 1, got {self.head_kernel!r}")
         if self.estimator_skips and not self.estimator:
             raise ValueError("estimator_skips need the estimator")
         if not set(self.estimator_skips) <= {s for s in (16, 8, 4) if s >= self.heatmap_stride}:
@@ -183,8 +189,9 @@ class Detector(nn.Module):
 class Estimator(nn.Module):
     """OpenPose-style head on the 1/32 map: (B, H/32, W/32, C) -> heatmaps, pafs at 1/heatmap_stride.
 
-    Each stage is a 4x4 stride-2 transposed conv + BatchNorm + activation; then two 1x1 convs give
-    (B, h, w, num_keypoints) heatmaps and (B, h, w, 2 * num_limbs) part affinity fields.
+    Each stage is a 4x4 stride-2 transposed conv + BatchNorm + activation; then two head_kernel^2
+    convs (1x1 in the paper) give (B, h, w, num_keypoints) heatmaps and (B, h, w, 2 * num_limbs)
+    part affinity fields.
     `lateral` {stride: backbone map (B, H/stride, W/stride, C_s)}: the stage at that stride adds a
     1x1 projection of it before its BatchNorm.  The projection starts at zero, so weights trained
     without it load unchanged; it is an nn.Dense on the channels, since as a 1x1 nn.Conv the 1/16
@@ -196,6 +203,7 @@ class Estimator(nn.Module):
     num_limbs: int = 2
     act: str = "swish"
     dtype: jnp.dtype = jnp.float32
+    head_kernel: int = 1
 
     @nn.compact
     def __call__(self, x, lateral: dict, train: bool):
@@ -208,8 +216,9 @@ class Estimator(nn.Module):
                 x = x + nn.Dense(f, use_bias=False, kernel_init=nn.initializers.zeros, dtype=self.dtype,
                                 name=f"skip{stride}")(lateral[stride])
             x = ACTIVATIONS[self.act](batch_norm(train, self.dtype)(x))
-        heatmaps = nn.Conv(self.num_keypoints, (1, 1), kernel_init=lecun, dtype=self.dtype, name="heatmaps")(x)
-        pafs = nn.Conv(2 * self.num_limbs, (1, 1), kernel_init=lecun, dtype=self.dtype, name="pafs")(x)
+        k = (self.head_kernel,) * 2
+        heatmaps = nn.Conv(self.num_keypoints, k, kernel_init=lecun, dtype=self.dtype, name="heatmaps")(x)
+        pafs = nn.Conv(2 * self.num_limbs, k, kernel_init=lecun, dtype=self.dtype, name="pafs")(x)
         return heatmaps, pafs
 
 
@@ -238,7 +247,7 @@ class TAB(nn.Module):
             n = cfg.upsampling_stages
             widths = (tuple(cfg.estimator_features) + (cfg.estimator_features[-1],) * n)[:n]
             out["heatmaps"], out["pafs"] = Estimator(widths, cfg.num_keypoints, cfg.num_limbs, spec.act, cfg.dtype,
-                                                     name="estimator")(feats[32], {s: feats[s] for s in cfg.estimator_skips},
+                                                     cfg.head_kernel, name="estimator")(feats[32], {s: feats[s] for s in cfg.estimator_skips},
                                                                        train)
         return jax.tree.map(lambda a: a.astype(jnp.float32), out)
 

@@ -277,12 +277,13 @@ def _resolve_model_config(cfg: TrainConfig, coco, workdir: Path) -> TABConfig:
         file_cfg, _ = load_weights(cfg.init_from)
         model_cfg = file_cfg
         fitted = dict(anchors=None, robot_length_px=None)
-        if set(cfg.model.estimator_skips) > set(file_cfg.estimator_skips):  # grown: new skips start at zero
-            model_cfg = dataclasses.replace(file_cfg, estimator_skips=cfg.model.estimator_skips)
+        if _grown(file_cfg, cfg.model):  # new skips start at zero, a wider head kernel with the old at its centre
+            model_cfg = dataclasses.replace(file_cfg, estimator_skips=cfg.model.estimator_skips,
+                                            head_kernel=cfg.model.head_kernel)
         mine, theirs = (dict(model_config_to_json(m), **fitted) for m in (cfg.model, model_cfg))
         if mine != theirs:
             raise ValueError(f"init_from {cfg.init_from}: its model config differs from this run's beyond the "
-                             f"anchors, robot length and added estimator skips:\n  file: {file_cfg}\n  run:  {cfg.model}")
+                             f"anchors, robot length, added estimator skips and head kernel:\n  file: {file_cfg}\n  run:  {cfg.model}")
     else:
         model_cfg = _fit_to_labels(coco, cfg.model, anchors=cfg.fit_anchors and cfg.model.detector,
                                    robot_length=cfg.fit_robot_length)
@@ -295,15 +296,22 @@ def _load_initial_weights(state, model, model_cfg: TABConfig, path):
     from fishjax.tab.predict import check_variables, load_weights
 
     file_cfg, variables = load_weights(path)
-    if set(model_cfg.estimator_skips) > set(file_cfg.estimator_skips):
+    if _grown(file_cfg, model_cfg):
         variables = _grow(variables, {"params": state.params, "batch_stats": state.batch_stats})
     check_variables(model, model_cfg, variables)
     return state.replace(params=variables["params"], batch_stats=variables.get("batch_stats", {}))
 
 
+def _grown(file_cfg: TABConfig, run_cfg: TABConfig) -> bool:
+    """Whether a run of run_cfg grows weights of file_cfg: more estimator skips or a wider head kernel."""
+    return (set(run_cfg.estimator_skips) > set(file_cfg.estimator_skips)
+            or run_cfg.head_kernel > file_cfg.head_kernel)
+
+
 def _grow(loaded: dict, fresh: dict) -> dict:
-    """fresh variables with every leaf of `loaded` put in; the leaves only `fresh` has must be the
-    estimator's skip convs (zero at init, so the grown network computes what the loaded one did)."""
+    """fresh variables with every leaf of `loaded` put in, so the grown network computes what the
+    loaded one did: the leaves only `fresh` has must be the estimator's skip convs (zero at init);
+    a head kernel (k, k, C, O) smaller than fresh's goes to the centre of a zero kernel."""
     from flax import traverse_util
 
     flat_loaded = traverse_util.flatten_dict(loaded)
@@ -311,6 +319,17 @@ def _grow(loaded: dict, fresh: dict) -> dict:
     new = [k for k in flat if k not in flat_loaded]
     if any(k[:2] != ("params", "estimator") or not k[2].startswith("skip") for k in new):
         raise ValueError(f"cannot grow these weights: the run has parameters beyond the estimator skips: {new}")
+    for key, leaf in flat_loaded.items():
+        target = flat.get(key)
+        if target is None or np.shape(target) == np.shape(leaf):
+            continue
+        if key[:2] != ("params", "estimator") or key[2:] not in (("heatmaps", "kernel"), ("pafs", "kernel")):
+            raise ValueError(f"cannot grow these weights: {'/'.join(key)} is {np.shape(leaf)}, the run's {np.shape(target)}")
+        (k, _, c, o), (kk, _, cc, oo) = np.shape(leaf), np.shape(target)
+        if (c, o) != (cc, oo) or kk < k or (kk - k) % 2:
+            raise ValueError(f"cannot grow {'/'.join(key)} from {np.shape(leaf)} to {np.shape(target)}")
+        pad = (kk - k) // 2
+        flat_loaded[key] = np.pad(np.asarray(leaf), ((pad, pad), (pad, pad), (0, 0), (0, 0)))
     flat.update(flat_loaded)
     return traverse_util.unflatten_dict(flat)
 
