@@ -1,7 +1,8 @@
 """Where TAB's touching-frame AP goes: each label matched to the predicted robot whose body point is
 nearest (within 8 px), and every visible head and tail more than 4 px off put in one category; the
 parts with no heatmap peak of their kind within 4 px, in the network's heatmaps and in the targets
-(so parsing apart); then the upper bound of rescoring (each prediction's score set to its true OKS).
+(so parsing apart); the error of the parts near another robot (within 14 px of its labelled midline)
+against the rest, parsed from the network's heatmaps and from the targets; then the upper bound of rescoring (each prediction's score set to its true OKS).
 
     python experiments/tab/touching_errors.py [--weights W] [--data data/synth_tab]
 
@@ -10,7 +11,10 @@ Session 10, bundled weights, validation stills (seed 100): 394 robots in 78 touc
 heads 14.8 % / 1.1 % (0.5 % / 0 in frames without contact), bodies 4.1 % / 0, tails 4.7 % / 0;
 oracle rescoring: touching AP 0.854 -> 0.869; keypoints 2-8 px off moved to 2 px: 0.908, to 1 px
 (1-8 px off): 0.930; 2-4 px off to 2 px: 0.876.  Stage 8 (cpu_skips.py): 7 missed, 41 heads, heads
-without a peak 13.4 %, oracle 0.869 -> 0.882.  ~3 min here.
+without a peak 13.4 %, oracle 0.869 -> 0.882.  Session 12, stage 11 (cpu_skips4_more2.py): heads without a peak 9.5 %;
+parts near another robot off by a median 2.62 / 1.71 / 2.58 px (head / body / tail; 61 / 36 / 70 %
+> 2 px), the rest 0.51 / 0.73 / 0.50 px; parsed from the targets, 0.00 px for both; touching AP 0.898,
+oracle 0.908, 2-8 px moved to 2 px 0.937.  ~1 min here.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from evaluate import touching_images  # noqa: E402
 
 OFF_PX, MATCH_PX, NEAR_PX = 4.0, 8.0, 8.0
+CONTACT_PX = 14.0  # native px: a part this close to another robot's labelled midline is "near" it
 
 
 def categories(samples, robots_per_image) -> Counter:
@@ -106,6 +111,38 @@ def peak_misses(predictor, samples, forwards) -> dict:
     return {(src, ("head", "body", "tail")[k]): float(np.mean(v)) for (src, k), v in far.items()}
 
 
+def target_outputs(predictor, outputs, sample, lb) -> dict:
+    """outputs with the heatmaps and PAFs replaced by the targets training regresses to (boxes kept)."""
+    from fishjax.ops import heatmaps as hm_ops
+    from fishjax.tab.loss import LossConfig
+
+    lc, stride = LossConfig(), predictor.model_cfg.heatmap_stride
+    g = np.asarray(sample.keypoints, float).copy()
+    g[..., :2] = lb.to_net(g[..., :2])
+    mask, hw = np.ones((1, len(g)), bool), outputs["heatmaps"].shape[1:3]
+    return dict(outputs, heatmaps=hm_ops.keypoint_heatmaps(g[None], mask, hw, stride, lc.heatmap_sigma_px),
+                pafs=hm_ops.paf_targets(g[None], mask, hw, stride, lc.paf_width_px))
+
+
+def part_errors(samples, robots_per_image) -> np.ndarray:
+    """(N, 3) rows [near another robot (0/1), part (0 head, 1 body, 2 tail), error native px] of every
+    visible labelled part of a robot matched by its body point (within MATCH_PX)."""
+    from fishjax.ops import heatmaps as hm_ops
+
+    rows = []
+    for s, robots in zip(samples, robots_per_image):
+        pred = np.array([r["keypoints"] for r in robots]).reshape(-1, 3, 3)
+        g = np.asarray(s.keypoints, float)
+        near = np.asarray(hm_ops.near_other_robots(g[None], np.ones((1, len(g)), bool), CONTACT_PX))[0]
+        for gi, ni in zip(g, near):
+            d = np.linalg.norm(pred[:, 1, :2] - gi[1, :2], axis=1) if len(pred) else np.zeros(0)
+            if not len(d) or d.min() > MATCH_PX:
+                continue
+            p = pred[np.argmin(d)]
+            rows += [(float(ni[k]), k, float(np.linalg.norm(p[k, :2] - gi[k, :2]))) for k in range(3) if gi[k, 2] > 0]
+    return np.array(rows, float).reshape(-1, 3)
+
+
 def moved_closer(result, sample, cap: float, within: float) -> dict:
     """The prediction with each keypoint that is cap..within px from the label it matches best
     (by OKS) moved along the error to cap px from it: what better precision would give (near an
@@ -145,6 +182,15 @@ def main() -> None:
             f"{part} {m['network', part]:.3f} / {m['target', part]:.3f}" for part in ("head", "body", "tail")))
     for k, v in sorted(categories(samples, robots).items()):
         print(f"{v:5d}  {k}")
+    from_targets = [predictor.parse(target_outputs(predictor, o, s, lb), 0, lb) for s, (o, lb) in zip(samples, forwards)]
+    print(f"touching frames, error of the parts within {CONTACT_PX:.0f} px of another robot / the rest (native px, "
+          "median and share > 2 px; parsed from the network's heatmaps, then from the targets):")
+    for src, rs in (("network", robots), ("target", from_targets)):
+        e = part_errors(samples, rs)
+        for k, part in enumerate(("head", "body", "tail")):
+            near, rest = e[(e[:, 1] == k) & (e[:, 0] == 1), 2], e[(e[:, 1] == k) & (e[:, 0] == 0), 2]
+            print(f"  {src:7s} {part}: near {np.median(near):.2f} px, {np.mean(near > 2):.3f} (n {len(near)}); "
+                  f"rest {np.median(rest):.2f} px, {np.mean(rest > 2):.3f} (n {len(rest)})")
     results = [r for s, rs in zip(samples, robots) for r in to_coco_results(s.image_id, rs)]
     by_id = {s.image_id: s for s in samples}
     oracle = [dict(r, score=best_oks(r, by_id[r["image_id"]])) for r in results]
