@@ -12,7 +12,11 @@ smear where robots touch, and the 1x1 heads see one 1/4 cell (~7 native px) each
     python experiments/tab/evaluate.py --weights experiments/tab/runs/cpu_head3/tab_weights.msgpack --name cpu_head3
 
 Needs stage 11 (experiments/tab/cpu_skips4_more2.py) and data/synth_tab_touch3.
-Measured: (pending).
+56 min wall beside stage 12.  Measured (session 12; AP all / touching / apart): seed 7 0.960 / 0.920
+/ 0.989; validation 0.948 / 0.903 / 0.991, against its control stage 12's 0.959 / 0.916 / 0.989 and
+0.946 / 0.904 / 0.990: +0.004 / -0.000 touching AP, no gain to speak of; the near parts' median
+errors (touching_errors.py) 2.56 / 1.54 / 2.35 px against stage 12's 2.46 / 1.59 / 2.43.  Not
+bundled; `head_kernel` stays 1.
 """
 
 from dataclasses import replace
