@@ -1,4 +1,4 @@
-"""TAB stage 10, the bundled weights since session 11: stage 9 (estimator skips from the 1/16, 1/8
+"""TAB stage 10, the bundled weights in session 11 (stage 13 since session 12): stage 9 (estimator skips from the 1/16, 1/8
 and 1/4 maps) trained on for stage 9's schedule once more, in a data order of its own.
 
 Why: the skips were learned from zero in stage 9's 2000 steps at lr 5e-4; stage 6 measured that the

@@ -10,8 +10,7 @@ still learning.
 Needs stage 10 (experiments/tab/cpu_skips4_more.py) and data/synth_tab_touch3.  ~28 min of
 compute here (paused for other measurements).  Measured (session 11; AP all / touching / apart):
 seed 7 0.957 / 0.908 / 0.988; validation (seed 100) 0.946 / 0.898 / 0.990, against stage 10's
-0.955 / 0.905 / 0.988 and 0.939 / 0.889 / 0.983.  Not bundled yet (the loops were measured with
-stage 10).
+0.955 / 0.905 / 0.988 and 0.939 / 0.889 / 0.983.  Not bundled; stages 12 and 13 continue it.
 """
 
 from pathlib import Path

@@ -16,7 +16,7 @@ tab_weights.msgpack is fishjax/weights/tab.msgpack as of session 5).  2500 steps
 Expected (experiments/tab/evaluate.py, 300 unseen stills of seed 7): AP 0.923, AP50 0.980, touching
 frames 0.845, apart 0.982.  Bundled as fishjax/weights/tab.msgpack (session 8); in session 9
 exported at 448x288 (experiments/tab/export_at_input.py: touching 0.865, apart 0.984); since
-session 11 the bundled weights are stage 10 (cpu_skips4_more.py), which starts from that file.  Scores:
+session 11 the bundled weights are stage 10 (cpu_skips4_more.py), since session 12 stage 13 (cpu_skips4_more4.py), which start from that file.  Scores:
 experiments/tab/README.md.
 """
 
