@@ -303,9 +303,11 @@ def _load_initial_weights(state, model, model_cfg: TABConfig, path):
 
 
 def _grown(file_cfg: TABConfig, run_cfg: TABConfig) -> bool:
-    """Whether a run of run_cfg grows weights of file_cfg: more estimator skips or a wider head kernel."""
-    return (set(run_cfg.estimator_skips) > set(file_cfg.estimator_skips)
-            or run_cfg.head_kernel > file_cfg.head_kernel)
+    """Whether a run of run_cfg grows weights of file_cfg: all their skips and more, or a wider head
+    kernel, and nothing dropped (a run that drops a skip or narrows the kernel is another model)."""
+    skips, file_skips = set(run_cfg.estimator_skips), set(file_cfg.estimator_skips)
+    keeps = skips >= file_skips and run_cfg.head_kernel >= file_cfg.head_kernel
+    return keeps and (skips > file_skips or run_cfg.head_kernel > file_cfg.head_kernel)
 
 
 def _grow(loaded: dict, fresh: dict) -> dict:
