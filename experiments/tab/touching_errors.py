@@ -34,6 +34,13 @@ OFF_PX, MATCH_PX, NEAR_PX = 4.0, 8.0, 8.0
 CONTACT_PX = 14.0  # native px: a part this close to another robot's labelled midline is "near" it
 
 
+def matched(pred, g):
+    """The prediction of pred (P, 3, 3) whose body point is nearest label g's (3, 3), or None when
+    there is none within MATCH_PX."""
+    d = np.linalg.norm(pred[:, 1, :2] - g[1, :2], axis=1) if len(pred) else np.zeros(0)
+    return pred[int(np.argmin(d))] if len(d) and d.min() <= MATCH_PX else None
+
+
 def categories(samples, robots_per_image) -> Counter:
     """Counts of missed robots and of head / tail errors by kind, over the given samples."""
     out = Counter()
@@ -41,12 +48,10 @@ def categories(samples, robots_per_image) -> Counter:
         out["robots"] += len(s.keypoints)
         pred = np.array([r["keypoints"] for r in robots]).reshape(-1, 3, 3)
         for g in s.keypoints:
-            d = np.linalg.norm(pred[:, 1, :2] - g[1, :2], axis=1) if len(pred) else np.zeros(0)
-            if not len(d) or d.min() > MATCH_PX:
+            p = matched(pred, g)
+            if p is None:
                 out["robot missed"] += 1
                 continue
-            j = int(np.argmin(d))
-            p = pred[j]
             for k, name in ((0, "head"), (2, "tail")):
                 e = float(np.linalg.norm(p[k, :2] - g[k, :2]))
                 if g[k, 2] == 0 or e <= OFF_PX:
@@ -91,17 +96,12 @@ def peak_misses(predictor, samples, forwards) -> dict:
     Returns {("network" | "target", part): fraction}.  Parsing plays no part: this is the heatmaps.
     """
     from fishjax.ops import heatmaps as hm_ops
-    from fishjax.tab.loss import LossConfig
 
-    mc, pc, sigma = predictor.model_cfg, predictor.parse_cfg, LossConfig().heatmap_sigma_px
+    mc, pc = predictor.model_cfg, predictor.parse_cfg
     far = {(src, k): [] for src in ("network", "target") for k in range(3)}
     for s, (outputs, lb) in zip(samples, forwards):
-        maps = {"network": outputs["heatmaps"][0]}
+        maps = {"network": outputs["heatmaps"][0], "target": target_outputs(predictor, outputs, s, lb)["heatmaps"][0]}
         g = np.asarray(s.keypoints, float)
-        g_in = g.copy()
-        g_in[..., :2] = lb.to_net(g[..., :2])
-        maps["target"] = hm_ops.keypoint_heatmaps(g_in[None], np.ones((1, len(g)), bool), maps["network"].shape[:2],
-                                                  mc.heatmap_stride, sigma)[0]
         for src, m in maps.items():
             for k in range(3):
                 peaks = hm_ops.find_peaks(m[..., k], pc.peak_threshold, 1, mc.heatmap_stride)
@@ -135,10 +135,9 @@ def part_errors(samples, robots_per_image) -> np.ndarray:
         g = np.asarray(s.keypoints, float)
         near = np.asarray(hm_ops.near_other_robots(g[None], np.ones((1, len(g)), bool), CONTACT_PX))[0]
         for gi, ni in zip(g, near):
-            d = np.linalg.norm(pred[:, 1, :2] - gi[1, :2], axis=1) if len(pred) else np.zeros(0)
-            if not len(d) or d.min() > MATCH_PX:
+            p = matched(pred, gi)
+            if p is None:
                 continue
-            p = pred[np.argmin(d)]
             rows += [(float(ni[k]), k, float(np.linalg.norm(p[k, :2] - gi[k, :2]))) for k in range(3) if gi[k, 2] > 0]
     return np.array(rows, float).reshape(-1, 3)
 
