@@ -76,7 +76,7 @@ class TABConfig:
     # map, whose cells are ~54 native px at 448x288 (two touching heads share one).  () is the
     # paper's head.
     estimator_skips: tuple[int, ...] = ()
-    # Beyond the paper: the kernel of the 1x1 heatmap and PAF convs (odd).  3 lets the last layer
+    # Beyond the paper: the kernel size of the heatmap and PAF convs (odd; 1 in the paper).  3 lets the last layer
     # see the neighbouring 1/4 cells, where two touching robots' parts lie; a model grown from
     # kernel-1 weights starts with the old kernel at the centre and zeros around it.
     head_kernel: int = 1
