@@ -283,3 +283,26 @@ def test_fit_anchors_recovers_clusters():
     np.testing.assert_array_equal(anchors, fit_anchors(boxes, k=9, seed=0))
     with pytest.raises(ValueError):
         fit_anchors(boxes[:5])
+
+
+def test_an_offset_head_grows_from_weights_without_it_and_starts_at_zero(full, x):
+    from fishjax.tab.train import _grow, _grown
+
+    tab, variables = full
+    grown_tab = tiny(drop_path_rate=0.5, keypoint_offsets=True)
+    fresh = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), jax.eval_shape(grown_tab.init, jax.random.key(1), x))
+    assert fresh["params"]["estimator"]["offsets"]["kernel"].shape[-1] == 6  # (dx, dy) x 3 keypoints
+    grown = _grow(variables, fresh)
+    before, after = tab.apply(variables, x)[0], grown_tab.apply(grown, x)[0]
+    assert after["offsets"].shape == before["heatmaps"].shape[:3] + (6,) and not np.any(after["offsets"])
+    np.testing.assert_allclose(after["heatmaps"], before["heatmaps"], atol=1e-6)
+    # a fresh init is zero too, and a trained kernel does reach the offsets
+    init = grown_tab.init(jax.random.key(2), x)
+    assert not np.any(grown_tab.apply(init, x)[0]["offsets"])
+    grown["params"]["estimator"]["offsets"]["kernel"] = normal(4, fresh["params"]["estimator"]["offsets"]["kernel"].shape)
+    assert np.abs(grown_tab.apply(grown, x)[0]["offsets"]).max() > 1e-3
+    # growing adds the head; a run without it is another model, not a shrink
+    base, offs = TABConfig(backbone="tiny"), TABConfig(backbone="tiny", keypoint_offsets=True)
+    assert _grown(base, offs) and not _grown(offs, base) and not _grown(offs, offs)
+    with pytest.raises(ValueError, match="keypoint_offsets need the estimator"):
+        TABConfig(keypoint_offsets=True, estimator=False)

@@ -110,6 +110,13 @@ def _check_weights_files(data, work, tmp_path, capsys):
     jax.tree.map(np.testing.assert_array_equal, wide["params"]["estimator"],
                  {k: v for k, v in final["params"]["estimator"].items() if k not in heads})
 
+    # ... and an offset head, which starts at zero.
+    assert _train(data, tmp_path / "ft5", 0, [f"init_from='{src}'", "model.keypoint_offsets=True"]) == 0
+    off_cfg, off = load_weights(tmp_path / "ft5" / "tab_weights.msgpack")
+    head = off["params"]["estimator"].pop("offsets")
+    assert off_cfg.keypoint_offsets and not np.any(head["kernel"]) and not np.any(head["bias"])
+    jax.tree.map(np.testing.assert_array_equal, off, final)
+
     jpegs = [p.read_bytes() for p in sorted((data / "testing" / "testImages").glob("*.jpg"))[:2]]
     r = bench_tab(work, frames=jpegs, reps=1)
     assert r["frames"] == 2 and r["compile_s"] > 0
@@ -257,3 +264,24 @@ def test_contact_weight_adds_error_only_at_parts_against_another_robot():
         else:  # the extra term is 8 x target x error at that one head: sum of t^3 for its Gaussian
             t = keypoint_heatmaps(kps[1:2, :1], mask[:1], hw, stride, base.heatmap_sigma_px)
             np.testing.assert_allclose(l1 - l0, 8.0 * float(np.sum(t**3)), rtol=1e-4)
+
+
+def test_offset_loss_is_the_l1_error_at_the_cells_near_each_keypoint():
+    from fishjax.ops.heatmaps import keypoint_offsets
+    from fishjax.tab.loss import LossConfig, estimator_loss
+
+    kps = np.array([[[10, 20, 2], [40, 20, 2], [70, 20, 0]], [[20, 60, 2], [50, 60, 2], [80, 60, 2]]], np.float32)
+    mask = np.array([True, True])
+    stride, hw, cfg = 4, (24, 32), LossConfig()
+    hm, paf = np.zeros((1, *hw, 3), np.float32), np.zeros((1, *hw, 4), np.float32)
+    target, weight = keypoint_offsets(kps, mask, hw, stride, cfg.offset_radius)
+    no_offsets = estimator_loss(hm, paf, kps[None], mask[None], stride, cfg)
+    exact = estimator_loss(hm, paf, kps[None], mask[None], stride, cfg, target[None])
+    assert "offset" not in no_offsets[1] and float(exact[1]["offset"]) == 0.0
+    np.testing.assert_allclose(float(exact[0]), float(no_offsets[0]), rtol=1e-6)
+    zero = estimator_loss(hm, paf, kps[None], mask[None], stride, cfg, np.zeros_like(target)[None])
+    want = np.sum(np.abs(target))  # |0 - target|, where every regressed cell's target is non-zero
+    np.testing.assert_allclose(float(zero[1]["offset"]), want, rtol=1e-5)
+    far = np.where(np.repeat(weight, 2, -1) > 0, target, 9.0)  # errors away from the keypoints cost nothing
+    assert float(estimator_loss(hm, paf, kps[None], mask[None], stride, cfg, far[None])[1]["offset"]) == 0.0
+    assert 4 * 5 <= weight.sum() <= 9 * 5  # 4 (point on a cell corner) to 9 (on a centre) cells per visible keypoint

@@ -100,11 +100,13 @@ def peak_misses(predictor, samples, forwards) -> dict:
     mc, pc = predictor.model_cfg, predictor.parse_cfg
     far = {(src, k): [] for src in ("network", "target") for k in range(3)}
     for s, (outputs, lb) in zip(samples, forwards):
-        maps = {"network": outputs["heatmaps"][0], "target": target_outputs(predictor, outputs, s, lb)["heatmaps"][0]}
+        maps = {"network": outputs, "target": target_outputs(predictor, outputs, s, lb)}
         g = np.asarray(s.keypoints, float)
-        for src, m in maps.items():
+        for src, o in maps.items():
+            m, off = o["heatmaps"][0], o["offsets"][0] if "offsets" in o else None
             for k in range(3):
-                peaks = hm_ops.find_peaks(m[..., k], pc.peak_threshold, 1, mc.heatmap_stride)
+                peaks = hm_ops.find_peaks(m[..., k], pc.peak_threshold, 1, mc.heatmap_stride,
+                                          offsets=None if off is None else off[..., 2 * k : 2 * k + 2])
                 xy = lb.to_native(peaks[:, :2]) if len(peaks) else np.zeros((0, 2))
                 for r in g[g[:, k, 2] > 0]:
                     far[src, k].append(not len(xy) or np.linalg.norm(xy - r[k, :2], axis=1).min() > OFF_PX)
@@ -112,7 +114,8 @@ def peak_misses(predictor, samples, forwards) -> dict:
 
 
 def target_outputs(predictor, outputs, sample, lb) -> dict:
-    """outputs with the heatmaps and PAFs replaced by the targets training regresses to (boxes kept)."""
+    """outputs with the heatmaps, PAFs and offsets (if the model has them) replaced by the targets
+    training regresses to (boxes kept)."""
     from fishjax.ops import heatmaps as hm_ops
     from fishjax.tab.loss import LossConfig
 
@@ -120,8 +123,11 @@ def target_outputs(predictor, outputs, sample, lb) -> dict:
     g = np.asarray(sample.keypoints, float).copy()
     g[..., :2] = lb.to_net(g[..., :2])
     mask, hw = np.ones((1, len(g)), bool), outputs["heatmaps"].shape[1:3]
-    return dict(outputs, heatmaps=hm_ops.keypoint_heatmaps(g[None], mask, hw, stride, lc.heatmap_sigma_px),
-                pafs=hm_ops.paf_targets(g[None], mask, hw, stride, lc.paf_width_px))
+    targets = dict(outputs, heatmaps=hm_ops.keypoint_heatmaps(g[None], mask, hw, stride, lc.heatmap_sigma_px),
+                   pafs=hm_ops.paf_targets(g[None], mask, hw, stride, lc.paf_width_px))
+    if "offsets" in outputs:
+        targets["offsets"] = hm_ops.keypoint_offsets(g[None], mask, hw, stride, lc.offset_radius)[0]
+    return targets
 
 
 def part_errors(samples, robots_per_image) -> np.ndarray:

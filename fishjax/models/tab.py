@@ -12,6 +12,8 @@ H and W must be multiples of 32.  `outputs` (all float32, raw: no sigmoid / exp 
 - "heatmaps": (B, H/hs, W/hs, 3) head, body, tail (hs = config.heatmap_stride), regressed to
   Gaussian peaks with squared error, so no activation.
 - "pafs": (B, H/hs, W/hs, 4): limbs head->body, body->tail, each (dx, dy).
+- "offsets" (only with `keypoint_offsets`): (B, H/hs, W/hs, 6): per keypoint (dx, dy) in cells
+  from the cell centre to the keypoint (`ops.heatmaps.keypoint_offsets`), regressed with L1.
 
 Ablations: `detector=False` (TAB-w/o-D) drops "yolo" and the detector params, `estimator=False`
 (TAB-w/o-E) drops "heatmaps" / "pafs" and the estimator params.  Params (and batch stats) sit under
@@ -80,6 +82,11 @@ class TABConfig:
     # see the neighbouring 1/4 cells, where two touching robots' parts lie; a model grown from
     # kernel-1 weights starts with the old kernel at the centre and zeros around it.
     head_kernel: int = 1
+    # Beyond the paper: a third head regressing each keypoint's sub-cell offset from the cell
+    # (DeepLabCut's location refinement), read at the heatmap peak by the parser instead of a fit
+    # to the peak's shape.  Zero at init, so a model grown from weights without it starts from
+    # offsets of 0 (cell centres).
+    keypoint_offsets: bool = False
     drop_path_rate: float = 0.0  # stochastic depth in the backbone; needs `key` in apply when > 0
 
     def __post_init__(self):
@@ -97,6 +104,8 @@ class TABConfig:
         object.__setattr__(self, "estimator_skips", tuple(sorted(set(skips), reverse=True)))  # one spelling
         if not (isinstance(self.head_kernel, int) and self.head_kernel >= 1 and self.head_kernel % 2):
             raise ValueError(f"head_kernel must be an odd int >= 1, got {self.head_kernel!r}")
+        if self.keypoint_offsets and not self.estimator:
+            raise ValueError("keypoint_offsets need the estimator")
         if self.estimator_skips and not self.estimator:
             raise ValueError("estimator_skips need the estimator")
         if not set(self.estimator_skips) <= {s for s in (16, 8, 4) if s >= self.heatmap_stride}:
@@ -191,7 +200,8 @@ class Estimator(nn.Module):
 
     Each stage is a 4x4 stride-2 transposed conv + BatchNorm + activation; then two head_kernel^2
     convs (1x1 in the paper) give (B, h, w, num_keypoints) heatmaps and (B, h, w, 2 * num_limbs)
-    part affinity fields.
+    part affinity fields, and with `offsets` a third head conv (zero at init) gives (B, h, w,
+    2 * num_keypoints) sub-cell offsets.
     `lateral` {stride: backbone map (B, H/stride, W/stride, C_s)}: the stage at that stride adds a
     1x1 projection of it before its BatchNorm.  The projection starts at zero, so weights trained
     without it load unchanged; it is an nn.Dense on the channels, since as a 1x1 nn.Conv the 1/16
@@ -204,6 +214,7 @@ class Estimator(nn.Module):
     act: str = "swish"
     dtype: jnp.dtype = jnp.float32
     head_kernel: int = 1
+    offsets: bool = False
 
     @nn.compact
     def __call__(self, x, lateral: dict, train: bool):
@@ -219,7 +230,11 @@ class Estimator(nn.Module):
         k = (self.head_kernel,) * 2
         heatmaps = nn.Conv(self.num_keypoints, k, kernel_init=lecun, dtype=self.dtype, name="heatmaps")(x)
         pafs = nn.Conv(2 * self.num_limbs, k, kernel_init=lecun, dtype=self.dtype, name="pafs")(x)
-        return heatmaps, pafs
+        if not self.offsets:
+            return heatmaps, pafs, None
+        offsets = nn.Conv(2 * self.num_keypoints, k, kernel_init=nn.initializers.zeros, dtype=self.dtype,
+                          name="offsets")(x)
+        return heatmaps, pafs, offsets
 
 
 # Inputs in [0, 1] are centred and scaled to unit-ish range.  One constant for all channels: there
@@ -246,9 +261,12 @@ class TAB(nn.Module):
         if cfg.estimator:
             n = cfg.upsampling_stages
             widths = (tuple(cfg.estimator_features) + (cfg.estimator_features[-1],) * n)[:n]
-            out["heatmaps"], out["pafs"] = Estimator(widths, cfg.num_keypoints, cfg.num_limbs, spec.act, cfg.dtype,
-                                                     cfg.head_kernel, name="estimator")(feats[32], {s: feats[s] for s in cfg.estimator_skips},
-                                                                       train)
+            hm, paf, off = Estimator(widths, cfg.num_keypoints, cfg.num_limbs, spec.act, cfg.dtype, cfg.head_kernel,
+                                     cfg.keypoint_offsets, name="estimator")(
+                feats[32], {s: feats[s] for s in cfg.estimator_skips}, train)
+            out["heatmaps"], out["pafs"] = hm, paf
+            if off is not None:
+                out["offsets"] = off
         return jax.tree.map(lambda a: a.astype(jnp.float32), out)
 
 

@@ -277,13 +277,14 @@ def _resolve_model_config(cfg: TrainConfig, coco, workdir: Path) -> TABConfig:
         file_cfg, _ = load_weights(cfg.init_from)
         model_cfg = file_cfg
         fitted = dict(anchors=None, robot_length_px=None)
-        if _grown(file_cfg, cfg.model):  # new skips start at zero, a wider head kernel with the old at its centre
+        if _grown(file_cfg, cfg.model):  # new skips and offsets start at zero, a wider head kernel with the old at its centre
             model_cfg = dataclasses.replace(file_cfg, estimator_skips=cfg.model.estimator_skips,
-                                            head_kernel=cfg.model.head_kernel)
+                                            head_kernel=cfg.model.head_kernel,
+                                            keypoint_offsets=cfg.model.keypoint_offsets)
         mine, theirs = (dict(model_config_to_json(m), **fitted) for m in (cfg.model, model_cfg))
         if mine != theirs:
             raise ValueError(f"init_from {cfg.init_from}: its model config differs from this run's beyond the "
-                             f"anchors, robot length, added estimator skips and head kernel:\n  file: {file_cfg}\n  run:  {cfg.model}")
+                             f"anchors, robot length, added estimator skips, head kernel and offsets:\n  file: {file_cfg}\n  run:  {cfg.model}")
     else:
         model_cfg = _fit_to_labels(coco, cfg.model, anchors=cfg.fit_anchors and cfg.model.detector,
                                    robot_length=cfg.fit_robot_length)
@@ -303,24 +304,27 @@ def _load_initial_weights(state, model, model_cfg: TABConfig, path):
 
 
 def _grown(file_cfg: TABConfig, run_cfg: TABConfig) -> bool:
-    """Whether a run of run_cfg grows weights of file_cfg: all their skips and more, or a wider head
-    kernel, and nothing dropped (a run that drops a skip or narrows the kernel is another model)."""
+    """Whether a run of run_cfg grows weights of file_cfg: all their skips and more, a wider head
+    kernel or an offset head added, and nothing dropped (a run that drops a skip or the offsets, or
+    narrows the kernel, is another model)."""
     skips, file_skips = set(run_cfg.estimator_skips), set(file_cfg.estimator_skips)
-    keeps = skips >= file_skips and run_cfg.head_kernel >= file_cfg.head_kernel
-    return keeps and (skips > file_skips or run_cfg.head_kernel > file_cfg.head_kernel)
+    wider = run_cfg.head_kernel - file_cfg.head_kernel
+    added = int(run_cfg.keypoint_offsets) - int(file_cfg.keypoint_offsets)
+    keeps = skips >= file_skips and wider >= 0 and added >= 0
+    return keeps and (skips > file_skips or wider > 0 or added > 0)
 
 
 def _grow(loaded: dict, fresh: dict) -> dict:
     """fresh variables with every leaf of `loaded` put in, so the grown network computes what the
-    loaded one did: the leaves only `fresh` has must be the estimator's skip convs (zero at init);
-    a head kernel (k, k, C, O) smaller than fresh's goes to the centre of a zero kernel."""
+    loaded one did: the leaves only `fresh` has must be the estimator's skip convs or offset head
+    (zero at init); a head kernel (k, k, C, O) smaller than fresh's goes to the centre of a zero kernel."""
     from flax import traverse_util
 
     flat_loaded = traverse_util.flatten_dict(loaded)
     flat = dict(traverse_util.flatten_dict(fresh))
     new = [k for k in flat if k not in flat_loaded]
-    if any(k[:2] != ("params", "estimator") or not k[2].startswith("skip") for k in new):
-        raise ValueError(f"cannot grow these weights: the run has parameters beyond the estimator skips: {new}")
+    if any(k[:2] != ("params", "estimator") or not (k[2].startswith("skip") or k[2] == "offsets") for k in new):
+        raise ValueError(f"cannot grow these weights: the run has parameters beyond the estimator skips and offsets: {new}")
     for key, leaf in flat_loaded.items():
         target = flat.get(key)
         if target is None or np.shape(target) == np.shape(leaf):
