@@ -56,13 +56,13 @@ def touching_images(coco) -> set:
     return out
 
 
-def score(weights, data) -> dict:
+def score(weights, data, offsets: bool = True) -> dict:
     from fishjax.data import load_split
     from fishjax.eval import evaluate_pose
-    from fishjax.tab.predict import Predictor
+    from fishjax.tab.predict import ParseConfig, Predictor
 
     coco = load_split(data, "testImages")
-    predictor = Predictor.from_file(weights)
+    predictor = Predictor.from_file(weights, ParseConfig(offsets=offsets))
     results = predictor.predict_coco(coco)
     touching = touching_images(coco)
     apart = {s.image_id for s in coco.samples} - touching
@@ -122,12 +122,14 @@ def main() -> int:
     p.add_argument("--data", default=str(ROOT / "data" / "synth_eval"))
     p.add_argument("--name", default=None, help="results name (default: the weights file's stem)")
     p.add_argument("--no-real", action="store_true")
+    p.add_argument("--no-offsets", action="store_true",
+                   help="a model with an offset head: place peaks by the heatmap fit instead (its ablation)")
     args = p.parse_args()
     from fishjax.runtime import enable_compilation_cache
 
     enable_compilation_cache()
     name = args.name or Path(args.weights).stem
-    result = score(args.weights, args.data)
+    result = score(args.weights, args.data, offsets=not args.no_offsets)
     if not args.no_real:
         result["real"] = real_overlays(args.weights, ROOT / "docs" / "real_overlays.jpg")
     out = ROOT / "experiments" / "tab" / "results" / f"eval_{name}.json"

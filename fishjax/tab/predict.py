@@ -25,6 +25,9 @@ class ParseConfig:
     # hold the rigid head's length to the body (grouping.clip_head_length); synthetic validation
     # stills (seed 100): AP 0.885 -> 0.893, touching frames 0.783 -> 0.801, apart 0.981 -> 0.982
     clip_head: bool = True
+    # a model with an offset head (TABConfig.keypoint_offsets): place peaks by its offsets (True)
+    # or by the log-parabola fit of the heatmap, as without one (False: the head's ablation)
+    offsets: bool = True
 
 
 class Predictor:
@@ -78,7 +81,7 @@ class Predictor:
         if "heatmaps" not in outputs:
             raise ValueError("this TAB has no estimator (TAB-w/o-E): it finds boxes, not keypoints")
         hm, paf = outputs["heatmaps"][b], outputs["pafs"][b]
-        off = outputs["offsets"][b] if "offsets" in outputs else None
+        off = outputs["offsets"][b] if pc.offsets and "offsets" in outputs else None
         peaks = [hm_ops.find_peaks(hm[..., k], pc.peak_threshold, 1, mc.heatmap_stride,
                                    offsets=None if off is None else off[..., 2 * k : 2 * k + 2]) for k in range(3)]
         length = mc.robot_length_px

@@ -193,7 +193,8 @@ class TABDetector:
         anchors = np.asarray(mc.anchors, np.float32)
 
         def reduce(out):
-            red = {"peaks": top_k_peaks(out["heatmaps"], k_peaks, mc.heatmap_stride, offsets=out.get("offsets")),
+            off = out.get("offsets") if self.predictor.parse_cfg.offsets else None
+            red = {"peaks": top_k_peaks(out["heatmaps"], k_peaks, mc.heatmap_stride, offsets=off),
                    "pafs": out["pafs"]}
             if self.device_limbs:
                 red["limb_mean"], red["limb_frac"] = limb_stats(red["peaks"], out["pafs"], mc.heatmap_stride)
