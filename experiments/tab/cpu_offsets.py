@@ -12,7 +12,11 @@ offset is learned from the image at the peak cell, so it need not inherit the bl
     fishjax train tab --config experiments/tab/cpu_offsets.py --workdir experiments/tab/runs/cpu_offsets
     python experiments/tab/evaluate.py --weights experiments/tab/runs/cpu_offsets/tab_weights.msgpack --name cpu_offsets --no-real
 
-Needs stage 13 (experiments/tab/cpu_skips4_more4.py) and data/synth_tab_touch3.
+Needs stage 13 (experiments/tab/cpu_skips4_more4.py) and data/synth_tab_touch3.  51 min wall here
+beside a benchmarking job.  Measured (session 13), validation (seed 100) all / touching / apart AP:
+0.928 / 0.871 / 0.978 (peaks by the offsets), 0.953 / 0.911 / 0.992 (the same outputs by the fit,
+`--no-offsets`), against stage 14's 0.956 / 0.916 / 0.993: the offsets are less precise than the
+fit everywhere.  Not bundled (experiments/tab/README.md, "Sub-cell offsets").
 """
 
 from dataclasses import replace

@@ -190,7 +190,13 @@ def main() -> None:
     from_targets = [predictor.parse(target_outputs(predictor, o, s, lb), 0, lb) for s, (o, lb) in zip(samples, forwards)]
     print(f"touching frames, error of the parts within {CONTACT_PX:.0f} px of another robot / the rest (native px, "
           "median and share > 2 px; parsed from the network's heatmaps, then from the targets):")
-    for src, rs in (("network", robots), ("target", from_targets)):
+    sources = [("network", robots), ("target", from_targets)]
+    if "offsets" in forwards[0][0]:  # an offset head: its peaks against the heatmap fit's, same outputs
+        from dataclasses import replace
+
+        fit = Predictor(predictor.model_cfg, predictor.variables, replace(predictor.parse_cfg, offsets=False))
+        sources.insert(1, ("fit", [fit.parse(outputs, 0, lb) for outputs, lb in forwards]))
+    for src, rs in sources:
         e = part_errors(samples, rs)
         for k, part in enumerate(("head", "body", "tail")):
             near, rest = e[(e[:, 1] == k) & (e[:, 0] == 1), 2], e[(e[:, 1] == k) & (e[:, 0] == 0), 2]
