@@ -306,3 +306,10 @@ def test_an_offset_head_grows_from_weights_without_it_and_starts_at_zero(full, x
     assert _grown(base, offs) and not _grown(offs, base) and not _grown(offs, offs)
     with pytest.raises(ValueError, match="keypoint_offsets need the estimator"):
         TABConfig(keypoint_offsets=True, estimator=False)
+    with pytest.raises(ValueError, match="offset_residual needs keypoint_offsets"):
+        TABConfig(offset_residual=True)
+    with pytest.raises(ValueError, match="offset_kernel must be"):
+        TABConfig(keypoint_offsets=True, offset_kernel=2)
+    wide = jax.eval_shape(tiny(keypoint_offsets=True, offset_kernel=3).init, jax.random.key(1), x)
+    assert wide["params"]["estimator"]["offsets"]["kernel"].shape[:2] == (3, 3)
+    assert wide["params"]["estimator"]["heatmaps"]["kernel"].shape[:2] == (1, 1)  # the other heads keep theirs

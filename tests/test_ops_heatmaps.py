@@ -8,6 +8,7 @@ from fishjax.ops.heatmaps import (
     REFINEMENTS,
     cell_to_px,
     find_peaks,
+    fit_offsets,
     keypoint_heatmaps,
     keypoint_heatmaps_jnp,
     keypoint_offsets,
@@ -239,6 +240,17 @@ def test_peaks_read_at_their_offsets_are_exact_where_the_fit_is_not():
     # the jitted top-k reads the same offsets
     got = np.asarray(jax.jit(top_k_peaks, static_argnums=(1,))(blurred[None], 2, offsets=off[None]))[0, 0]
     np.testing.assert_allclose(got[np.argsort(got[:, 0])], read[np.argsort(read[:, 0])], atol=1e-4)
+    # As a correction to the fit: zero corrections give the fit, the fit's own error the labels.
+    fit = fit_offsets(blurred)
+    assert fit.shape == off.shape
+    np.testing.assert_allclose(find_peaks(blurred[..., 0], 0.1, offsets=np.zeros_like(off[..., :2]), residual=True),
+                               fitted, atol=1e-6)
+    corrected = find_peaks(blurred[..., 0], 0.1, offsets=(off - fit)[..., 0:2], residual=True)
+    assert err(corrected) < 1e-4
+    topk = jax.jit(top_k_peaks, static_argnums=(1,), static_argnames=("residual",))
+    got = np.asarray(topk(blurred[None], 2, offsets=(off - fit)[None], residual=True))[0, 0]
+    np.testing.assert_allclose(got[np.argsort(got[:, 0])], corrected[np.argsort(corrected[:, 0])], atol=1e-4)
+    np.testing.assert_allclose(np.asarray(fit_offsets(jax.numpy.asarray(blurred))), fit, atol=1e-6)  # jax = numpy
 
 
 def test_sample_bilinear_on_a_ramp():

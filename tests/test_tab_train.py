@@ -285,3 +285,13 @@ def test_offset_loss_is_the_l1_error_at_the_cells_near_each_keypoint():
     far = np.where(np.repeat(weight, 2, -1) > 0, target, 9.0)  # errors away from the keypoints cost nothing
     assert float(estimator_loss(hm, paf, kps[None], mask[None], stride, cfg, far[None])[1]["offset"]) == 0.0
     assert 4 * 5 <= weight.sum() <= 9 * 5  # 4 (point on a cell corner) to 9 (on a centre) cells per visible keypoint
+    # As a correction to the fit, the target is the label minus the fit of the predicted heatmaps.
+    from fishjax.ops.heatmaps import fit_offsets, keypoint_heatmaps
+
+    hm = keypoint_heatmaps(kps, mask, hw, stride, 4.0)[None]  # not the loss's sigma: any maps will do
+    fit = np.asarray(fit_offsets(hm))
+    assert np.abs(fit).max() > 0.05
+    exact = estimator_loss(hm, paf, kps[None], mask[None], stride, cfg, target[None] - fit, residual=True)
+    assert float(exact[1]["offset"]) < 1e-4
+    plain = estimator_loss(hm, paf, kps[None], mask[None], stride, cfg, target[None] - fit)
+    assert float(plain[1]["offset"]) > 1.0

@@ -13,7 +13,8 @@ H and W must be multiples of 32.  `outputs` (all float32, raw: no sigmoid / exp 
   Gaussian peaks with squared error, so no activation.
 - "pafs": (B, H/hs, W/hs, 4): limbs head->body, body->tail, each (dx, dy).
 - "offsets" (only with `keypoint_offsets`): (B, H/hs, W/hs, 6): per keypoint (dx, dy) in cells
-  from the cell centre to the keypoint (`ops.heatmaps.keypoint_offsets`), regressed with L1.
+  from the cell centre to the keypoint (`ops.heatmaps.keypoint_offsets`), regressed with L1; with
+  `offset_residual`, from the log-parabola fit of the heatmap (`ops.heatmaps.fit_offsets`) to it.
 
 Ablations: `detector=False` (TAB-w/o-D) drops "yolo" and the detector params, `estimator=False`
 (TAB-w/o-E) drops "heatmaps" / "pafs" and the estimator params.  Params (and batch stats) sit under
@@ -87,6 +88,11 @@ class TABConfig:
     # to the peak's shape.  Zero at init, so a model grown from weights without it starts from
     # offsets of 0 (cell centres).
     keypoint_offsets: bool = False
+    # ... as a correction to the heatmap fit rather than in its place: trained against the label
+    # minus the fit of the network's own heatmap (stop-gradient), so at init the parse is the fit
+    # exactly, and the head need only learn where the fit is biased (next to another robot).
+    offset_residual: bool = False
+    offset_kernel: int = 1  # the offset conv's kernel size (odd); 3 lets it read the neighbouring cells, as the fit does
     drop_path_rate: float = 0.0  # stochastic depth in the backbone; needs `key` in apply when > 0
 
     def __post_init__(self):
@@ -106,6 +112,10 @@ class TABConfig:
             raise ValueError(f"head_kernel must be an odd int >= 1, got {self.head_kernel!r}")
         if self.keypoint_offsets and not self.estimator:
             raise ValueError("keypoint_offsets need the estimator")
+        if self.offset_residual and not self.keypoint_offsets:
+            raise ValueError("offset_residual needs keypoint_offsets")
+        if not (isinstance(self.offset_kernel, int) and self.offset_kernel >= 1 and self.offset_kernel % 2):
+            raise ValueError(f"offset_kernel must be an odd int >= 1, got {self.offset_kernel!r}")
         if self.estimator_skips and not self.estimator:
             raise ValueError("estimator_skips need the estimator")
         if not set(self.estimator_skips) <= {s for s in (16, 8, 4) if s >= self.heatmap_stride}:
@@ -215,6 +225,7 @@ class Estimator(nn.Module):
     dtype: jnp.dtype = jnp.float32
     head_kernel: int = 1
     offsets: bool = False
+    offset_kernel: int = 1
 
     @nn.compact
     def __call__(self, x, lateral: dict, train: bool):
@@ -232,8 +243,8 @@ class Estimator(nn.Module):
         pafs = nn.Conv(2 * self.num_limbs, k, kernel_init=lecun, dtype=self.dtype, name="pafs")(x)
         if not self.offsets:
             return heatmaps, pafs, None
-        offsets = nn.Conv(2 * self.num_keypoints, k, kernel_init=nn.initializers.zeros, dtype=self.dtype,
-                          name="offsets")(x)
+        offsets = nn.Conv(2 * self.num_keypoints, (self.offset_kernel,) * 2, kernel_init=nn.initializers.zeros,
+                          dtype=self.dtype, name="offsets")(x)
         return heatmaps, pafs, offsets
 
 
@@ -262,7 +273,7 @@ class TAB(nn.Module):
             n = cfg.upsampling_stages
             widths = (tuple(cfg.estimator_features) + (cfg.estimator_features[-1],) * n)[:n]
             hm, paf, off = Estimator(widths, cfg.num_keypoints, cfg.num_limbs, spec.act, cfg.dtype, cfg.head_kernel,
-                                     cfg.keypoint_offsets, name="estimator")(
+                                     cfg.keypoint_offsets, cfg.offset_kernel, name="estimator")(
                 feats[32], {s: feats[s] for s in cfg.estimator_skips}, train)
             out["heatmaps"], out["pafs"] = hm, paf
             if off is not None:

@@ -38,6 +38,7 @@ __all__ = [
     "keypoint_offsets",
     "keypoint_offsets_jnp",
     "find_peaks",
+    "fit_offsets",
     "top_k_peaks",
     "sample_bilinear",
 ]
@@ -46,6 +47,7 @@ LIMBS = ((0, 1), (1, 2))  # (from, to) keypoint indices: head->body, body->tail
 REFINEMENTS = ("log_parabola", "parabola", "centroid", "none")
 Refinement = Literal["log_parabola", "parabola", "centroid", "none"]
 OFFSET_CLIP = 2.0  # cells: a learned offset beyond this is not trusted (targets reach 1.5)
+RESIDUAL_CLIP = 1.0  # cells: nor a learned correction to the fit beyond this
 _LOG_FLOOR = 1e-6  # heatmap values are floored here before the log (network maps can be <= 0)
 
 
@@ -340,9 +342,29 @@ def _refine(xp, h, i, j, method: str):
     return dy, dx, peak + gy + gx
 
 
+def fit_offsets(heatmaps, refine: Refinement = "log_parabola"):
+    """The sub-cell offset the peak fit would give at every cell, as the offset head lays it out.
+
+    Args:
+      heatmaps: (..., H, W, K) maps (jax or numpy).
+    Returns:
+      float32 (..., H, W, 2K) [dx, dy] per channel, in cells: what :func:`find_peaks` adds to a
+      peak at that cell (meaningful at maxima; elsewhere whatever the fit gives, within +-0.5).
+    """
+    xp = np if isinstance(heatmaps, np.ndarray) else jnp
+    h = xp.moveaxis(xp.asarray(heatmaps, xp.float32), -1, -3)  # (..., K, H, W)
+    hh, ww = h.shape[-2:]
+    i = xp.broadcast_to(xp.repeat(xp.arange(hh), ww), h.shape[:-2] + (hh * ww,))
+    j = xp.broadcast_to(xp.tile(xp.arange(ww), hh), h.shape[:-2] + (hh * ww,))
+    dy, dx, _ = _refine(xp, h, i, j, refine)  # (..., K, H * W)
+    off = xp.stack([dx, dy], -1).reshape(h.shape + (2,))  # (..., K, H, W, 2)
+    off = xp.moveaxis(off, -4, -2)  # (..., H, W, K, 2)
+    return off.reshape(off.shape[:-2] + (2 * h.shape[-3],))
+
+
 def find_peaks(
     heatmap, threshold: float = 0.1, nms_radius: int = 1, stride: float = 4,
-    refine: Refinement = "log_parabola", offsets=None,
+    refine: Refinement = "log_parabola", offsets=None, residual: bool = False,
 ) -> np.ndarray:
     """Peaks of one heatmap channel with sub-pixel refinement (numpy, host side).
 
@@ -357,6 +379,8 @@ def find_peaks(
       offsets: optional (H, W, 2) [dx, dy] cells from each cell to its keypoint (a TAB with
         `keypoint_offsets`): the position is the peak cell plus the offset read there, clipped to
         +-OFFSET_CLIP cells; the score is still the refined height.
+      residual: the offsets correct the fit (`TABConfig.offset_residual`): the position is the
+        fitted one plus the offset, clipped to +-RESIDUAL_CLIP cells.
     Returns:
       float64 (N, 3) [x, y, score] in input px, sorted by score (descending); score is the
       height of the fitted peak (1 for a clean target Gaussian wherever it sits between cells;
@@ -369,7 +393,10 @@ def find_peaks(
     i, j = np.nonzero(peak)
     dy, dx, height = _refine(np, h, i, j, refine)
     if offsets is not None:
-        off = np.clip(np.asarray(offsets, np.float32)[i, j], -OFFSET_CLIP, OFFSET_CLIP)
+        off = np.asarray(offsets, np.float32)[i, j]
+        if residual:
+            off = np.clip(off, -RESIDUAL_CLIP, RESIDUAL_CLIP) + np.stack([dx, dy], -1)
+        off = np.clip(off, -OFFSET_CLIP, OFFSET_CLIP)
         dx, dy = off[:, 0], off[:, 1]
     score = height.astype(np.float64)
     out = np.stack([cell_to_px(j + dx.astype(np.float64), stride),
@@ -379,7 +406,7 @@ def find_peaks(
 
 def top_k_peaks(
     heatmaps, k: int, stride: float = 4, nms_radius: int = 1, refine: Refinement = "log_parabola",
-    offsets=None,
+    offsets=None, residual: bool = False,
 ) -> jax.Array:
     """The k peaks with the highest cell values in every channel, fixed shape, for jitted inference.
 
@@ -387,7 +414,8 @@ def top_k_peaks(
       heatmaps: (..., H, W, K) maps (e.g. (B, H, W, 3)); k: peaks per channel (<= H * W).
       stride, nms_radius, refine: as in :func:`find_peaks` (``k``, ``nms_radius``, ``refine``
         static).
-      offsets: optional (..., H, W, 2K) [dx, dy] per channel, as in :func:`find_peaks`.
+      offsets, residual: optional (..., H, W, 2K) [dx, dy] per channel, as in :func:`find_peaks`
+        (``residual`` static).
     Returns:
       float32 (..., K, k, 3) [x, y, score] in input px, by score (the refined height, as in
       :func:`find_peaks`) descending. Slots beyond the channel's last peak have score -inf, so
@@ -404,7 +432,10 @@ def top_k_peaks(
         o = jnp.asarray(offsets, jnp.float32)
         o = jnp.moveaxis(o.reshape(o.shape[:-1] + (-1, 2)), -2, -4)  # (..., K, H, W, 2)
         o = o.reshape(o.shape[:-3] + (hh * ww, 2))
-        o = jnp.clip(jnp.take_along_axis(o, idx[..., None], axis=-2), -OFFSET_CLIP, OFFSET_CLIP)  # (..., K, k, 2)
+        o = jnp.take_along_axis(o, idx[..., None], axis=-2)  # (..., K, k, 2)
+        if residual:
+            o = jnp.clip(o, -RESIDUAL_CLIP, RESIDUAL_CLIP) + jnp.stack([dx, dy], -1)
+        o = jnp.clip(o, -OFFSET_CLIP, OFFSET_CLIP)
         dx, dy = o[..., 0], o[..., 1]
     score = jnp.where(jnp.isfinite(score), height, -jnp.inf)
     out = jnp.stack([cell_to_px(j + dx, stride), cell_to_px(i + dy, stride), score], axis=-1)

@@ -66,10 +66,11 @@ def yolo_loss(raw_scales, targets, gt_xyxy, gt_mask, anchors, strides, cfg: Loss
     return cfg.w_xy * parts["xy"] + cfg.w_wh * parts["wh"] + cfg.w_obj * parts["obj"], parts
 
 
-def estimator_loss(heatmaps, pafs, keypoints, mask, stride, cfg: LossConfig, offsets=None):
+def estimator_loss(heatmaps, pafs, keypoints, mask, stride, cfg: LossConfig, offsets=None, residual: bool = False):
     """Squared error of heatmaps (B, H, W, 3) and PAFs (B, H, W, 4) against targets made from
     keypoints (B, R, 3, 3) [x, y, v] input px and mask (B, R), and the L1 error of the offsets
-    (B, H, W, 6) when given.  Sum over the map, mean over the batch.
+    (B, H, W, 6) when given (with `residual`, against the target minus the heatmaps' own fit,
+    `hm_ops.fit_offsets`, under stop-gradient).  Sum over the map, mean over the batch.
     """
     b, h, w = heatmaps.shape[:3]
     t_hm = hm_ops.keypoint_heatmaps_jnp(keypoints, mask, (h, w), stride, cfg.heatmap_sigma_px)
@@ -85,6 +86,8 @@ def estimator_loss(heatmaps, pafs, keypoints, mask, stride, cfg: LossConfig, off
     if offsets is not None:
         t_off, w_off = hm_ops.keypoint_offsets_jnp(keypoints, mask, (h, w), stride, cfg.offset_radius)
         w_off = jnp.repeat(w_off, 2, axis=-1)  # (B, H, W, 2K): one weight for dx and dy
+        if residual:
+            t_off = t_off - jax.lax.stop_gradient(hm_ops.fit_offsets(heatmaps))
         parts["offset"] = jnp.sum(w_off * jnp.abs(offsets - t_off)) / b
         loss = loss + cfg.w_offset * parts["offset"]
     return loss, parts
@@ -104,6 +107,6 @@ def tab_loss(outputs: dict, batch: dict, model_cfg, cfg: LossConfig):
         loss, parts = loss + l_det, {**parts, **p}
     if "heatmaps" in outputs:
         l_est, p = estimator_loss(outputs["heatmaps"], outputs["pafs"], batch["keypoints"], batch["mask"],
-                                  model_cfg.heatmap_stride, cfg, outputs.get("offsets"))
+                                  model_cfg.heatmap_stride, cfg, outputs.get("offsets"), model_cfg.offset_residual)
         loss, parts = loss + l_est, {**parts, **p}
     return loss, parts

@@ -83,12 +83,14 @@ class Predictor:
         hm, paf = outputs["heatmaps"][b], outputs["pafs"][b]
         off = outputs["offsets"][b] if pc.offsets and "offsets" in outputs else None
         peaks = [hm_ops.find_peaks(hm[..., k], pc.peak_threshold, 1, mc.heatmap_stride,
-                                   offsets=None if off is None else off[..., 2 * k : 2 * k + 2]) for k in range(3)]
+                                   offsets=None if off is None else off[..., 2 * k : 2 * k + 2],
+                                   residual=mc.offset_residual) for k in range(3)]
         length = mc.robot_length_px
         robots = group_robots(peaks, paf, boxes, mc.heatmap_stride, keep_unboxed="yolo" not in outputs,
                               **limb_length_bounds(length))
         if pc.fill_missing:
-            robots = fill_missing_parts(robots, hm, paf, mc.heatmap_stride, robot_length=length, offsets=off)
+            robots = fill_missing_parts(robots, hm, paf, mc.heatmap_stride, robot_length=length, offsets=off,
+                                        offsets_residual=mc.offset_residual)
         if pc.clip_head:
             robots = clip_head_length(robots, robot_length=length)
         out = []

@@ -280,7 +280,9 @@ def _resolve_model_config(cfg: TrainConfig, coco, workdir: Path) -> TABConfig:
         if _grown(file_cfg, cfg.model):  # new skips and offsets start at zero, a wider head kernel with the old at its centre
             model_cfg = dataclasses.replace(file_cfg, estimator_skips=cfg.model.estimator_skips,
                                             head_kernel=cfg.model.head_kernel,
-                                            keypoint_offsets=cfg.model.keypoint_offsets)
+                                            keypoint_offsets=cfg.model.keypoint_offsets,
+                                            offset_residual=cfg.model.offset_residual,
+                                            offset_kernel=cfg.model.offset_kernel)
         mine, theirs = (dict(model_config_to_json(m), **fitted) for m in (cfg.model, model_cfg))
         if mine != theirs:
             raise ValueError(f"init_from {cfg.init_from}: its model config differs from this run's beyond the "
