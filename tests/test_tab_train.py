@@ -295,3 +295,10 @@ def test_offset_loss_is_the_l1_error_at_the_cells_near_each_keypoint():
     assert float(exact[1]["offset"]) < 1e-4
     plain = estimator_loss(hm, paf, kps[None], mask[None], stride, cfg, target[None] - fit)
     assert float(plain[1]["offset"]) > 1.0
+    # ... read only at the heatmap's peaks, as the parser reads it: errors elsewhere cost nothing
+    from fishjax.ops.heatmaps import peak_mask
+
+    peaks = np.repeat(np.moveaxis(peak_mask(np.moveaxis(hm[0], -1, 0)), 0, -1), 2, -1)  # (H, W, 6)
+    assert 0 < (peaks & (np.repeat(weight, 2, -1) > 0)).sum() < (np.repeat(weight, 2, -1) > 0).sum()
+    off_peak = np.where(peaks, target - fit[0], 5.0)
+    assert float(estimator_loss(hm, paf, kps[None], mask[None], stride, cfg, off_peak[None], residual=True)[1]["offset"]) < 1e-4

@@ -1,8 +1,8 @@
 """TAB stage 14r (a candidate for the bundled weights): stage 14's run (stage 13 trained on, same
 data, data order and schedule) with one change, a 3x3 offset head that corrects the heatmap fit
 (`TABConfig.keypoint_offsets`, `offset_residual`, `offset_kernel=3`): trained against the label
-minus the log-parabola fit of the network's own heatmap (stop-gradient) at the cells within 1 cell
-of each keypoint, and added to the fit by the parser.  Zero at init, so step 0 parses as stage 13.
+minus the log-parabola fit of the network's own heatmap (stop-gradient) at its peak cells within
+1.5 cells of a keypoint (where the parser reads it), and added to the fit by the parser.  Zero at init, so step 0 parses as stage 13.
 Stage 14 (cpu_skips4_more5.py, seed 14) is its control, and the same weights parsed without the
 head (`evaluate.py --no-offsets`) tell the head's part from the training's.
 
@@ -25,5 +25,4 @@ from fishjax.config import load_config
 
 def get_config():  # stage 14 with the fit-correcting offset head
     base = load_config(Path(__file__).with_name("cpu_skips4_more5.py"))
-    return base.replace(model=replace(base.model, keypoint_offsets=True, offset_residual=True, offset_kernel=3),
-                        loss=replace(base.loss, offset_radius=1.0))
+    return base.replace(model=replace(base.model, keypoint_offsets=True, offset_residual=True, offset_kernel=3))

@@ -39,6 +39,7 @@ __all__ = [
     "keypoint_offsets_jnp",
     "find_peaks",
     "fit_offsets",
+    "peak_mask",
     "top_k_peaks",
     "sample_bilinear",
 ]
@@ -256,6 +257,12 @@ def paf_targets_jnp(
 # --------------------------------------------------------------------------------------------
 # Peaks
 # --------------------------------------------------------------------------------------------
+def peak_mask(h, radius: int = 1):
+    """(..., H, W) bool: the cells :func:`find_peaks` and :func:`top_k_peaks` take for peaks
+    (before their threshold), numpy or jax."""
+    return _peak_mask(np if isinstance(h, np.ndarray) else jnp, h, radius)
+
+
 def _peak_mask(xp, h, radius: int):
     """(..., H, W) bool: strict local maxima in a (2r+1)^2 window.
 

@@ -70,7 +70,8 @@ def estimator_loss(heatmaps, pafs, keypoints, mask, stride, cfg: LossConfig, off
     """Squared error of heatmaps (B, H, W, 3) and PAFs (B, H, W, 4) against targets made from
     keypoints (B, R, 3, 3) [x, y, v] input px and mask (B, R), and the L1 error of the offsets
     (B, H, W, 6) when given (with `residual`, against the target minus the heatmaps' own fit,
-    `hm_ops.fit_offsets`, under stop-gradient).  Sum over the map, mean over the batch.
+    `hm_ops.fit_offsets`, under stop-gradient, and only at the cells where the heatmap has a peak,
+    as the parser reads it).  Sum over the map, mean over the batch.
     """
     b, h, w = heatmaps.shape[:3]
     t_hm = hm_ops.keypoint_heatmaps_jnp(keypoints, mask, (h, w), stride, cfg.heatmap_sigma_px)
@@ -87,7 +88,10 @@ def estimator_loss(heatmaps, pafs, keypoints, mask, stride, cfg: LossConfig, off
         t_off, w_off = hm_ops.keypoint_offsets_jnp(keypoints, mask, (h, w), stride, cfg.offset_radius)
         w_off = jnp.repeat(w_off, 2, axis=-1)  # (B, H, W, 2K): one weight for dx and dy
         if residual:
-            t_off = t_off - jax.lax.stop_gradient(hm_ops.fit_offsets(heatmaps))
+            hm = jax.lax.stop_gradient(heatmaps)
+            t_off = t_off - hm_ops.fit_offsets(hm)
+            peak = jnp.moveaxis(hm_ops.peak_mask(jnp.moveaxis(hm, -1, -3), 1), -3, -1)  # (B, H, W, K)
+            w_off = w_off * jnp.repeat(peak, 2, axis=-1)
         parts["offset"] = jnp.sum(w_off * jnp.abs(offsets - t_off)) / b
         loss = loss + cfg.w_offset * parts["offset"]
     return loss, parts
