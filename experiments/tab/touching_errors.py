@@ -106,7 +106,8 @@ def peak_misses(predictor, samples, forwards) -> dict:
             m, off = o["heatmaps"][0], o["offsets"][0] if "offsets" in o else None
             for k in range(3):
                 peaks = hm_ops.find_peaks(m[..., k], pc.peak_threshold, 1, mc.heatmap_stride,
-                                          offsets=None if off is None else off[..., 2 * k : 2 * k + 2])
+                                          offsets=None if off is None else off[..., 2 * k : 2 * k + 2],
+                                          residual=mc.offset_residual)
                 xy = lb.to_native(peaks[:, :2]) if len(peaks) else np.zeros((0, 2))
                 for r in g[g[:, k, 2] > 0]:
                     far[src, k].append(not len(xy) or np.linalg.norm(xy - r[k, :2], axis=1).min() > OFF_PX)
@@ -127,6 +128,8 @@ def target_outputs(predictor, outputs, sample, lb) -> dict:
                    pafs=hm_ops.paf_targets(g[None], mask, hw, stride, lc.paf_width_px))
     if "offsets" in outputs:
         targets["offsets"] = hm_ops.keypoint_offsets(g[None], mask, hw, stride, lc.offset_radius)[0]
+        if predictor.model_cfg.offset_residual:  # the corrections that make the fit of the target maps exact
+            targets["offsets"] = targets["offsets"] - hm_ops.fit_offsets(targets["heatmaps"])
     return targets
 
 
