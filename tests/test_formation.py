@@ -284,10 +284,22 @@ def test_hash_normal_moments():
     assert abs(np.corrcoef(z, z2)[0, 1]) < 0.01
 
 
+def test_float32_atan2_is_jnp_arctan2_to_rounding():
+    """env.atan2 (a polynomial, for speed on XLA:CPU) against jnp.arctan2, signs, axes and zeros included."""
+    rng = np.random.default_rng(0)
+    ang, r = rng.uniform(-np.pi, np.pi, 100_000), np.exp(rng.uniform(-8, 2, 100_000))
+    y, x = (r * np.sin(ang)).astype(np.float32), (r * np.cos(ang)).astype(np.float32)
+    y = np.concatenate([y, np.float32([0, 0, 1, -1, 1, -1, 0, -0.0, 1e-30])])
+    x = np.concatenate([x, np.float32([1, -1, 0, 0, 1, -1, 0, -1, -1])])
+    got = np.asarray(jax.jit(E.atan2)(y, x))
+    np.testing.assert_allclose(got, np.asarray(jax.jit(jnp.arctan2)(y, x)), rtol=0, atol=5e-7)
+
+
 def test_gated_contact_projection_equals_the_full_one_on_a_mixed_batch():
-    """physics.step_batch projects only the worlds where a robot may reach a wall or another robot:
-    the same states and contacts as projecting every world, when few or many worlds (more than a chunk)
-    need it, with shared and with per-world params."""
+    """physics.step_batch projects only the worlds where a robot may reach a wall or another robot
+    (the wall pushes alone where only a wall is in reach): the same states and contacts as projecting
+    every world, when few or many worlds (more than a chunk) need it, with shared and with per-world
+    params, and with chunks sized to what is pending."""
     from fishjax.formation import physics
 
     p = E.make_params("full")
@@ -305,7 +317,8 @@ def test_gated_contact_projection_equals_the_full_one_on_a_mixed_batch():
     def run(z, ws, a):
         full = physics.step_batch(z, ws, a, p.world, contact_chunk=0)
         gated = [physics.step_batch(z, ws, a, p.world, contact_chunk=4),  # several chunks of 4
-                 physics.step_batch(z, ws, a, pw, params_axis=0, contact_chunk=4)]
+                 physics.step_batch(z, ws, a, pw, params_axis=0, contact_chunk=4),
+                 physics.step_batch(z, ws, a, p.world)]  # chunks sized to the worlds pending (where_sized)
         new, _ = jax.vmap(physics.world.integrate, in_axes=(0, 0, 0, None))(z, ws, a, p.world)
         pool = jnp.array([p.world.pool_w_m, p.world.pool_h_m])
         return full, gated, physics.may_touch(new.pos, ws.alive, pool)
@@ -316,6 +329,35 @@ def test_gated_contact_projection_equals_the_full_one_on_a_mixed_batch():
         for f in ("pos", "speed", "heading"):
             np.testing.assert_allclose(getattr(ws_g, f), getattr(ws_f, f), atol=1e-6, err_msg=f)  # fusion rounding
         np.testing.assert_array_equal(c_g, c_f)
+
+
+def test_batched_baseline_with_gated_avoidance_equals_the_per_world_law():
+    """baseline.act_batch computes the collision avoidance only where two robots are within its reach:
+    the same actions as vmap(baseline.act) on worlds from crowded to far apart, shared and per-world params."""
+    from fishjax.formation import baseline as B
+
+    p = E.make_params("full")
+    n_worlds = 96
+    k_reset, k_pos, k_h, k_v = jax.random.split(jax.random.key(8), 4)
+    _, s = jax.jit(jax.vmap(E.reset, in_axes=(0, None)))(jax.random.split(k_reset, n_worlds), p)
+    spread = jnp.linspace(0.05, 0.8, n_worlds)[:, None, None]
+    pos = jnp.asarray(p.centre_m) + spread * jax.random.normal(k_pos, (n_worlds, 3, 2))
+    pose = jnp.concatenate([pos, jax.random.uniform(k_h, (n_worlds, 3, 1), minval=-3.0, maxval=3.0)], -1)
+    vel = 0.2 * jax.random.normal(k_v, (n_worlds, 1, 3, 3)) * jnp.array([1.0, 1.0, 0.0])
+    hist = pose[:, None] - jnp.arange(s.obs_hist.shape[1])[None, :, None, None] * p.world.dt_s * vel
+    s = s.replace(obs_pose=pose, obs_hist=hist, drift_est=0.02 * jnp.ones_like(s.drift_est))
+    pw = jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x), (n_worlds,) + jnp.shape(x)), p)
+
+    @jax.jit
+    def run(s):
+        ref = jax.vmap(B.act, in_axes=(0, None))(s, p)
+        near = jax.vmap(B.avoidance_may_act, in_axes=(0, 0, None))(s.obs_pose, s.obs_hist, p.world.dt_s)
+        return ref, [B.act_batch(s, p), B.act_batch(s, pw, params_axis=0)], near
+
+    ref, got, near = run(s)
+    assert 10 < int(near.sum()) < n_worlds - 10  # both paths are exercised
+    for g in got:
+        np.testing.assert_allclose(g, ref, atol=1e-5)  # fusion rounding, through the steering gains
 
 
 def test_reset_keeps_robots_apart_and_leaves_apart_starts_as_the_simulator_draws_them():

@@ -23,6 +23,7 @@ sees the same noise.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 from flax import struct
 
@@ -61,23 +62,30 @@ HEAD_AHEAD_M = 0.19  # the first collision disc's centre ahead of joint 1 (kinem
 TAIL_BEHIND_M = 0.16  # the last one's behind it (0.38 - 0.224)
 
 
+def _others(x):
+    """(R, ...) -> (R, R - 1, ...): row i holds robots i + 1, .., i + R - 1 (mod R), every other robot once
+    (a pair matrix without its diagonal: a third less work than (R, R) for 3 robots)."""
+    n = x.shape[0]
+    return jnp.stack([jnp.roll(x, -s, axis=0) for s in range(1, n)], axis=1)
+
+
 def _threat(pose, ch, sh, along, range_m, bp: BaselineParams):
     """How much robot j's point `along` m ahead of its joint 1 (on its heading) threatens robot i:
-    pose (R, 3), ch/sh (R,) cos/sin of the headings -> (threat (R, R) in [0, 1], left (R, R) m, the point's
+    pose (R, 3), ch/sh (R,) cos/sin of the headings -> (threat (R, R-1) in [0, 1], left (R, R-1) m, the point's
     sideways offset in i's frame).  A threat needs the point ahead of i's joint 1, within avoid_width_m of
     its course and within range_m; it grows linearly as the point comes closer."""
     pt = pose[:, :2] + along * jnp.stack([ch, sh], -1)
-    d = pt[None, :, :] - pose[:, None, :2]  # (i, j): j's point relative to i
+    d = _others(pt) - pose[:, None, :2]  # (i, s): the point of robot j = i + 1 + s relative to i
     fwd = ch[:, None] * d[..., 0] + sh[:, None] * d[..., 1]
     left = -sh[:, None] * d[..., 0] + ch[:, None] * d[..., 1]
-    dist = jnp.sqrt(fwd ** 2 + left ** 2 + 1e-9) + 10.0 * jnp.eye(pose.shape[0])
+    dist = jnp.sqrt(fwd ** 2 + left ** 2 + 1e-9)
     ahead = (fwd > 0.0) & (jnp.abs(left) < bp.avoid_width_m)
     return jnp.where(ahead, jnp.clip((range_m - dist) / range_m, 0.0, 1.0), 0.0), left
 
 
 def _threats(pose, ch, sh, bp: BaselineParams):
-    """Threat (R, R) of robot j to robot i from j's joint 1, head and tail (`_threat`, the latter two
-    weighted avoid_body), and the side (R, R) in [-1, 1] to turn away from (sign of left, threat-weighted)."""
+    """Threat (R, R-1) of robot j = i + 1 + s to robot i from j's joint 1, head and tail (`_threat`, the latter two
+    weighted avoid_body), and the side (R, R-1) in [-1, 1] to turn away from (sign of left, threat-weighted)."""
     threat, left = _threat(pose, ch, sh, 0.0, bp.avoid_range_m, bp)
     side = threat * jnp.sign(left + 1e-6)
     for along in (HEAD_AHEAD_M, -TAIL_BEHIND_M):  # weight 0: exactly the joint-1-only law
@@ -87,8 +95,67 @@ def _threats(pose, ch, sh, bp: BaselineParams):
     return threat, jnp.clip(side, -1.0, 1.0)
 
 
-def act(state: E.FormationState, params: E.FormationParams, bp: BaselineParams = BaselineParams()):
-    """Actions (R, 2) in [-1, 1] for every robot from the observed poses."""
+def avoidance(pose, obs_hist, dt_s, bp: BaselineParams = BaselineParams()):
+    """The worst threat (R,) of another robot to each robot and the summed side (R,) to turn away to,
+    from the observed poses (R, 3) and their history obs_hist (_VHIST, R, 3): the neighbours' joint 1s,
+    heads and tails (`_threats`) now and where every robot will be in lookahead_s at its observed
+    velocity over ground (a chord of its observed positions), so a robot crossing ahead is met before
+    it is there."""
+    ch, sh = jnp.cos(pose[:, 2]), jnp.sin(pose[:, 2])
+    k = obs_hist.shape[0] - 1
+    vel = (obs_hist[0, :, :2] - obs_hist[k, :, :2]) / (k * dt_s)  # (R, 2) pool frame
+    threat, side = _threats(pose, ch, sh, bp)
+    t_ahead, s_ahead = _threats(pose.at[:, :2].add(bp.lookahead_s * vel), ch, sh, bp)
+    on = bp.lookahead_s > 0
+    threat = jnp.maximum(threat, on * t_ahead)
+    side = jnp.clip(side + on * s_ahead, -1.0, 1.0)
+    return jnp.max(threat, axis=1), jnp.sum(side, axis=1)
+
+
+def avoidance_reach_m(bp: BaselineParams = BaselineParams()):
+    """Joint-1 distance beyond which no point of a neighbour threatens a robot (`_threat`'s range from its
+    joint 1, the head or tail point's offset added), + 1 mm for rounding."""
+    return max(bp.avoid_range_m, bp.body_range_m + max(HEAD_AHEAD_M, TAIL_BEHIND_M)) + 1e-3
+
+
+def avoidance_may_act(pose, obs_hist, dt_s, bp: BaselineParams = BaselineParams()):
+    """() bool: two robots' joint 1s are within `avoidance_reach_m` now or at the lookahead.  Where False,
+    `avoidance` is exactly 0 (every threat's distance is beyond its range)."""
+    k = obs_hist.shape[0] - 1
+    vel = (obs_hist[0, :, :2] - obs_hist[k, :, :2]) / (k * dt_s)
+    reach2 = avoidance_reach_m(bp) ** 2
+    near = jnp.zeros((), bool)
+    for p in (pose[:, :2], pose[:, :2] + bp.lookahead_s * vel):
+        d = p[None, :, :] - p[:, None, :]
+        d2 = jnp.sum(d * d, -1) + 1e9 * jnp.eye(p.shape[0])
+        near = near | jnp.any(d2 < reach2)
+    return near
+
+
+def act_batch(state: E.FormationState, params: E.FormationParams, params_axis=None,
+              bp: BaselineParams = BaselineParams()):
+    """`vmap(act)` over W worlds (state with a leading world axis; params shared or per world on
+    params_axis 0), with `avoidance` computed only for the worlds where two robots are within its reach
+    (`avoidance_may_act`), in chunks sized to how many there are; elsewhere it is 0.  Under the baseline's
+    own actions ~30 % of the worlds need it (the 30-60-90 formation's 60-degree gap is a 0.6 m chord), and
+    it is ~40 % of the baseline's work."""
+    from fishjax.formation import physics
+
+    w, n = state.obs_pose.shape[:2]
+    dt = jnp.broadcast_to(jnp.asarray(params.world.dt_s, jnp.float32), (w,))
+    near = jax.vmap(avoidance_may_act, in_axes=(0, 0, 0, None))(state.obs_pose, state.obs_hist, dt, bp)
+
+    def rows(idx, safe):
+        return jax.vmap(avoidance, in_axes=(0, 0, 0, None))(state.obs_pose[safe], state.obs_hist[safe], dt[safe], bp)
+
+    zero = jnp.zeros((w, n), state.obs_pose.dtype)
+    avoid = physics.where_sized(near, rows, (zero, zero), w, max(16, w // 32))
+    return jax.vmap(act, in_axes=(0, params_axis, None, 0))(state, params, bp, avoid)
+
+
+def act(state: E.FormationState, params: E.FormationParams, bp: BaselineParams = BaselineParams(), avoid=None):
+    """Actions (R, 2) in [-1, 1] for every robot from the observed poses.  avoid: `avoidance`'s
+    (threat (R,), side (R,)) if already computed."""
     pose = state.obs_pose
     geo = E.circle_geometry(pose, params)
     formation = state.formation[E.phase_index(state)]
@@ -101,33 +168,30 @@ def act(state: E.FormationState, params: E.FormationParams, bp: BaselineParams =
     near = jnp.exp(-((geo["rho"] - params.radius_m) / bp.gap_fade_m) ** 2)
     v = bp.v0_mps + near * bp.k_gap_mps * 0.5 * (e_a - e_b)
     # Along-track drift is swept into the angular speed: take it off the commanded speed.
-    v = v - near * jnp.sum(state.drift_est * jnp.stack([jnp.cos(pose[:, 2]), jnp.sin(pose[:, 2])], -1), -1)
-    v = jnp.clip(v, bp.v_min_mps, bp.v_max_mps)
-    # Collision avoidance: a neighbour close ahead slows the robot and turns it away.
     ch, sh = jnp.cos(pose[:, 2]), jnp.sin(pose[:, 2])
-    threat, side = _threats(pose, ch, sh, bp)
-    # ... and where every robot will be in lookahead_s at its observed velocity over ground (a chord of
-    # its observed positions), so a robot crossing ahead is met before it is there.
-    k = state.obs_hist.shape[0] - 1
-    vel = (state.obs_hist[0, :, :2] - state.obs_hist[k, :, :2]) / (k * params.world.dt_s)  # (R, 2) pool frame
-    t_ahead, s_ahead = _threats(pose.at[:, :2].add(bp.lookahead_s * vel), ch, sh, bp)
-    on = bp.lookahead_s > 0
-    threat = jnp.maximum(threat, on * t_ahead)
-    side = jnp.clip(side + on * s_ahead, -1.0, 1.0)
-    v = v * (1.0 - bp.avoid_slow * jnp.max(threat, axis=1))
-    u_avoid = -bp.avoid_turn_radps * jnp.sum(side, axis=1)
+    v = v - near * (state.drift_est[:, 0] * ch + state.drift_est[:, 1] * sh)
+    v = jnp.clip(v, bp.v_min_mps, bp.v_max_mps)
+    # Collision avoidance: a neighbour close ahead slows the robot and turns it away (`avoidance`).
+    if avoid is None:
+        avoid = avoidance(pose, state.obs_hist, params.world.dt_s, bp)
+    threat, side = avoid
+    v = v * (1.0 - bp.avoid_slow * threat)
+    u_avoid = -bp.avoid_turn_radps * side
     # The simulator moves a robot along its heading at the end of the step, so on a circle the heading
     # lags the tangent by half a step's turn; SPL is sensitive to it (a 1.4 % smaller circle).
     h = pose[:, 2] + 0.5 * params.world.dt_s * v / params.radius_m
     vs = v  # speed along the path
+    e = jnp.stack([jnp.cos(h), jnp.sin(h)], -1)
     if bp.use_drift:  # steer the course over ground: swimming velocity as modelled + the estimated drift
         v_w = jnp.maximum(state.model_speed, 0.05)
-        vg = v_w[:, None] * jnp.stack([jnp.cos(h), jnp.sin(h)], -1) + state.drift_est
-        vs = jnp.maximum(jnp.linalg.norm(vg, axis=-1), 0.03)
-        course = jnp.arctan2(vg[:, 1], vg[:, 0])
-        crab = jnp.cos(h - course)
-        h = course
-    e = jnp.stack([jnp.cos(h), jnp.sin(h)], -1)
+        vg = v_w[:, None] * e + state.drift_est
+        g = jnp.sqrt(jnp.sum(vg * vg, -1))
+        vs = jnp.maximum(g, 0.03)
+        # The course's unit vector (that of atan2(vg), (1, 0) where vg = 0) and cos(heading - course).
+        inv = jnp.where(g > 0, 1.0 / jnp.where(g > 0, g, 1.0), 0.0)
+        course = jnp.stack([jnp.where(g > 0, vg[:, 0] * inv, 1.0), vg[:, 1] * inv], -1)
+        crab = jnp.sum(e * course, -1)
+        e = course
     n = jnp.stack([-e[:, 1], e[:, 0]], -1)
     c_k = pose[:, :2] + params.radius_m * n
     u = vs / params.radius_m * (1.0 + bp.kappa * jnp.sum((c_k - jnp.asarray(params.centre_m)) * e, -1))

@@ -31,6 +31,8 @@ bootstrapping a truncated episode.  Everything is per world; vmap over keys (and
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -141,6 +143,30 @@ class FormationState:
     contact: jax.Array  # (R,) bool, touching another robot after the last step
 
 
+# atan(t) = t + t z P(z), z = t^2, on |t| <= tan(pi / 8): P's coefficients fitted (least squares, relative
+# error 3e-9 in float64), so float32 rounding dominates (2.8e-7 rad at most against 2.5e-7 for XLA's atan2).
+_ATAN_C = (-0.3333333134651184, 0.19999636709690094, -0.14266309142112732, 0.10763716697692871, -0.06506788730621338)
+
+
+def atan2(y, x):
+    """jnp.arctan2 for float32 (within 2 ulps of pi of it), in vectorisable arithmetic: XLA:CPU's own atan2
+    costs ~30 ns an element here, ~6x this."""
+    ax, ay = jnp.abs(x), jnp.abs(y)
+    mx, mn = jnp.maximum(ax, ay), jnp.minimum(ax, ay)
+    a = mn / jnp.where(mx > 0, mx, 1.0)  # in [0, 1]
+    big = a > np.float32(np.tan(np.pi / 8))
+    t = jnp.where(big, (a - 1.0) / (a + 1.0), a)  # |t| <= tan(pi / 8)
+    z = t * t
+    p = _ATAN_C[-1]
+    for c in _ATAN_C[-2::-1]:
+        p = p * z + c
+    r = t + t * z * p
+    r = jnp.where(big, np.float32(np.pi / 4) + r, r)
+    r = jnp.where(ay > ax, np.float32(np.pi / 2) - r, r)
+    r = jnp.where(x < 0, np.float32(np.pi) - r, r)
+    return jnp.where(jnp.signbit(y), -r, r)
+
+
 def wrap(a):
     return jnp.mod(a + jnp.pi, 2 * jnp.pi) - jnp.pi
 
@@ -171,20 +197,32 @@ def circle_geometry(pose, params: FormationParams):
 
     Returns dict: rho (R,) m, theta (R,), psi (R,) heading minus the clockwise tangent, gap_ahead (R,)
     and gap_behind (R,) rad (to the next robot in the swimming direction / the previous one),
-    rank (R,) int (order by polar angle from robot 0).
+    rank (R,) int (order by polar angle from robot 0), d (R, 2) the offset from the centre.
     """
     d = pose[:, :2] - jnp.asarray(params.centre_m)
     rho = jnp.sqrt(jnp.sum(d * d, -1) + 1e-12)
-    theta = jnp.arctan2(d[:, 1], d[:, 0])
+    theta = atan2(d[:, 1], d[:, 0])
     psi = wrap(pose[:, 2] - theta - jnp.pi / 2)
     n = pose.shape[0]
-    diff = jnp.mod(theta[None, :] - theta[:, None], 2 * jnp.pi)  # (i, j): how far j is ahead of i
-    eye = jnp.eye(n, dtype=bool)
-    gap_ahead = jnp.min(jnp.where(eye, 2 * jnp.pi, diff), axis=1)
-    gap_behind = 2 * jnp.pi - jnp.max(jnp.where(eye, 0.0, diff), axis=1)
-    rel0 = jnp.mod(theta - theta[0], 2 * jnp.pi)
-    rank = jnp.sum(rel0[None, :] < rel0[:, None], axis=1)
-    return dict(rho=rho, theta=theta, psi=psi, gap_ahead=gap_ahead, gap_behind=gap_behind, rank=rank)
+    # Every other robot once, as a cyclic shift s = 1 .. n-1 of the robot axis (robot i vs robot i + s):
+    # on XLA:CPU cheaper than the (R, R) matrix of every pair and its masked reductions.
+    two_pi = 2 * jnp.pi
+    ahead = [jnp.mod(jnp.roll(theta, -s) - theta, two_pi) for s in range(1, n)]  # how far i + s is ahead of i
+    full = jnp.full_like(theta, two_pi)
+    gap_ahead = functools.reduce(jnp.minimum, ahead, full)
+    gap_behind = two_pi - functools.reduce(jnp.maximum, ahead, jnp.zeros_like(theta))
+    rel0 = jnp.mod(theta - theta[0], two_pi)
+    rank = functools.reduce(jnp.add, [(jnp.roll(rel0, -s) < rel0).astype(jnp.int32) for s in range(1, n)],
+                            jnp.zeros(n, jnp.int32))
+    return dict(rho=rho, theta=theta, psi=psi, gap_ahead=gap_ahead, gap_behind=gap_behind, rank=rank, d=d)
+
+
+def _radial_unit(geo):
+    """(cos theta, sin theta) (R,), (R,) of the polar angle, without trigonometry (1, 0 at the centre, as atan2)."""
+    d = geo["d"]
+    r0 = jnp.sqrt(jnp.sum(d * d, -1))
+    inv = jnp.where(r0 > 0, 1.0 / jnp.where(r0 > 0, r0, 1.0), 0.0)
+    return jnp.where(r0 > 0, d[:, 0] * inv, 1.0), d[:, 1] * inv
 
 
 def desired_gaps(geo, formation, assign, n):
@@ -193,12 +231,16 @@ def desired_gaps(geo, formation, assign, n):
     return seq[geo["rank"]], seq[jnp.mod(geo["rank"] - 1, n)]
 
 
+def _gap_errors(geo, cand):
+    """(2n, n): robot i's gap-ahead error wrap(gap_ahead_i - cand[c, rank_i]) against each sequence c of cand (2n, n)."""
+    return wrap(geo["gap_ahead"][None, :] - cand[:, geo["rank"]])
+
+
 def best_assignment(geo, formation, assign, params: FormationParams):
     """Keep `assign` unless another sequence of the formation fits the current gaps clearly better."""
     n = params.n_robots
     cand = jnp.asarray(_candidates(n))[formation]  # (2n, n)
-    order_gaps = jnp.zeros(n).at[geo["rank"]].set(geo["gap_ahead"])  # gap ahead of rank k
-    cost = jnp.sum(wrap(order_gaps[None, :] - cand) ** 2, axis=1)  # (2n,)
+    cost = jnp.sum(_gap_errors(geo, cand) ** 2, axis=1)  # (2n,)
     best = jnp.argmin(cost)
     return jnp.where(cost[best] < cost[assign] - params.assign_margin, best, assign)
 
@@ -247,25 +289,34 @@ def contacts(world_state, params: FormationParams):
 # ------------------------------------------------------------------------------------------------
 # Observation, reward
 # ------------------------------------------------------------------------------------------------
-def observe(state: FormationState, params: FormationParams):
-    """Local observations (R, OBS_DIM) from the observed poses (what the controller may use)."""
+def observe(state: FormationState, params: FormationParams, with_baseline: bool = True):
+    """Local observations (R, OBS_DIM) from the observed poses (what the controller may use).
+    with_baseline False: without the last two, the baseline's action (`step_batch` adds it batched)."""
     pose = state.obs_pose
     geo = circle_geometry(pose, params)
     formation = state.formation[phase_index(state)]
     des_a, des_b = desired_gaps(geo, formation, state.assign, params.n_robots)
     e_r = (geo["rho"] - params.radius_m) / params.radius_m
-    # Nearest neighbour (joint 1 positions) in the robot's own frame.
-    d = pose[None, :, :2] - pose[:, None, :2]  # (i, j) j relative to i
-    dist = jnp.sqrt(jnp.sum(d * d, -1) + 1e-12) + jnp.eye(pose.shape[0]) * 1e3
-    j = jnp.argmin(dist, axis=1)
-    dn = jnp.take_along_axis(d, j[:, None, None], 1)[:, 0]
+    # Nearest neighbour (joint 1 positions) in the robot's own frame: robot i + s for the shifts s = 1 .. n-1,
+    # the lowest index on a tie (as an argmin over j).
+    n = pose.shape[0]
+    xy = pose[:, :2]
+    dn, nn_d, jn = jnp.zeros_like(xy), jnp.full((n,), 1e3, xy.dtype), np.full(n, n)
+    for sh in range(1, n):
+        dj = jnp.roll(xy, -sh, axis=0) - xy  # robot i + sh relative to i
+        dist = jnp.sqrt(jnp.sum(dj * dj, -1) + 1e-12)
+        j = (np.arange(n) + sh) % n
+        take = (dist < nn_d) | ((dist == nn_d) & (j < jn))
+        dn, nn_d, jn = jnp.where(take[:, None], dj, dn), jnp.where(take, dist, nn_d), jnp.where(take, j, jn)
     c, s = jnp.cos(pose[:, 2]), jnp.sin(pose[:, 2])
     nn_fwd, nn_left = c * dn[:, 0] + s * dn[:, 1], -s * dn[:, 0] + c * dn[:, 1]
-    nn_d = jnp.min(dist, axis=1)
+    # sin psi = -cos(heading - theta), cos psi = sin(heading - theta) (psi = heading - theta - pi / 2).
+    ct, st = _radial_unit(geo)
+    sin_psi, cos_psi = -(c * ct + s * st), s * ct - c * st
     prev = state.act_hist[0]
     obs = jnp.stack([
         jnp.clip(e_r, -2.0, 2.0) * 5.0,  # 1 unit = 12 cm at R = 0.6 m
-        jnp.sin(geo["psi"]), jnp.cos(geo["psi"]),
+        sin_psi, cos_psi,
         state.vel_est[:, 0] / 0.2, state.vel_est[:, 1] / 0.05,
         (c * state.drift_est[:, 0] + s * state.drift_est[:, 1]) / 0.03,
         (-s * state.drift_est[:, 0] + c * state.drift_est[:, 1]) / 0.03,
@@ -276,6 +327,8 @@ def observe(state: FormationState, params: FormationParams):
         jnp.clip(geo["rho"], 0.0, 2.0) - 0.6,
         prev[:, 0], prev[:, 1],
     ], axis=-1)
+    if not with_baseline:
+        return obs
     from fishjax.formation import baseline  # the baseline reads this module: import at trace time
 
     with jax.named_scope("baseline"):
@@ -288,13 +341,8 @@ def errors(state: FormationState, params: FormationParams):
     pose = jnp.concatenate([state.world.pos, state.world.heading[:, None]], -1)
     geo = circle_geometry(pose, params)
     formation = state.formation[phase_index(state)]
-    n = params.n_robots
-    cand = jnp.asarray(_candidates(n))[formation]  # score against the best-fitting sequence
-    order_gaps = jnp.zeros(n).at[geo["rank"]].set(geo["gap_ahead"])
-    err = wrap(order_gaps[None, :] - cand)  # (2n, n)
-    best = jnp.argmin(jnp.sum(err ** 2, 1))
-    gap_err = err[best][geo["rank"]]
-    return geo["rho"] - params.radius_m, gap_err
+    err = _gap_errors(geo, jnp.asarray(_candidates(params.n_robots))[formation])  # against the best-fitting sequence
+    return geo["rho"] - params.radius_m, err[jnp.argmin(jnp.sum(err ** 2, 1))]
 
 
 def reward(state: FormationState, action, prev_action, contact, params: FormationParams):
@@ -308,7 +356,7 @@ def reward(state: FormationState, action, prev_action, contact, params: Formatio
     # A linear slope everywhere plus a narrow bonus: gradient far away, precision near the goal.
     r_radius = -jnp.minimum(jnp.abs(e_r), 1.0) / 0.1 + jnp.exp(-(e_r / 0.02) ** 2)
     r_gap = -e_g / 0.35 + jnp.exp(-(e_g / 0.035) ** 2)
-    r_heading = jnp.cos(geo["psi"]) - 1.0
+    r_heading = jnp.sin(pose[:, 2] - geo["theta"]) - 1.0  # cos psi
     r_smooth = -jnp.sum((action - prev_action) ** 2, -1)
     edge = jnp.minimum(jnp.minimum(pose[:, 0], params.world.pool_w_m - pose[:, 0]),
                        jnp.minimum(pose[:, 1], params.world.pool_h_m - pose[:, 1]))
@@ -443,7 +491,8 @@ def apply_measurement(prev: FormationState, new: FormationState, seen, dropped, 
     return new.replace(assign=best_assignment(geo_obs, new.formation[phase_index(new)], new.assign, params))
 
 
-def _after_physics(noise, state: FormationState, action, act_hist, ws, contact, params: FormationParams):
+def _after_physics(noise, state: FormationState, action, act_hist, ws, contact, params: FormationParams,
+                   with_baseline: bool = True):
     # Observation: the tracker sees the pose `latency` steps late, with noise, and sometimes not at all.
     with jax.named_scope("measure"):
         pose = jnp.concatenate([ws.pos, ws.heading[:, None]], -1)
@@ -465,7 +514,7 @@ def _after_physics(noise, state: FormationState, action, act_hist, ws, contact, 
         e_r, e_g = errors(new, params)
     info = dict(radius_err_m=e_r, gap_err_rad=e_g, contact=contact, phase=phase_index(new))
     with jax.named_scope("observe"):
-        obs = observe(new, params)
+        obs = observe(new, params, with_baseline)
     return obs, new, r, terminated, truncated, info
 
 
@@ -536,9 +585,9 @@ def step_batch(key, state: FormationState, action, params: FormationParams, para
     Differs from vmapping `step_auto` in two ways that leave the distribution of everything unchanged:
     the noise of all worlds is one draw (`batch_noise`), and `reset` is computed only for the worlds that
     finished, `reset_chunk` at a time (a vmapped `step_auto` resets every world every step and throws
-    most of it away).  The finished world w restarts from `reset(fold_in(key_reset, w))`.  The disc-pair
-    contact projection runs only where two robots may touch (`physics.collide_gated`, `contact_chunk`
-    worlds at a time; 0: every world).
+    most of it away).  The finished world w restarts from `reset(fold_in(key_reset, w))`.  The contact
+    projection runs only where a robot may touch a wall or another robot (`physics.step_batch`,
+    `contact_chunk` worlds at a time; None: chunks sized to the worlds pending; 0: every world).
     Returns (obs (W, R, OBS_DIM), state, reward (W, R), terminated (W,), truncated (W,), info).
     """
     n_worlds = action.shape[0]
@@ -550,8 +599,13 @@ def step_batch(key, state: FormationState, action, params: FormationParams, para
         action, act_hist, sim_action = jax.vmap(_actuate, in_axes=(0, 0, pa))(state, action, params)
     with jax.named_scope("physics"):
         ws, contact = physics.step_batch(noise["z_world"], state.world, sim_action, params.world, pa, contact_chunk)
-    obs, new, r, terminated, truncated, info = jax.vmap(_after_physics, in_axes=(0, 0, 0, 0, 0, 0, pa))(
+    obs, new, r, terminated, truncated, info = jax.vmap(
+        functools.partial(_after_physics, with_baseline=False), in_axes=(0, 0, 0, 0, 0, 0, pa))(
         noise, state, action, act_hist, ws, contact, params)
+    from fishjax.formation import baseline  # the baseline reads this module: import at trace time
+
+    with jax.named_scope("baseline"):  # batched: its collision avoidance only where robots are close
+        obs = jnp.concatenate([obs, baseline.act_batch(new, params, pa)], axis=-1)
     info = dict(info, final_obs=obs)
     def fresh(idx, safe):  # the finished worlds idx restart from reset(fold_in(key_reset, w))
         keys = jax.vmap(lambda i: jax.random.fold_in(key_reset, i))(idx)

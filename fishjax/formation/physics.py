@@ -10,7 +10,9 @@ Same equations and the same numbers (to float rounding; tests/test_formation.py 
 - the contact flags the environment reports reuse the step's disc offsets;
 - the projection runs only for the worlds where a robot comes within reach of a wall or of another
   robot (`may_touch`, on joint-1 positions and static reaches); in the others it would move nothing,
-  and on the circle that is ~90 % of worlds.
+  and on the circle that is ~90 % of worlds.  Where only a wall is within reach, only the wall pushes run
+  (`walls_batch`); the worlds to project are gathered in chunks sized to how many there are
+  (`where_sized`: under the baseline's actions ~5 % of worlds, 3 % wall-only).
 
 `step(z, state, action, params)` takes the step's noise `z` (2 + 3 R,) standard normals, the draw
 `world.step` makes from its key (`jax.random.normal(key, (2 + 3 R,))`), so a caller may draw it
@@ -39,20 +41,38 @@ def disc_offsets(state: world.EnvState, params: world.EnvParams):
     return midline_offsets(a, q, kin.COLLIDE_S), midline_offsets(a, q, kin.WALL_S)
 
 
+def wall_offsets(state: world.EnvState, params: world.EnvParams):
+    """Wall-disc offsets (R, Kw, 2) from joint 1 of one world's robots (`disc_offsets`' second half)."""
+    _, a, q = world.pose(state, params)
+    return midline_offsets(a, q, kin.WALL_S)
+
+
 def may_touch(pos, alive, pool_wh):
     """(W,) bool: a robot's discs may reach a wall, or two live robots' discs may touch (within the
     1e-3 m contact tolerance), judged from joint-1 positions pos (W, R, 2) alone with the static reaches.
     Where False, the projection moves nothing and reports no contact: `collide_batch` is the identity."""
+    wall, pair = _near(pos, alive, pool_wh)
+    return wall | pair
+
+
+def _near(pos, alive, pool_wh):
+    """`may_touch`'s two halves (W,), (W,) bool: a wall within reach, two live robots within reach."""
     pool_wh = jnp.broadcast_to(pool_wh, (pos.shape[0], 2))[:, None, :]  # (W, 1, 2)
     wall = jnp.any((pos < REACH_WALL_M + 1e-3) | (pos > pool_wh - REACH_WALL_M - 1e-3), axis=(1, 2))
-    n = pos.shape[1]
+    return wall, _pairs_near(pos[..., 0].T, pos[..., 1].T, alive.T)
+
+
+def _pairs_near(px, py, live):
+    """(W,) bool: two live robots' joint 1s (px, py (R, W), live (R, W)) are within the reach at which
+    their collision discs may touch, contact tolerance included."""
+    n = px.shape[0]
     lim = 2 * REACH_COLLIDE_M + 2e-3  # + the contact tolerance, + 1e-3 for rounding
-    pair = jnp.zeros(pos.shape[0], bool)
+    pair = jnp.zeros(px.shape[1], bool)
     for i in range(n):
         for j in range(i + 1, n):
-            d2 = jnp.sum((pos[:, i] - pos[:, j]) ** 2, -1)
-            pair = pair | ((d2 <= lim * lim) & alive[:, i] & alive[:, j])
-    return wall | pair
+            d2 = (px[i] - px[j]) ** 2 + (py[i] - py[j]) ** 2
+            pair = pair | ((d2 <= lim * lim) & live[i] & live[j])
+    return pair
 
 
 def step_batch(z, state: world.EnvState, action, params: world.EnvParams, params_axis=None,
@@ -61,8 +81,11 @@ def step_batch(z, state: world.EnvState, action, params: world.EnvParams, params
     action (W, R, 3) with a leading world axis; params shared (params_axis None) or per world (0).
 
     The projection (disc offsets and `collide_batch`) runs only for the worlds where a robot may reach
-    a wall or another robot (`may_touch`), `contact_chunk` of them at a time (default max(64, W // 8));
-    elsewhere it would move nothing.  contact_chunk 0: every world, ungated.  Returns (state, contact
+    a wall or another robot (`may_touch`), `contact_chunk` of them at a time (default: a chunk sized to
+    how many there are, `where_sized`, up to max(64, W // 8)); elsewhere it would move nothing.  Where
+    only a wall is within reach, the wall pushes alone run (`walls_batch`: no collision discs, no pairs),
+    and the full projection only if two robots come within reach of each other on the way.
+    contact_chunk 0: every world, ungated.  Returns (state, contact
     (W, R) bool: discs touching after the step, as env.contacts)."""
     with jax.named_scope("integrate"):
         new, u = jax.vmap(world.integrate, in_axes=(0, 0, 0, params_axis))(z, state, action, params)
@@ -74,18 +97,28 @@ def step_batch(z, state: world.EnvState, action, params: world.EnvParams, params
         off_c, off_w = jax.vmap(disc_offsets, in_axes=(0, params_axis))(ws, p)
         return collide_batch(ws.pos, off_c, off_w, alive, pool, params.collide_iters)
 
+    def project_walls(ws, p, alive, pool):
+        off_w = jax.vmap(wall_offsets, in_axes=(0, params_axis))(ws, p)
+        return walls_batch(ws.pos, off_w, alive, pool, params.collide_iters)
+
+    def rows(fn):  # fn on the rows `safe` of the step's worlds
+        def chunk(idx, safe):
+            take = lambda x: x[safe]  # noqa: E731
+            p = params if params_axis is None else jax.tree.map(take, params)
+            return fn(jax.tree.map(take, new), p, state.alive[safe], pool_wh[safe])
+        return chunk
+
     with jax.named_scope("contacts"):
         if contact_chunk == 0:
             pos, contact = project(new, params, state.alive, pool_wh)
         else:
-            def chunk(idx, safe):
-                take = lambda x: x[safe]  # noqa: E731
-                p = params if params_axis is None else jax.tree.map(take, params)
-                return project(jax.tree.map(take, new), p, state.alive[safe], pool_wh[safe])
-
-            pos, contact = where_chunked(may_touch(pos0, state.alive, pool_wh), chunk,
-                                         (pos0, jnp.zeros((n_worlds, n), bool)),
-                                         min(n_worlds, contact_chunk or max(64, n_worlds // 8)))
+            if contact_chunk is None:  # ~5 % of worlds under the baseline's actions, ~30 % at a constant command
+                run = lambda pending, fn, out: where_sized(pending, fn, out, min(n_worlds, max(64, n_worlds // 8)))  # noqa: E731
+            else:
+                run = lambda pending, fn, out: where_chunked(pending, fn, out, min(n_worlds, contact_chunk))  # noqa: E731
+            wall, pair = _near(pos0, state.alive, pool_wh)
+            pos_w, again = run(wall & ~pair, rows(project_walls), (pos0, jnp.zeros(n_worlds, bool)))
+            pos, contact = run(pair | again, rows(project), (pos_w, jnp.zeros((n_worlds, n), bool)))
     return jax.vmap(world.settle, in_axes=(0, 0, 0, 0, 0, params_axis))(state, new, pos0, u, pos, params), contact
 
 
@@ -104,6 +137,22 @@ def where_chunked(pending, fn, out, k: int):
         return pending.at[idx].set(False, mode="drop"), out
 
     return jax.lax.while_loop(lambda c: jnp.any(c[0]), body, (pending, out))[1]
+
+
+def where_sized(pending, fn, out, k_max: int, k_min: int = 16):
+    """`where_chunked` with its chunk sized to the rows pending: the smallest of k_min, 2 k_min, 4 k_min,
+    .. (below k_max) and k_max that holds them all (k_max, looping, when none does).  A chunk's cost is
+    its size, not the rows it holds: with 92 of 2048 worlds pending, a chunk of 256 is 2.8x the work of
+    one of 128 (the compiled step holds fn once per size)."""
+    sizes = []
+    while k_min < k_max:
+        sizes.append(k_min)
+        k_min *= 2
+    sizes.append(k_max)
+    if len(sizes) == 1:
+        return where_chunked(pending, fn, out, k_max)
+    which = jnp.minimum(jnp.searchsorted(jnp.asarray(sizes[:-1]), jnp.sum(pending, dtype=jnp.int32)), len(sizes) - 1)
+    return jax.lax.switch(which, [lambda p, o, k=k: where_chunked(p, fn, o, k) for k in sizes], pending, out)
 
 
 def step(z, state: world.EnvState, action, params: world.EnvParams):
@@ -183,6 +232,26 @@ def collide_batch(pos, off_c, off_w, alive, pool_wh, collide_iters: int):
         t = jnp.any(dist < rsum + 1e-3, axis=(0, 1)) & lv
         touch[i], touch[j] = touch[i] | t, touch[j] | t
     return jnp.stack([px.T, py.T], -1), jnp.stack(touch, -1)
+
+
+def walls_batch(pos, off_w, alive, pool_wh, collide_iters: int):
+    """`collide_batch` without the pair pushes, for worlds whose robots are apart: pos (W, R, 2), off_w
+    (W, R, Kw, 2) wall-disc offsets, alive (W, R), pool_wh (W, 2).  Returns (pos (W, R, 2), near (W,) bool).
+
+    Where near is False, two live robots' joint 1s were beyond the reach of their collision discs at the
+    start of every iteration and at the end, so every pair push of `collide_batch` would have been 0 and
+    it reports no contact: the result is `collide_batch`'s.  Where near is True, use `collide_batch`."""
+    px, py = pos[..., 0].T, pos[..., 1].T  # (R, W)
+    owx, owy = off_w[..., 0].transpose(1, 2, 0), off_w[..., 1].transpose(1, 2, 0)
+    live = alive.T
+    pool_wh = jnp.broadcast_to(pool_wh, (pos.shape[0], 2))
+    near = _pairs_near(px, py, live)
+    for it in range(collide_iters):
+        if it:
+            near = near | _pairs_near(px, py, live)
+        px, py = _wall_push(px, py, owx, owy, pool_wh[:, 0], pool_wh[:, 1])
+    near = near | _pairs_near(px, py, live)
+    return jnp.stack([px.T, py.T], -1), near
 
 
 def _wall_push(px, py, owx, owy, pw, ph):
