@@ -14,7 +14,11 @@ README.md, "Sub-cell offsets").  A correction keeps the fit where it is right an
     fishjax train tab --config experiments/tab/cpu_refine.py --workdir experiments/tab/runs/cpu_refine
     python experiments/tab/evaluate.py --weights experiments/tab/runs/cpu_refine/tab_weights.msgpack --name val_cpu_refine --data data/synth_tab --no-real
 
-Needs stage 13 (experiments/tab/cpu_skips4_more4.py) and data/synth_tab_touch3.
+Needs stage 13 (experiments/tab/cpu_skips4_more4.py) and data/synth_tab_touch3.  35 min here.
+Measured (session 13; AP all / touching / apart): seed 7 0.964 / 0.925 / 0.989, by the fit alone
+0.965 / 0.927 / 0.989; validation (seed 100) 0.956 / 0.919 / 0.993, by the fit alone 0.955 / 0.915
+/ 0.993, against stage 14's 0.965 / 0.928 / 0.989 and 0.956 / 0.916 / 0.993: within noise.  Not
+bundled (experiments/tab/README.md, "Sub-cell offsets").
 """
 
 from dataclasses import replace
