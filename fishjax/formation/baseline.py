@@ -95,6 +95,12 @@ def _threats(pose, ch, sh, bp: BaselineParams):
     return threat, jnp.clip(side, -1.0, 1.0)
 
 
+def _ground_velocity(obs_hist, dt_s):
+    """(R, 2) m/s in the pool frame: the chord of the observed positions obs_hist (_VHIST, R, 3)."""
+    k = obs_hist.shape[0] - 1
+    return (obs_hist[0, :, :2] - obs_hist[k, :, :2]) / (k * dt_s)
+
+
 def avoidance(pose, obs_hist, dt_s, bp: BaselineParams = BaselineParams()):
     """The worst threat (R,) of another robot to each robot and the summed side (R,) to turn away to,
     from the observed poses (R, 3) and their history obs_hist (_VHIST, R, 3): the neighbours' joint 1s,
@@ -102,8 +108,7 @@ def avoidance(pose, obs_hist, dt_s, bp: BaselineParams = BaselineParams()):
     velocity over ground (a chord of its observed positions), so a robot crossing ahead is met before
     it is there."""
     ch, sh = jnp.cos(pose[:, 2]), jnp.sin(pose[:, 2])
-    k = obs_hist.shape[0] - 1
-    vel = (obs_hist[0, :, :2] - obs_hist[k, :, :2]) / (k * dt_s)  # (R, 2) pool frame
+    vel = _ground_velocity(obs_hist, dt_s)
     threat, side = _threats(pose, ch, sh, bp)
     t_ahead, s_ahead = _threats(pose.at[:, :2].add(bp.lookahead_s * vel), ch, sh, bp)
     on = bp.lookahead_s > 0
@@ -121,8 +126,7 @@ def avoidance_reach_m(bp: BaselineParams = BaselineParams()):
 def avoidance_may_act(pose, obs_hist, dt_s, bp: BaselineParams = BaselineParams()):
     """() bool: two robots' joint 1s are within `avoidance_reach_m` now or at the lookahead.  Where False,
     `avoidance` is exactly 0 (every threat's distance is beyond its range)."""
-    k = obs_hist.shape[0] - 1
-    vel = (obs_hist[0, :, :2] - obs_hist[k, :, :2]) / (k * dt_s)
+    vel = _ground_velocity(obs_hist, dt_s)
     reach2 = avoidance_reach_m(bp) ** 2
     near = jnp.zeros((), bool)
     for p in (pose[:, :2], pose[:, :2] + bp.lookahead_s * vel):

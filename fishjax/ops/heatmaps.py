@@ -166,7 +166,7 @@ def keypoint_offsets(kps, mask, out_hw: tuple[int, int], stride: float = 4, radi
 
     The heatmap's peak cell gives a keypoint to within a cell; the offset read there says where in
     (or beyond) the cell it is, learned from the image rather than fitted to the heatmap's shape,
-    which is what blurs where two robots' parts touch (experiments/tab/README.md, "Offsets").
+    which is what blurs where two robots' parts touch (experiments/tab/README.md, "Sub-cell offsets").
 
     Args:
       kps: (..., R, K, 3) [x, y, v] input px; points with v = 0 are skipped.
@@ -369,6 +369,15 @@ def fit_offsets(heatmaps, refine: Refinement = "log_parabola"):
     return off.reshape(off.shape[:-2] + (2 * h.shape[-3],))
 
 
+def _read_offsets(xp, off, dx, dy, residual: bool):
+    """A peak's sub-cell position from the offset head's (dx, dy) read there, off (..., 2), and the
+    fit's dx, dy (...): the offsets themselves or (residual) the fit plus its clipped correction."""
+    if residual:
+        off = xp.clip(off, -RESIDUAL_CLIP, RESIDUAL_CLIP) + xp.stack([dx, dy], -1)
+    off = xp.clip(off, -OFFSET_CLIP, OFFSET_CLIP)
+    return off[..., 0], off[..., 1]
+
+
 def find_peaks(
     heatmap, threshold: float = 0.1, nms_radius: int = 1, stride: float = 4,
     refine: Refinement = "log_parabola", offsets=None, residual: bool = False,
@@ -400,11 +409,7 @@ def find_peaks(
     i, j = np.nonzero(peak)
     dy, dx, height = _refine(np, h, i, j, refine)
     if offsets is not None:
-        off = np.asarray(offsets, np.float32)[i, j]
-        if residual:
-            off = np.clip(off, -RESIDUAL_CLIP, RESIDUAL_CLIP) + np.stack([dx, dy], -1)
-        off = np.clip(off, -OFFSET_CLIP, OFFSET_CLIP)
-        dx, dy = off[:, 0], off[:, 1]
+        dx, dy = _read_offsets(np, np.asarray(offsets, np.float32)[i, j], dx, dy, residual)
     score = height.astype(np.float64)
     out = np.stack([cell_to_px(j + dx.astype(np.float64), stride),
                     cell_to_px(i + dy.astype(np.float64), stride), score], axis=-1).reshape(-1, 3)
@@ -439,11 +444,7 @@ def top_k_peaks(
         o = jnp.asarray(offsets, jnp.float32)
         o = jnp.moveaxis(o.reshape(o.shape[:-1] + (-1, 2)), -2, -4)  # (..., K, H, W, 2)
         o = o.reshape(o.shape[:-3] + (hh * ww, 2))
-        o = jnp.take_along_axis(o, idx[..., None], axis=-2)  # (..., K, k, 2)
-        if residual:
-            o = jnp.clip(o, -RESIDUAL_CLIP, RESIDUAL_CLIP) + jnp.stack([dx, dy], -1)
-        o = jnp.clip(o, -OFFSET_CLIP, OFFSET_CLIP)
-        dx, dy = o[..., 0], o[..., 1]
+        dx, dy = _read_offsets(jnp, jnp.take_along_axis(o, idx[..., None], axis=-2), dx, dy, residual)  # (..., K, k)
     score = jnp.where(jnp.isfinite(score), height, -jnp.inf)
     out = jnp.stack([cell_to_px(j + dx, stride), cell_to_px(i + dy, stride), score], axis=-1)
     order = jnp.argsort(-score, axis=-1, stable=True)  # refined heights may swap neighbours
