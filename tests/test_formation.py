@@ -77,11 +77,12 @@ def _cli_eval_rows(capsys, *argv):
 
 
 def test_cli_eval_baseline_reaches_the_noise_free_targets_after_a_switch(capsys):
-    """End to end: `formation eval --json` on 2 random starts; after a switch the baseline holds the
-    noise-free targets (2 cm, 2 deg) in the settled part."""
-    rows = _cli_eval_rows(capsys, "--starts", "2", "--controller", "baseline", "--noise", "none")
+    """End to end: `formation eval --safety --json` on 2 random starts; after a switch the shielded
+    baseline holds the noise-free targets (2 cm, 2 deg) in the settled part."""
+    rows = _cli_eval_rows(capsys, "--starts", "2", "--controller", "baseline", "--noise", "none", "--safety")
     assert [r["formation"] for r in rows] == list(E.FORMATIONS)
     assert {"controller", "noise", "radius_rmse_m", "gap_rmse_deg", "converge_s", "collisions"} <= set(rows[0])
+    assert all(r["safety"] is True for r in rows)
     for r in rows[1:]:
         assert r["radius_rmse_m"] < 0.02 and r["gap_rmse_deg"] < 2.0 and r["converge_s"] < 15.0, r
 

@@ -44,18 +44,20 @@ def _export(args) -> int:
     return 0
 
 
-def _controllers(names, weights):
+def _controllers(names, weights, safety: bool = False):
     from fishjax.formation import evaluate as V
+    from fishjax.formation.safety import SafetyParams
 
+    sp = SafetyParams() if safety else None
     out = {}
     for name in names:
         if name == "policy":
             from fishjax.formation.ppo import load_weights
 
             net, params = load_weights(weights or BUNDLED)
-            out[name] = V.controller_fn("policy", params, net)
+            out[name] = V.controller_fn("policy", params, net, safety=sp)
         else:
-            out[name] = V.controller_fn(name)
+            out[name] = V.controller_fn(name, safety=sp)
     return out
 
 
@@ -65,8 +67,9 @@ def _eval(args) -> int:
     if args.vision:
         return _eval_vision(args)
 
-    rows = evaluate(_controllers(args.controller, args.weights), noises=args.noise, n_starts=args.starts,
-                    seed=args.seed, chunk=min(args.chunk, args.starts))
+    rows = evaluate(_controllers(args.controller, args.weights, args.safety), noises=args.noise,
+                    n_starts=args.starts, seed=args.seed, chunk=min(args.chunk, args.starts))
+    rows = [dict(r, safety=args.safety) for r in rows]
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(rows, indent=1))
@@ -79,13 +82,13 @@ def _eval_vision(args) -> int:
     from fishjax.formation.evaluate import format_rows
 
     rows = []
-    for name, (act, ctrl) in _controllers(args.controller, args.weights).items():
+    for name, (act, ctrl) in _controllers(args.controller, args.weights, args.safety).items():
         for noise in args.noise:
             vis, ref = vision.run(act, ctrl, list(range(args.seed, args.seed + args.starts)), noise=noise,
                                   first_s=args.first_s, next_s=args.next_s, settle_s=args.settle_s,
                                   video=args.video if not rows else None, title=name,
                                   log=lambda s: print(s, file=sys.stderr, flush=True))
-            rows += vis + ref
+            rows += [dict(r, safety=args.safety) for r in vis + ref]
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(rows, indent=1))
@@ -105,7 +108,7 @@ def _eval_vision(args) -> int:
 def _demo(args) -> int:
     from fishjax.formation.demo import write_demo
 
-    (act, ctrl), = _controllers([args.controller], args.weights).values()
+    (act, ctrl), = _controllers([args.controller], args.weights, args.safety).values()
     res = write_demo(args.out, act, ctrl, noise=args.noise, seed=args.seed, frame_step=args.frame_step,
                      title=args.controller)
     print(f"{res['frames']} frames ({res['seconds']:.0f} s) -> {res['video']}; errors over time -> {res['errors_png']}")
@@ -173,6 +176,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     q.add_argument("--chunk", type=int, default=64, help="worlds simulated at once")
     q.add_argument("--out", default=None, help="also write the rows to this JSON file")
     q.add_argument("--json", action="store_true", help="print one JSON list of rows")
+    q.add_argument("--safety", action="store_true",
+                   help="pass every controller's actions through the predictive safety layer "
+                        "(fishjax.formation.safety: a command that would bring a robot within 0.15 m of another "
+                        "in the next 2 s is replaced)")
     q.add_argument("--vision", action="store_true",
                    help="vision in the loop: render every step, track (bundled TAB + IOL), act on tracked poses; "
                         "slow on a CPU: use few --starts; a shorter schedule (--first-s, --next-s)")
@@ -191,6 +198,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     q.add_argument("--seed", type=int, default=0)
     q.add_argument("--weights", default=None, help="policy weights (default: bundled)")
     q.add_argument("--frame-step", type=int, default=1, help="render every n-th control step (default 1: 25 fps)")
+    q.add_argument("--safety", action="store_true", help="pass the actions through the safety layer (as eval --safety)")
     q.set_defaults(func=_demo)
 
     q = sub.add_parser("bench", help="env_steps_per_s and ppo_steps_per_s",

@@ -35,17 +35,31 @@ def _policy_act(network):
     return act
 
 
-def controller_fn(name: str, policy_params=None, network=None):
+@functools.lru_cache(maxsize=None)
+def _shielded(act):
+    # ctrl = (the controller's own ctrl, SafetyParams).
+    def shielded(key, obs, state, params, ctrl):
+        from fishjax.formation.safety import filter_actions
+
+        return filter_actions(state, params, act(key, obs, state, params, ctrl[0]), ctrl[1])
+
+    return shielded
+
+
+def controller_fn(name: str, policy_params=None, network=None, safety=None):
     """A controller `act(key, obs (R, D), state, params, ctrl) -> action (R, 2)` and its pytree `ctrl`.
 
     "baseline": the SPL law on the observed poses; "policy": the PPO network's mean action on the
-    local observations (pass `policy_params` and `network` from `ppo.load_weights`).
+    local observations (pass `policy_params` and `network` from `ppo.load_weights`).  safety: a
+    `safety.SafetyParams` to pass every action through `safety.filter_actions`.
     """
     if name == "baseline":
-        return _baseline_act, B.BaselineParams()
-    if name == "policy":
-        return _policy_act(network), policy_params
-    raise ValueError(f"controller {name!r}: expected 'policy' or 'baseline'")
+        act, ctrl = _baseline_act, B.BaselineParams()
+    elif name == "policy":
+        act, ctrl = _policy_act(network), policy_params
+    else:
+        raise ValueError(f"controller {name!r}: expected 'policy' or 'baseline'")
+    return (act, ctrl) if safety is None else (_shielded(act), (ctrl, safety))
 
 
 @functools.partial(jax.jit, static_argnames=("act", "n_steps", "record_pose"))
