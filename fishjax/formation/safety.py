@@ -5,7 +5,8 @@ candidates, that keeps the most clearance.
 Each robot decides for itself from what it observes (decentralised, as the controllers): its own
 motion is predicted from the command through the simulator's steady-state maps and first-order lags
 (`world.EnvParams`: speed_tau_s, turn_tau_s), from its modelled speed and its observed turn rate, the
-estimated drift added; every other robot goes on at its observed velocity over ground, heading fixed.
+estimated drift added; every other robot goes on along an arc at its observed velocity over ground and
+turn rate (`others_turn`; else straight on, heading fixed).
 A robot is its midline segment, head point to tail point (`baseline.HEAD_AHEAD_M`, `TAIL_BEHIND_M`
 about joint 1); clearance is the smallest segment-to-segment distance over the horizon.
 
@@ -15,9 +16,7 @@ It is not part of the environment (the observation's baseline suggestion does no
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
-import numpy as np
 from flax import struct
 
 from fishjax.formation import baseline as B
@@ -37,6 +36,8 @@ class SafetyParams:
     # speed_levels.
     turn_levels: tuple = struct.field(pytree_node=False, default=(-1.0, -0.5, 0.0, 0.5, 1.0))
     speed_levels: tuple = struct.field(pytree_node=False, default=(-1.0,))
+    # The others' predicted paths: arcs at their observed turn rate (True) or straight lines.  Arcs keep
+    # the layer out of held formations, where every robot turns at v / R.
     others_turn: bool = struct.field(pytree_node=False, default=True)
     change_cost: float = 0.01  # m of clearance per unit of |candidate - command|: the least change wins ties
 
