@@ -25,11 +25,7 @@ from fishjax.formation import evaluate as V
 
 def run(act, ctrl, starts: int, key: int, noise: str, chunk: int = 64, detail: bool = False) -> dict:
     params = E.make_params(noise, eval_schedule=True)
-    n = V.episode_steps(params)
-    keys = jax.random.split(jax.random.key(key), starts)
-    outs = [{k: np.asarray(v) for k, v in V.rollout(keys[i:i + chunk], params, ctrl, act, n).items()}
-            for i in range(0, starts, chunk)]
-    out = {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
+    out = V.rollout_starts(jax.random.split(jax.random.key(key), starts), params, ctrl, act, chunk)
     c = out["contact"].astype(bool)
     onsets = c & ~np.concatenate([np.zeros_like(c[:, :1]), c[:, :-1]], 1)
     per = onsets.sum((1, 2))

@@ -92,6 +92,20 @@ def rollout(keys, params, ctrl, act, n_steps: int, record_pose: bool = False):
     return jax.vmap(one)(keys)
 
 
+def rollout_starts(keys, params, ctrl, act, chunk: int = 64) -> dict:
+    """`rollout` of one whole evaluation episode from each of `keys` (N,), `chunk` worlds at a time (the
+    last chunk padded to the compiled batch): numpy arrays with a leading axis N."""
+    n_steps, n = episode_steps(params), keys.shape[0]
+    outs = []
+    for i in range(0, n, chunk):
+        k = keys[i:i + chunk]
+        if k.shape[0] < chunk:  # pad to the compiled batch
+            k = jnp.concatenate([k, keys[:chunk - k.shape[0]]])
+        o = rollout(k, params, ctrl, act, n_steps)
+        outs.append({kk: np.asarray(v)[: min(chunk, n - i)] for kk, v in o.items()})
+    return {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
+
+
 def episode_steps(params) -> int:
     dt = params.world.dt_s
     return int(round(params.first_phase_s[1] / dt)) + (E.N_PHASES - 1) * int(round(params.next_phase_s[1] / dt))
@@ -144,16 +158,7 @@ def evaluate(controllers: dict, noises=("none", "full"), n_starts: int = 64, see
     for name, (act, ctrl) in controllers.items():
         for noise in noises:
             params = E.make_params(noise, eval_schedule=True)
-            n_steps = episode_steps(params)
-            outs = []
-            for i in range(0, n_starts, chunk):
-                k = keys[i:i + chunk]
-                if k.shape[0] < chunk:  # pad to the compiled batch
-                    k = jnp.concatenate([k, keys[:chunk - k.shape[0]]])
-                o = rollout(k, params, ctrl, act, n_steps)
-                o = {kk: np.asarray(v)[: min(chunk, n_starts - i)] for kk, v in o.items()}
-                outs.append(o)
-            out = {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
+            out = rollout_starts(keys, params, ctrl, act, chunk)
             for r in phase_metrics(out, params, settle_s=settle_s):
                 rows.append(dict(controller=name, noise=noise, n_starts=n_starts, **r))
     return rows

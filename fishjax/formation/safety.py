@@ -59,9 +59,13 @@ def segment_distance(a0, a1, b0, b1):
     return jnp.where(hit, 0.0, d)
 
 
-def _ends(xy, h):
-    """Head and tail points (..., 2) of robots at joint-1 positions xy (..., 2), headings h (...)."""
-    e = jnp.stack([jnp.cos(h), jnp.sin(h)], -1)
+def _unit(h):
+    """(...) angles -> (..., 2) unit vectors."""
+    return jnp.stack([jnp.cos(h), jnp.sin(h)], -1)
+
+
+def _ends(xy, e):
+    """Head and tail points (..., 2) of robots at joint-1 positions xy (..., 2), heading unit vectors e (..., 2)."""
     return xy + B.HEAD_AHEAD_M * e, xy - B.TAIL_BEHIND_M * e
 
 
@@ -102,8 +106,9 @@ def clearance(state: E.FormationState, params: E.FormationParams, cand, sp: Safe
         v = v + (speed_star - v) * a_speed
         u = u + (turn_star - u) * a_turn
         h = h + u * dt
-        xy = xy + (v[..., None] * jnp.stack([jnp.cos(h), jnp.sin(h)], -1) + drift) * dt
-        own0, own1 = _ends(xy, h)  # (R, C, 2)
+        e = _unit(h)
+        xy = xy + (v[..., None] * e + drift) * dt
+        own0, own1 = _ends(xy, e)  # (R, C, 2)
         if sp.others_turn:  # the others go on at their observed turn rate (an arc), else straight on
             oh = pose[:, 2] + turn0 * (s * dt)
             rot = turn0 * ((s - 0.5) * dt)
@@ -112,7 +117,7 @@ def clearance(state: E.FormationState, params: E.FormationParams, cand, sp: Safe
         else:
             oh = pose[:, 2]
             oxy = oxy + vel * dt
-        o0, o1 = _ends(oxy, oh)
+        o0, o1 = _ends(oxy, _unit(oh))
         d = segment_distance(own0[:, :, None], own1[:, :, None], o0[others][:, None], o1[others][:, None])  # (R, C, R-1)
         best = jnp.minimum(best, jnp.min(d, -1))
     return best
