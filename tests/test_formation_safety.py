@@ -49,6 +49,23 @@ def test_filter_keeps_commands_apart_and_turns_robots_off_a_head_on_course():
     assert np.all(np.asarray(clear_out[:2, 0]) > np.asarray(clear_cmd[:2, 0]) + 0.1)
 
 
+def test_when_every_candidate_touches_the_filter_still_acts_and_each_robot_passes_behind_the_other():
+    """Robot 0 swims east, robot 1 north across its path 0.15 m ahead: every candidate of both is predicted
+    to touch (clearance 0), so the smallest distance cannot rank them; the shortfall still does."""
+    p = E.make_params("none")
+    sp = S.SafetyParams()
+    st = _state_with([[1.0, 1.0, 0.0], [1.15, 0.8, np.pi / 2], [0.3, 1.8, 0.0]], [[0.2, 0], [0, 0.2], [0.2, 0]], p)
+    cmd = jnp.zeros((3, 2))
+    d = np.asarray(S.predicted_distances(st, p, S.candidates(cmd, sp), sp))  # (R, C, S)
+    assert np.all(d[:2].min(-1) == 0.0)  # the premise
+    out = np.asarray(S.filter_actions(st, p, cmd, sp))
+    assert out[0, 1] < -0.4 and out[1, 1] > 0.4  # 0 turns right (south), 1 left (west): behind each other
+    np.testing.assert_array_equal(out[2], 0.0)  # far off: its command stands
+    short = lambda a: np.sum(np.maximum(sp.margin_m - np.asarray(  # noqa: E731
+        S.predicted_distances(st, p, S.candidates(jnp.asarray(a), sp), sp))[:, 0], 0), -1)
+    assert np.all(short(out)[:2] < short(cmd)[:2])
+
+
 def test_the_safety_layer_removes_a_contact_the_baseline_makes():
     """Start 491 of `split(key(1000), 1024)`, noise-free: the baseline alone touches at 2.6 s (two robots
     crossing on their way to the circle); shielded, no robot touches in the first 10 s."""

@@ -1,6 +1,6 @@
 """A predictive safety layer for any formation controller: keep a robot's command unless, swum for the
 next `horizon_s`, it brings the robot within `margin_m` of another; then take the command, from a few
-candidates, that keeps the most clearance.
+candidates, that intrudes least on the margin over the horizon.
 
 Each robot decides for itself from what it observes (decentralised, as the controllers): its own
 motion is predicted from the command through the simulator's steady-state maps and first-order lags
@@ -39,7 +39,7 @@ class SafetyParams:
     # The others' predicted paths: arcs at their observed turn rate (True) or straight lines.  Arcs keep
     # the layer out of held formations, where every robot turns at v / R.
     others_turn: bool = struct.field(pytree_node=False, default=True)
-    change_cost: float = 0.01  # m of clearance per unit of |candidate - command|: the least change wins ties
+    change_cost: float = 0.01  # m s of shortfall per unit of |candidate - command|: the least change wins ties
 
 
 def _seg_point(p, a, b):
@@ -81,6 +81,12 @@ def candidates(action, sp: SafetyParams):
 
 def clearance(state: E.FormationState, params: E.FormationParams, cand, sp: SafetyParams):
     """Predicted clearance (R, C) m of each robot's candidate commands cand (R, C, 2) over the horizon."""
+    return jnp.min(predicted_distances(state, params, cand, sp), -1)
+
+
+def predicted_distances(state: E.FormationState, params: E.FormationParams, cand, sp: SafetyParams):
+    """Predicted distance (R, C, n_steps) m to the nearest other robot at each step of the horizon, for
+    each robot's candidate commands cand (R, C, 2)."""
     wp = params.world
     pose = state.obs_pose
     dt_obs = wp.dt_s
@@ -100,7 +106,7 @@ def clearance(state: E.FormationState, params: E.FormationParams, cand, sp: Safe
     u = jnp.broadcast_to(turn0[:, None], (n, c))
     drift = state.drift_est[:, None, :]
     others = B._others(jnp.arange(n))  # (R, R-1) indices of the other robots
-    best = jnp.full((n, c), 1e3)
+    dists = []
     oxy = pose[:, :2]
     for s in range(1, sp.n_steps + 1):
         v = v + (speed_star - v) * a_speed
@@ -119,17 +125,21 @@ def clearance(state: E.FormationState, params: E.FormationParams, cand, sp: Safe
             oxy = oxy + vel * dt
         o0, o1 = _ends(oxy, _unit(oh))
         d = segment_distance(own0[:, :, None], own1[:, :, None], o0[others][:, None], o1[others][:, None])  # (R, C, R-1)
-        best = jnp.minimum(best, jnp.min(d, -1))
-    return best
+        dists.append(jnp.min(d, -1))
+    return jnp.stack(dists, -1)
 
 
 def filter_actions(state: E.FormationState, params: E.FormationParams, action, sp: SafetyParams = SafetyParams()):
     """(R, 2) commands -> (R, 2): each robot's own command when its predicted clearance is >= margin_m,
-    else the candidate with the most clearance (capped at the margin, less change_cost per unit of change)."""
+    else the candidate with the least predicted shortfall: the margin's intrusion summed over the
+    horizon, sum_s max(0, margin_m - d_s) * dt m s, plus change_cost per unit of change.
+
+    The shortfall, unlike the smallest distance, still ranks candidates when every one is predicted to
+    touch: the one that parts sooner, or touches later, wins, instead of the least change."""
     cand = candidates(action, sp)
-    clear = clearance(state, params, cand, sp)  # (R, C)
+    d = predicted_distances(state, params, cand, sp)  # (R, C, S)
+    shortfall = jnp.sum(jnp.maximum(sp.margin_m - d, 0.0), -1) * (sp.horizon_s / sp.n_steps)
     change = jnp.sum(jnp.abs(cand - action[:, None, :]), -1)
-    score = jnp.minimum(clear, sp.margin_m) - sp.change_cost * change
-    pick = jnp.argmax(score, axis=1)
+    pick = jnp.argmin(shortfall + sp.change_cost * change, axis=1)
     safe = jnp.take_along_axis(cand, pick[:, None, None], 1)[:, 0]
-    return jnp.where((clear[:, 0] >= sp.margin_m)[:, None], action, safe)
+    return jnp.where((jnp.min(d[:, 0], -1) >= sp.margin_m)[:, None], action, safe)
