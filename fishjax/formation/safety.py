@@ -28,9 +28,10 @@ class SafetyParams:
     horizon_s: float = 2.0
     n_steps: int = struct.field(pytree_node=False, default=8)
     # Wanted midline-to-midline clearance (a robot is ~5 cm wide and its tail swings).  0.15: no contact
-    # in 2048 noise-free random starts (baseline; 23 touch without the layer); 0.2 does as well noise-free
-    # but costs the 30-60-90 formation, whose follower swims ~0.25 m behind its leader's tail, 0.2 cm
-    # of radius under full noise; 0.25 jams it (experiments/formation/README.md, "A safety layer").
+    # in 2048 held-out noise-free starts for either controller (23 touch without the layer, baseline),
+    # and one slow start held to 36 s; 0.12 lets one touch for each; 0.13 costs the policy 0.4 cm in the
+    # full-noise equilateral; 0.2 costs the 30-60-90 formation, whose follower swims ~0.25 m behind its
+    # leader's tail (experiments/formation/README.md, "A safety layer").
     margin_m: float = 0.15
     # Candidate commands (policy space): every turn level at the commanded tail-beat and at each of
     # speed_levels.
