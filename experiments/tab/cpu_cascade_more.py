@@ -11,8 +11,8 @@ trained on, opens a lead worth its ~4 ms per frame.
 Needs stage 15c (experiments/tab/cpu_cascade.py) and data/synth_tab_touch3.  27 min here (beside a CI
 run).  Measured (session 16; AP all / touching / apart): seed 7 0.965 / 0.927 / 0.989 (gap 0.062);
 validation 0.962 / 0.932 / 0.993 (gap 0.061), against stage 15c's 0.966 / 0.930 / 0.989 and 0.957 /
-0.921 / 0.992.  Not bundled yet: the tracking, real-frame and speed checks are still to do
-(experiments/tab/README.md, "The cascade trained on").
+0.921 / 0.992.  Not bundled: tracking mixed (5 of 9 RMSE closer), a false robot back on real
+sample3, +4 ms per frame (experiments/tab/README.md, "The cascade trained on").
 """
 
 from pathlib import Path
