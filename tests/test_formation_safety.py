@@ -61,8 +61,7 @@ def test_when_every_candidate_touches_the_filter_still_acts_and_each_robot_passe
     out = np.asarray(S.filter_actions(st, p, cmd, sp))
     assert out[0, 1] < -0.4 and out[1, 1] > 0.4  # 0 turns right (south), 1 left (west): behind each other
     np.testing.assert_array_equal(out[2], 0.0)  # far off: its command stands
-    short = lambda a: np.sum(np.maximum(sp.margin_m - np.asarray(  # noqa: E731
-        S.predicted_distances(st, p, S.candidates(jnp.asarray(a), sp), sp))[:, 0], 0), -1)
+    short = lambda a: np.asarray(S.shortfall(S.predicted_distances(st, p, S.candidates(jnp.asarray(a), sp), sp)[:, 0], sp))  # noqa: E731
     assert np.all(short(out)[:2] < short(cmd)[:2])
 
 

@@ -130,17 +130,22 @@ def predicted_distances(state: E.FormationState, params: E.FormationParams, cand
     return jnp.stack(dists, -1)
 
 
+def shortfall(d, sp: SafetyParams):
+    """Predicted distances d (..., n_steps) m -> the margin's intrusion summed over the horizon (...) m s:
+    sum_s max(0, margin_m - d_s) * dt."""
+    return jnp.sum(jnp.maximum(sp.margin_m - d, 0.0), -1) * (sp.horizon_s / sp.n_steps)
+
+
 def filter_actions(state: E.FormationState, params: E.FormationParams, action, sp: SafetyParams = SafetyParams()):
     """(R, 2) commands -> (R, 2): each robot's own command when its predicted clearance is >= margin_m,
-    else the candidate with the least predicted shortfall: the margin's intrusion summed over the
-    horizon, sum_s max(0, margin_m - d_s) * dt m s, plus change_cost per unit of change.
+    else the candidate with the least predicted `shortfall` (the margin's intrusion summed over the
+    horizon) plus change_cost per unit of change.
 
     The shortfall, unlike the smallest distance, still ranks candidates when every one is predicted to
     touch: the one that parts sooner, or touches later, wins, instead of the least change."""
     cand = candidates(action, sp)
     d = predicted_distances(state, params, cand, sp)  # (R, C, S)
-    shortfall = jnp.sum(jnp.maximum(sp.margin_m - d, 0.0), -1) * (sp.horizon_s / sp.n_steps)
     change = jnp.sum(jnp.abs(cand - action[:, None, :]), -1)
-    pick = jnp.argmin(shortfall + sp.change_cost * change, axis=1)
+    pick = jnp.argmin(shortfall(d, sp) + sp.change_cost * change, axis=1)
     safe = jnp.take_along_axis(cand, pick[:, None, None], 1)[:, 0]
     return jnp.where((jnp.min(d[:, 0], -1) >= sp.margin_m)[:, None], action, safe)
