@@ -111,7 +111,7 @@ def _bench_tab(args) -> int:
 
     from fishjax.tab.bench import bench_tab, format_bench
 
-    r = bench_tab(args.checkpoint, n_frames=args.frames, reps=args.reps)
+    r = bench_tab(args.checkpoint, n_frames=args.frames, reps=args.reps, flip=args.flip)
     print(json.dumps(r) if args.json else format_bench(r))
     return 0
 
@@ -122,7 +122,7 @@ def _predict(args) -> int:
 
     from fishjax.tab.predict import Predictor
 
-    predictor = Predictor.from_file(args.checkpoint)
+    predictor = Predictor.from_file(args.checkpoint, flip=args.flip)
     source = Path(args.source)
     if source.is_dir():
         results = predictor.predict_folder(source, progress=not args.quiet)
@@ -205,6 +205,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("source")
     p.add_argument("--out", required=True, help="results json")
     p.add_argument("--checkpoint", default=None, help="weights file or training workdir (default: bundled)")
+    p.add_argument("--flip", action="store_true",
+                   help="average the estimator maps over each image and its mirror (more precise where robots "
+                        "touch, ~1.5x the network time)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_predict)
 
@@ -246,6 +249,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--checkpoint", default=None, help="weights file or training workdir (default: bundled)")
     q.add_argument("--frames", type=int, default=20, help="distinct frames (default 20)")
     q.add_argument("--reps", type=int, default=3, help="passes over the frames (default 3)")
+    q.add_argument("--flip", action="store_true", help="time it with flip averaging (as `fishjax predict --flip`)")
     q.add_argument("--json", action="store_true", help="print one JSON object (tab_full_ms, compile_s, ...)")
     q.set_defaults(func=_bench_tab)
     add_bench_track_parser(bn)

@@ -56,13 +56,13 @@ def touching_images(coco) -> set:
     return out
 
 
-def score(weights, data, offsets: bool = True) -> dict:
+def score(weights, data, offsets: bool = True, flip: bool = False) -> dict:
     from fishjax.data import load_split
     from fishjax.eval import evaluate_pose
     from fishjax.tab.predict import ParseConfig, Predictor
 
     coco = load_split(data, "testImages")
-    predictor = Predictor.from_file(weights, ParseConfig(offsets=offsets))
+    predictor = Predictor.from_file(weights, ParseConfig(offsets=offsets), flip=flip)
     results = predictor.predict_coco(coco)
     touching = touching_images(coco)
     apart = {s.image_id for s in coco.samples} - touching
@@ -93,10 +93,10 @@ def draw(img, robots) -> np.ndarray:
     return img
 
 
-def real_overlays(weights, out_path) -> list[dict]:
+def real_overlays(weights, out_path, flip: bool = False) -> list[dict]:
     from fishjax.tab.predict import Predictor
 
-    predictor = Predictor.from_file(weights)
+    predictor = Predictor.from_file(weights, flip=flip)
     files = sorted((ROOT.parent / "shared" / "real").glob("sample*.jpg"))
     tiles, found = [], []
     for f in files:
@@ -124,14 +124,16 @@ def main() -> int:
     p.add_argument("--no-real", action="store_true")
     p.add_argument("--no-offsets", action="store_true",
                    help="a model with an offset head: place peaks by the heatmap fit instead (its ablation)")
+    p.add_argument("--flip", action="store_true", help="flip averaging (fishjax predict --flip)")
+    p.add_argument("--real-out", default=str(ROOT / "docs" / "real_overlays.jpg"), help="the real frames' overlay image")
     args = p.parse_args()
     from fishjax.runtime import enable_compilation_cache
 
     enable_compilation_cache()
     name = args.name or Path(args.weights).stem
-    result = score(args.weights, args.data, offsets=not args.no_offsets)
+    result = score(args.weights, args.data, offsets=not args.no_offsets, flip=args.flip)
     if not args.no_real:
-        result["real"] = real_overlays(args.weights, ROOT / "docs" / "real_overlays.jpg")
+        result["real"] = real_overlays(args.weights, args.real_out, flip=args.flip)
     out = ROOT / "experiments" / "tab" / "results" / f"eval_{name}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1))

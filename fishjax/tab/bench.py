@@ -35,18 +35,20 @@ def synthetic_jpegs(n: int = 20, seed: int = 9090) -> list[bytes]:
         return [f.read_bytes() for f in files]
 
 
-def bench_tab(weights=None, n_frames: int = 20, reps: int = 3, frames: list[bytes] | None = None) -> dict:
+def bench_tab(weights=None, n_frames: int = 20, reps: int = 3, frames: list[bytes] | None = None,
+              flip: bool = False) -> dict:
     """Median ms per frame of each stage and of their sum; compile time apart.
 
     weights: a TAB weights file or training workdir (default: the bundled model).
-    Every frame is run `reps` times (after one warm-up pass over all frames).
+    Every frame is run `reps` times (after one warm-up pass over all frames).  flip: with flip
+    averaging (`fishjax.tab.flip`), the frame and its mirror in one batch of 2.
     """
     import cv2
     import jax
 
     from fishjax.tab.predict import Predictor
 
-    predictor = Predictor.from_file(weights)
+    predictor = Predictor.from_file(weights, flip=flip)
     frames = frames or synthetic_jpegs(n_frames)
     h, w = predictor.model_cfg.input_hw
     t0 = time.perf_counter()
@@ -83,7 +85,7 @@ def bench_tab(weights=None, n_frames: int = 20, reps: int = 3, frames: list[byte
         "fps": round(1e3 / float(np.median(full)), 1),
         "compile_s": round(compile_s, 2),
         "frames": len(frames), "reps": reps, "robots_found_median": float(np.median(found)),
-        "backbone": predictor.model_cfg.backbone, "input_hw": list(predictor.model_cfg.input_hw),
+        "backbone": predictor.model_cfg.backbone, "flip": flip, "input_hw": list(predictor.model_cfg.input_hw),
         "devices": len(jax.devices()), "cpu_count": os.cpu_count(),
         "load_avg_1min": round(os.getloadavg()[0], 2),
     }

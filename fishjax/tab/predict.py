@@ -33,23 +33,31 @@ class ParseConfig:
 class Predictor:
     """Runs a TAB model on images.  variables = {"params", "batch_stats"}."""
 
-    def __init__(self, model_cfg, variables, parse: ParseConfig = ParseConfig()):
+    def __init__(self, model_cfg, variables, parse: ParseConfig = ParseConfig(), flip: bool = False):
+        """flip: average the estimator maps over the frame and its mirror image (`fishjax.tab.flip`;
+        more precise where robots touch, ~1.5x the network time)."""
         import jax
 
         from fishjax.models.tab import make_tab
+        from fishjax.tab.flip import flip_averaged
 
         self.model_cfg = model_cfg
         self.model = make_tab(model_cfg)
         check_variables(self.model, model_cfg, variables)
         self.variables = variables
         self.parse_cfg = parse
-        self._forward = jax.jit(lambda v, x: self.model.apply(v, x.astype("float32") / 255.0, train=False)[0])
+        self.flip = flip
+        apply = lambda v, x: self.model.apply(v, x, train=False)[0]
+        if flip:
+            self._forward = jax.jit(lambda v, x: flip_averaged(apply, v, x.astype("float32") / 255.0))
+        else:
+            self._forward = jax.jit(lambda v, x: apply(v, x.astype("float32") / 255.0))
 
     @classmethod
-    def from_file(cls, path=None, parse: ParseConfig = ParseConfig()) -> "Predictor":
+    def from_file(cls, path=None, parse: ParseConfig = ParseConfig(), flip: bool = False) -> "Predictor":
         """Load weights written by `export_weights` (default: the bundled ones)."""
         model_cfg, variables = load_weights(path)
-        return cls(model_cfg, variables, parse)
+        return cls(model_cfg, variables, parse, flip)
 
     # -- stages -------------------------------------------------------------------------------
     def preprocess(self, img: np.ndarray):
