@@ -12,8 +12,10 @@ more distinct touching frames are the lever not yet pulled since stage 5 (experi
     python experiments/tab/evaluate.py --weights experiments/tab/runs/cpu_touch5/tab_weights.msgpack --name cpu_touch5 --no-real
     python experiments/tab/evaluate.py --weights experiments/tab/runs/cpu_touch5/tab_weights.msgpack --name val_cpu_touch5 --data data/synth_tab --no-real
 
-Needs data/synth_tab (seed 100, see cpu_synth.py).  Time and scores: experiments/tab/README.md,
-"More touching stills, stage 17n".
+Needs data/synth_tab (seed 100, see cpu_synth.py).  24 min here, alone.  Measured (session 17; AP
+all / touching / apart): seed 7 0.963 / 0.923 / 0.989, validation 0.958 / 0.924 / 0.993, against
+stage 13's 0.962 / 0.923 / 0.989 and 0.956 / 0.915 / 0.992.  Not bundled: nothing gained on seed 7,
+tracking mixed (experiments/tab/README.md, "More touching stills, stage 17n").
 """
 
 from pathlib import Path
