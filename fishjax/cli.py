@@ -207,7 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint", default=None, help="weights file or training workdir (default: bundled)")
     p.add_argument("--flip", action="store_true",
                    help="average the estimator maps over each image and its mirror (more precise where robots "
-                        "touch, ~1.5x the network time)")
+                        "touch, ~1.56x the time per frame)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_predict)
 

@@ -10,8 +10,11 @@ A map's cell j is centred on input pixel j*s + (s-1)/2 (`fishjax.ops.heatmaps.ce
 mirror of pixel x is W-1-x, which is the centre of cell W/s-1-j: mirroring a map's columns is
 exact, with no sub-cell shift, when W is a multiple of the stride s (TAB inputs are multiples of 32).
 
-Measured (experiments/tab/README.md, "Flip averaging"): +0.011 touching AP on the seed-7 stills for
-the bundled model, at ~1.5x the network time.
+With an offset head the mirror's offsets are averaged the same way and read at the averaged map's
+peaks; with `offset_residual` that is an approximation (each view's corrections are to its own fit).
+
+Measured (experiments/tab/README.md, "Flip averaging at test time"): +0.010 touching AP on the
+seed-7 stills for the bundled model (gap 0.066 -> 0.056), at 1.56x the time per frame.
 """
 
 from __future__ import annotations

@@ -35,7 +35,7 @@ class Predictor:
 
     def __init__(self, model_cfg, variables, parse: ParseConfig = ParseConfig(), flip: bool = False):
         """flip: average the estimator maps over the frame and its mirror image (`fishjax.tab.flip`;
-        more precise where robots touch, ~1.5x the network time)."""
+        more precise where robots touch, ~1.56x the time per frame)."""
         import jax
 
         from fishjax.models.tab import make_tab
