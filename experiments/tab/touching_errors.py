@@ -4,7 +4,7 @@ parts with no heatmap peak of their kind within 4 px, in the network's heatmaps 
 (so parsing apart); the error of the parts near another robot (within 14 px of its labelled midline)
 against the rest, parsed from the network's heatmaps and from the targets; then the upper bound of rescoring (each prediction's score set to its true OKS).
 
-    python experiments/tab/touching_errors.py [--weights W] [--data data/synth_tab]
+    python experiments/tab/touching_errors.py [--weights W] [--data data/synth_tab] [--flip]
 
 Session 10, bundled weights, validation stills (seed 100): 394 robots in 78 touching frames, 8 missed,
 41 heads > 4 px off (25 within 8 px), 19 tails; no peak within 4 px, network / target heatmaps:
@@ -170,6 +170,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--weights", default=None)
     ap.add_argument("--data", default="data/synth_tab")
+    ap.add_argument("--flip", action="store_true", help="flip averaging (fishjax predict --flip)")
     args = ap.parse_args()
     from fishjax.data import load_split
     from fishjax.eval import evaluate_pose
@@ -177,7 +178,7 @@ def main() -> None:
 
     coco = load_split(args.data, "testImages")
     touch = touching_images(coco)
-    predictor = Predictor.from_file(args.weights)
+    predictor = Predictor.from_file(args.weights, flip=args.flip)
     samples = [s for s in coco.samples if s.image_id in touch]
     forwards = forward_all(predictor, [cv2.imread(str(s.path)) for s in samples])  # one pass for both uses
     robots = [predictor.parse(outputs, 0, lb) for outputs, lb in forwards]
@@ -197,7 +198,8 @@ def main() -> None:
     if "offsets" in forwards[0][0]:  # an offset head: its peaks against the heatmap fit's, same outputs
         from dataclasses import replace
 
-        fit = Predictor(predictor.model_cfg, predictor.variables, replace(predictor.parse_cfg, offsets=False))
+        fit = Predictor(predictor.model_cfg, predictor.variables, replace(predictor.parse_cfg, offsets=False),
+                        flip=args.flip)
         sources.insert(1, ("fit", [fit.parse(outputs, 0, lb) for outputs, lb in forwards]))
     for src, rs in sources:
         e = part_errors(samples, rs)

@@ -13,18 +13,17 @@ from pathlib import Path
 import numpy as np
 
 
-def _errors_png(out_png, out, params, title):
-    import matplotlib
-
-    matplotlib.use("Agg")
+def errors_figure(out, params, title: str = "", world: int = 0):
+    """Radius and gap error of every robot over time, one world of a rollout (`evaluate.rollout`
+    output: (W, T, R) arrays), phase switches dashed: a matplotlib Figure."""
     import matplotlib.pyplot as plt
 
     from fishjax.formation import env as E
 
     dt = params.world.dt_s
-    er = np.asarray(out["radius_err_m"])[0]
-    eg = np.rad2deg(np.asarray(out["gap_err_rad"]))[0]
-    phase = np.asarray(out["phase"])[0]
+    er = np.asarray(out["radius_err_m"])[world]
+    eg = np.rad2deg(np.asarray(out["gap_err_rad"]))[world]
+    phase = np.asarray(out["phase"])[world]
     t = (np.arange(er.shape[0]) + 1) * dt
     fig, axes = plt.subplots(2, 1, figsize=(9, 4.6), sharex=True)
     for k in range(er.shape[1]):
@@ -41,6 +40,16 @@ def _errors_png(out_png, out, params, title):
         axes[0].text(t[idx[0]] + 0.5, 12, E.FORMATIONS[p], fontsize=8)
     axes[0].legend(fontsize=7, loc="lower right")
     fig.tight_layout()
+    return fig
+
+
+def _errors_png(out_png, out, params, title):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = errors_figure(out, params, title)
     fig.savefig(out_png, dpi=90)
     plt.close(fig)
     return Path(out_png)
