@@ -2,9 +2,9 @@
 
 The network sees the frame and its mirror image in one batch; the mirror's heatmaps, part affinity
 fields and offsets are mirrored back (a PAF's or an offset's x component changes sign) and averaged
-with the frame's own.  The boxes are the frame's own: parsing restricts grouping to them, and a
-box's sub-cell decoding is not worth a second opinion.  The head/body/tail parts have no left and
-right, so no channels swap.
+with the frame's own.  The boxes are the frame's alone: parsing uses them only to say which peaks may
+be grouped into one robot, not where the parts are.  The head/body/tail parts have no left and right,
+so no channels swap.
 
 A map's cell j is centred on input pixel j*s + (s-1)/2 (`fishjax.ops.heatmaps.cell_to_px`); the
 mirror of pixel x is W-1-x, which is the centre of cell W/s-1-j: mirroring a map's columns is
