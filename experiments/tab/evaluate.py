@@ -125,15 +125,19 @@ def main() -> int:
     p.add_argument("--no-offsets", action="store_true",
                    help="a model with an offset head: place peaks by the heatmap fit instead (its ablation)")
     p.add_argument("--flip", action="store_true", help="flip averaging (fishjax predict --flip)")
-    p.add_argument("--real-out", default=str(ROOT / "docs" / "real_overlays.jpg"), help="the real frames' overlay image")
+    p.add_argument("--real-out", default=None,
+                   help="the real frames' overlay image (default docs/real_overlays.jpg, _flip.jpg with --flip)")
     args = p.parse_args()
     from fishjax.runtime import enable_compilation_cache
 
     enable_compilation_cache()
-    name = args.name or Path(args.weights).stem
+    suffix = "_flip" if args.flip else ""
+    name = args.name or Path(args.weights).stem + suffix
     result = score(args.weights, args.data, offsets=not args.no_offsets, flip=args.flip)
+    result["flip"] = args.flip
     if not args.no_real:
-        result["real"] = real_overlays(args.weights, args.real_out, flip=args.flip)
+        real_out = args.real_out or ROOT / "docs" / f"real_overlays{suffix}.jpg"
+        result["real"] = real_overlays(args.weights, real_out, flip=args.flip)
     out = ROOT / "experiments" / "tab" / "results" / f"eval_{name}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1))

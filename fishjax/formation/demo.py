@@ -15,7 +15,7 @@ import numpy as np
 
 def errors_figure(out, params, title: str = "", world: int = 0):
     """Radius and gap error of every robot over time, one world of a rollout (`evaluate.rollout`
-    output: (W, T, R) arrays), phase switches dashed: a matplotlib Figure."""
+    output: errors (W, T, R), phase (W, T)), phase switches dashed: a matplotlib Figure."""
     import matplotlib.pyplot as plt
 
     from fishjax.formation import env as E

@@ -5,7 +5,7 @@ fixed seed, so no dataset is needed):
 
     decode   cv2.imdecode of the JPEG bytes                -> (480, 752, 3) uint8 BGR
     resize   letterbox to the network input (416x288)       -> uint8
-    network  the jitted TAB forward pass, batch 1, results on the host
+    network  the jitted TAB forward pass, batch 1 (2 with --flip: the frame and its mirror), results on the host
     parse    boxes + NMS, keypoint peaks, PAF grouping       -> robots in native px
 
 `tab_full_ms` is the median over frames of the sum of the stages, after warm-up; the network's
@@ -92,7 +92,8 @@ def bench_tab(weights=None, n_frames: int = 20, reps: int = 3, frames: list[byte
 
 
 def format_bench(r: dict) -> str:
-    return (f"TAB ({r['backbone']}, input {r['input_hw'][1]}x{r['input_hw'][0]}) per 752x480 frame, median of "
+    flip = ", flip-averaged: batch 2" if r.get("flip") else ""
+    return (f"TAB ({r['backbone']}, input {r['input_hw'][1]}x{r['input_hw'][0]}{flip}) per 752x480 frame, median of "
             f"{r['frames']} frames x {r['reps']}: {r['tab_full_ms']:.1f} ms ({r['fps']:.1f} fps) = decode "
             f"{r['decode_ms']:.1f} + resize {r['resize_ms']:.1f} + network {r['network_ms']:.1f} + parse "
             f"{r['parse_ms']:.1f} ms; compile {r['compile_s']:.1f} s; load average {r['load_avg_1min']}")

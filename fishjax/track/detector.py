@@ -140,6 +140,9 @@ class TABDetector:
 
         if crop % 32:
             raise ValueError(f"crop must be a multiple of 32 (TAB's stride), got {crop}")
+        if getattr(predictor, "flip", False):
+            raise ValueError("the tracker runs TAB in one pass (its ROI crops are not flip-averaged): "
+                             "pass a Predictor built with flip=False")
         self.predictor = predictor
         self.slots, self.crop = int(slots), int(crop)
         self.groups = slot_groups(self.slots, group_size)
