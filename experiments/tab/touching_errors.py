@@ -198,8 +198,7 @@ def main() -> None:
     if "offsets" in forwards[0][0]:  # an offset head: its peaks against the heatmap fit's, same outputs
         from dataclasses import replace
 
-        fit = Predictor(predictor.model_cfg, predictor.variables, replace(predictor.parse_cfg, offsets=False),
-                        flip=args.flip)
+        fit = Predictor(predictor.model_cfg, predictor.variables, replace(predictor.parse_cfg, offsets=False))
         sources.insert(1, ("fit", [fit.parse(outputs, 0, lb) for outputs, lb in forwards]))
     for src, rs in sources:
         e = part_errors(samples, rs)

@@ -47,11 +47,9 @@ class Predictor:
         self.variables = variables
         self.parse_cfg = parse
         self.flip = flip
-        apply = lambda v, x: self.model.apply(v, x, train=False)[0]
-        if flip:
-            self._forward = jax.jit(lambda v, x: flip_averaged(apply, v, x.astype("float32") / 255.0))
-        else:
-            self._forward = jax.jit(lambda v, x: apply(v, x.astype("float32") / 255.0))
+        apply = lambda v, x: self.model.apply(v, x, train=False)[0]  # noqa: E731
+        net = (lambda v, x: flip_averaged(apply, v, x)) if flip else apply
+        self._forward = jax.jit(lambda v, x: net(v, x.astype("float32") / 255.0))
 
     @classmethod
     def from_file(cls, path=None, parse: ParseConfig = ParseConfig(), flip: bool = False) -> "Predictor":

@@ -140,7 +140,7 @@ class TABDetector:
 
         if crop % 32:
             raise ValueError(f"crop must be a multiple of 32 (TAB's stride), got {crop}")
-        if getattr(predictor, "flip", False):
+        if predictor.flip:
             raise ValueError("the tracker runs TAB in one pass (its ROI crops are not flip-averaged): "
                              "pass a Predictor built with flip=False")
         self.predictor = predictor
