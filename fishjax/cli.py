@@ -120,11 +120,12 @@ def _predict(args) -> int:
     import json
     from pathlib import Path
 
-    from fishjax.tab.predict import Predictor
+    from fishjax.tab.predict import IMAGE_SUFFIXES, Predictor
 
-    predictor = Predictor.from_file(args.checkpoint, flip=args.flip)
     source = Path(args.source)
     if source.is_dir():
+        frame_wh = _first_frame_wh(sorted(p for p in source.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES))
+        predictor = Predictor.from_file(args.checkpoint, flip=args.flip, robot_length=args.robot_length, frame_wh=frame_wh)
         results = predictor.predict_folder(source, progress=not args.quiet)
         n = len([p for p in source.iterdir()])
     elif source.suffix == ".json":
@@ -133,6 +134,8 @@ def _predict(args) -> int:
         coco = load_coco(source, on_error="skip")
         for record, reason in coco.skipped:
             print(f"warning: skipped {record}: {reason}", file=sys.stderr)
+        frame_wh = (coco.samples[0].width, coco.samples[0].height) if coco.samples else (752, 480)
+        predictor = Predictor.from_file(args.checkpoint, flip=args.flip, robot_length=args.robot_length, frame_wh=frame_wh)
         results = predictor.predict_coco(coco, progress=not args.quiet)
         predictor.skipped += coco.skipped
         n = len(coco.samples) + len(coco.skipped)
@@ -142,6 +145,26 @@ def _predict(args) -> int:
     print(f"{len(results)} robots in {n - len(predictor.skipped)} images -> {args.out}"
           f" ({len(predictor.skipped)} skipped)")
     return 0
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a float > 0."""
+    x = float(text)
+    if not x > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return x
+
+
+def _first_frame_wh(files) -> tuple[int, int]:
+    """(w, h) of the first readable image of files (752x480 when none is): the frame size that
+    `--robot-length` is measured in."""
+    import cv2
+
+    for f in files:
+        img = cv2.imread(str(f))
+        if img is not None:
+            return img.shape[1], img.shape[0]
+    return 752, 480
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -208,6 +231,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--flip", action="store_true",
                    help="average the estimator maps over each image and its mirror (more precise where robots "
                         "touch, ~1.56x the time per frame)")
+    p.add_argument("--robot-length", type=positive_float, default=None, metavar="PX",
+                   help="your robots' median head-body-tail length in your frames' pixels (fishjax check prints "
+                        "it for a labelled set; ours ~96 px at 752x480), when they look larger or smaller than "
+                        "ours: the input is resized so they appear at the size the weights were trained on")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_predict)
 

@@ -54,6 +54,9 @@ def test_train_resume_and_predict(data, tmp_path, capsys):
     assert main(["predict", str(data / "testing" / "testImages.json"), "--out", str(out), "--checkpoint", str(work),
                  "--quiet"]) == 0
     assert isinstance(json.loads(out.read_text()), list)
+    assert main(["predict", str(data / "testing" / "testImages"), "--out", str(out), "--checkpoint", str(work),
+                 "--robot-length", "80", "--quiet"]) == 0  # a folder, robots told smaller than labelled
+    assert isinstance(json.loads(out.read_text()), list)
     _check_weights_files(data, work, tmp_path, capsys)
 
 
@@ -116,6 +119,24 @@ def _check_weights_files(data, work, tmp_path, capsys):
     head = off["params"]["estimator"].pop("offsets")
     assert off_cfg.keypoint_offsets and not np.any(head["kernel"]) and not np.any(head["bias"])
     jax.tree.map(np.testing.assert_array_equal, off, final)
+
+    # Fine-tuning: model=None takes the weights' own config; match_robot_length sizes the input to the
+    # labels' robots.  Weights that say they were trained on robots 0.7x as long as these run at ~0.7x.
+    small = dict(config, estimator_features=[16, 16, 16])
+    small["robot_length_px"] = 0.7 * config["robot_length_px"]
+    payload["config"] = json.dumps(small)
+    (tmp_path / "small.msgpack").write_bytes(serialization.msgpack_serialize(payload))
+    assert _train(data, tmp_path / "ft6", 0, ["model=None", f"init_from='{tmp_path / 'small.msgpack'}'",
+                                              "match_robot_length=True"]) == 0
+    matched = json.loads((tmp_path / "ft6" / "model_config.json").read_text())
+    assert matched["input_hw"] == [192, 288]  # 0.7 x 416 = 291 -> 288; the frame's height at that scale
+    zoom = 288 / 416  # the letterbox of 752x480 into 288x192 is width-limited
+    assert matched["robot_length_px"] == pytest.approx(config["robot_length_px"] * zoom, abs=0.05)
+    assert _train(data, tmp_path / "ft7", 0, ["model=None", "init_from='bundled'"]) == 0
+    assert load_weights(tmp_path / "ft7" / "tab_weights.msgpack")[0] == load_weights(None)[0]
+    capsys.readouterr()
+    assert _train(data, tmp_path / "ft8", 0, ["model=None"]) != 0
+    assert "set init_from" in capsys.readouterr().err
 
     jpegs = [p.read_bytes() for p in sorted((data / "testing" / "testImages").glob("*.jpg"))[:2]]
     r = bench_tab(work, frames=jpegs, reps=1)
@@ -207,6 +228,32 @@ def test_parsing_follows_the_models_robot_length():
     # the short heads out to a default head's length: every robot has a part > 10 native px off.
     got = sorted((r["keypoints"][:, :2] for r in default), key=lambda p: p[0, 0])
     assert len(got) == 2 and all(not np.linalg.norm(g - w, axis=1).max() < 10.0 for g, w in zip(got, want))
+
+
+def test_a_model_told_the_robot_length_runs_where_robots_look_as_trained():
+    """at_robot_length: robots 0.7x as long (a higher camera) get an input ~1/0.7x as large, in
+    multiples of 32, on which they measure what the network was trained on; the gates and anchors
+    are what the robots then measure; the trained length gives the trained input; a bad length raises."""
+    from fishjax.data.pipeline import letterbox_params
+    from fishjax.models.tab import TABConfig
+    from fishjax.tab.predict import at_robot_length
+
+    cfg = TABConfig(backbone="tiny", detector=False, estimator_features=(16, 16, 16))  # 416x288, 53 px
+    trained = cfg.robot_length_px / letterbox_params((752, 480), (416, 288)).scale  # ~96 native px
+    same = at_robot_length(cfg, trained)
+    assert same.input_hw == cfg.input_hw and np.isclose(same.robot_length_px, cfg.robot_length_px)
+    for length, frame in ((0.7 * trained, (752, 480)), (1.3 * trained, (752, 480)), (0.5 * trained, (1280, 720))):
+        got = at_robot_length(cfg, length, frame)
+        h, w = got.input_hw
+        assert h % 32 == 0 and w % 32 == 0
+        scale = letterbox_params(frame, (w, h)).scale
+        assert np.isclose(got.robot_length_px, length * scale)  # the gates: what the robots measure
+        assert abs(got.robot_length_px / cfg.robot_length_px - 1) < 0.07  # ... near the trained size
+        ratio = got.robot_length_px / cfg.robot_length_px
+        assert np.allclose(np.asarray(got.anchors), np.asarray(cfg.anchors) * ratio)
+    assert at_robot_length(cfg, 0.7 * trained).input_hw == (384, 608)  # scale 0.8: 0.553 / 0.7 = 0.790 wanted
+    with pytest.raises(ValueError, match="robot length"):
+        at_robot_length(cfg, 0.0)
 
 
 def test_a_model_run_at_another_input_size_parses_robots_in_native_px():

@@ -515,6 +515,46 @@ def test_roi_detections_agree_with_whole_frame(video):
         assert (dist < 4.0).mean() >= 0.75  # most robots found, where they are, in frame pixels
 
 
+@pytest.mark.skipif(not BUNDLED_TAB.is_file(), reason="no bundled TAB weights (fishjax/weights/tab.msgpack) yet")
+def test_bundled_tab_told_the_robot_length_finds_heads_of_smaller_robots(video):
+    """Frames shrunk 0.7x about their centre (a higher camera): the bundled TAB as it is puts most heads
+    far off (its gates expect robots of its own size); told the robots' length, it finds them."""
+    import cv2
+
+    from fishjax.data.coco import read_image, video_frames
+    from fishjax.ops.grouping import LIMB_FRACTIONS
+    from fishjax.tab.predict import Predictor
+
+    s_, w, h = 0.7, 752, 480
+    sw, sh = round(w * s_), round(h * s_)
+    x0, y0 = (w - sw) // 2, (h - sh) // 2
+    frames, heads, lengths = [], [], []
+    for s in video_frames(load_coco(video))[:3]:
+        small = np.full((h, w, 3), 128, np.uint8)
+        small[y0:y0 + sh, x0:x0 + sw] = cv2.resize(read_image(s), (sw, sh), interpolation=cv2.INTER_AREA)
+        kp = s.keypoints.copy()
+        kp[..., 0] = (kp[..., 0] + 0.5) * sw / w - 0.5 + x0
+        kp[..., 1] = (kp[..., 1] + 0.5) * sh / h - 0.5 + y0
+        ok = (kp[:, 0, 2] > 0) & (kp[:, 1, 2] > 0)
+        frames.append(small)
+        heads.append(kp[ok, 0, :2])
+        lengths += list(np.linalg.norm(kp[ok, 0, :2] - kp[ok, 1, :2], axis=-1) / LIMB_FRACTIONS[0])
+    length = float(np.median(lengths))  # ~67 px: 0.7 x ours
+
+    def share_of_heads_found(predictor):
+        near = []
+        for img, gt in zip(frames, heads):
+            got = np.array([r["keypoints"][0, :2] for r in predictor.predict_images([img])[0]]).reshape(-1, 2)
+            d = np.linalg.norm(gt[:, None] - got[None], axis=-1).min(1) if len(got) else np.full(len(gt), np.inf)
+            near += list(d < 3.0)
+        return np.mean(near)
+
+    told = Predictor.from_file(robot_length=length)
+    assert told.model_cfg.input_hw[1] > 600  # the frame resized ~1/0.7x
+    assert share_of_heads_found(told) >= 0.8
+    assert share_of_heads_found(Predictor.from_file()) <= 0.5
+
+
 def test_roi_slot_groups_run_concurrently_give_one_batchs_detections(video, tiny_tab):
     """Crops split over two concurrent calls (3 + 2 slots; the second skipped when unused) find
     exactly what one 5-slot call finds, in the same order."""

@@ -56,13 +56,15 @@ def touching_images(coco) -> set:
     return out
 
 
-def score(weights, data, offsets: bool = True, flip: bool = False) -> dict:
+def score(weights, data, offsets: bool = True, flip: bool = False, robot_length: float | None = None) -> dict:
     from fishjax.data import load_split
     from fishjax.eval import evaluate_pose
     from fishjax.tab.predict import ParseConfig, Predictor
 
     coco = load_split(data, "testImages")
-    predictor = Predictor.from_file(weights, ParseConfig(offsets=offsets), flip=flip)
+    frame_wh = (coco.samples[0].width, coco.samples[0].height)
+    predictor = Predictor.from_file(weights, ParseConfig(offsets=offsets), flip=flip, robot_length=robot_length,
+                                    frame_wh=frame_wh)
     results = predictor.predict_coco(coco)
     touching = touching_images(coco)
     apart = {s.image_id for s in coco.samples} - touching
@@ -72,6 +74,7 @@ def score(weights, data, offsets: bool = True, flip: bool = False) -> dict:
         r = evaluate_pose(coco, results, image_ids=ids)
         out[name] = {k: r.get(k) for k in keys}
         out[name]["images"] = len(coco.samples) if ids is None else len(ids)
+    out["input_hw"] = list(predictor.model_cfg.input_hw)
     out["robots_predicted"] = len(results)
     out["robots_labelled"] = int(sum(len(s.keypoints) for s in coco.samples))
     return out
@@ -125,6 +128,8 @@ def main() -> int:
     p.add_argument("--no-offsets", action="store_true",
                    help="a model with an offset head: place peaks by the heatmap fit instead (its ablation)")
     p.add_argument("--flip", action="store_true", help="flip averaging (fishjax predict --flip)")
+    p.add_argument("--robot-length", type=float, default=None, metavar="PX",
+                   help="the robots' head-body-tail length in the test frames (fishjax predict --robot-length)")
     p.add_argument("--real-out", default=None,
                    help="the real frames' overlay image (default docs/real_overlays.jpg, _flip.jpg with --flip)")
     args = p.parse_args()
@@ -133,8 +138,9 @@ def main() -> int:
     enable_compilation_cache()
     suffix = "_flip" if args.flip else ""
     name = args.name or Path(args.weights).stem + suffix
-    result = score(args.weights, args.data, offsets=not args.no_offsets, flip=args.flip)
+    result = score(args.weights, args.data, offsets=not args.no_offsets, flip=args.flip, robot_length=args.robot_length)
     result["flip"] = args.flip
+    result["robot_length"] = args.robot_length
     if not args.no_real:
         real_out = args.real_out or ROOT / "docs" / f"real_overlays{suffix}.jpg"
         result["real"] = real_overlays(args.weights, real_out, flip=args.flip)

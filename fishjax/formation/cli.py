@@ -12,6 +12,8 @@ import json
 import sys
 from pathlib import Path
 
+from fishjax.cli import positive_float as _positive_float  # a settled part of 0 s would use the whole phase
+
 BUNDLED = Path(__file__).resolve().parent.parent / "weights" / "formation_policy.msgpack"
 
 
@@ -129,12 +131,6 @@ def _bench(args) -> int:
     return 0
 
 
-def _positive_float(text: str) -> float:
-    """argparse type: a float > 0 (a settled part of 0 s would make the metrics use the whole phase)."""
-    x = float(text)
-    if not x > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
-    return x
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:

@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import json
+import math
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -52,9 +53,14 @@ class Predictor:
         self._forward = jax.jit(lambda v, x: net(v, x.astype("float32") / 255.0))
 
     @classmethod
-    def from_file(cls, path=None, parse: ParseConfig = ParseConfig(), flip: bool = False) -> "Predictor":
-        """Load weights written by `export_weights` (default: the bundled ones)."""
+    def from_file(cls, path=None, parse: ParseConfig = ParseConfig(), flip: bool = False,
+                  robot_length: float | None = None, frame_wh: tuple[int, int] = (752, 480)) -> "Predictor":
+        """Load weights written by `export_weights` (default: the bundled ones).  robot_length: the
+        robots' head-body-tail length in px of frames of size frame_wh, when they look larger or
+        smaller than the weights were trained on (`at_robot_length`)."""
         model_cfg, variables = load_weights(path)
+        if robot_length is not None:
+            model_cfg = at_robot_length(model_cfg, robot_length, frame_wh)
         return cls(model_cfg, variables, parse, flip)
 
     # -- stages -------------------------------------------------------------------------------
@@ -235,6 +241,36 @@ def at_input_size(model_cfg, input_hw, native_wh: tuple[int, int] = (752, 480)):
     return dataclasses.replace(model_cfg, input_hw=(h, w),
                                anchors=tuple(tuple(float(v) * zoom for v in a) for a in model_cfg.anchors),
                                robot_length_px=float(model_cfg.robot_length_px) * zoom)
+
+
+def at_robot_length(model_cfg, robot_length_px: float, frame_wh: tuple[int, int] = (752, 480)):
+    """The same network for frames (w, h) = frame_wh in which a robot is robot_length_px long.
+
+    robot_length_px: the median head-body-tail length of a robot in those frames' pixels, as
+    `fishjax check` prints it for a labelled set (ours: ~96 px in a 752x480 frame).  A camera that
+    hangs higher, or a smaller frame, shows the robots smaller, and a network trained on one size
+    finds little at another (the bundled weights on our stills shrunk 0.7x: AP 0.001; README of
+    experiments/tab, "Robots of another size").  So the input is resized (multiples of 32, the frame's
+    letterbox as before) until the robots appear at the size the network was trained on, and the
+    anchors and parsing gates follow what the robots then measure in input px.
+    """
+    import dataclasses
+
+    from fishjax.data.pipeline import letterbox_params
+
+    if not robot_length_px > 0:
+        raise ValueError(f"robot length {robot_length_px!r}: expected a positive length in pixels")
+    h, w = model_cfg.input_hw
+    scale = letterbox_params(frame_wh, (w, h)).scale
+    trained = model_cfg.robot_length_px / scale  # in frame px
+    want = scale * trained / robot_length_px  # the letterbox scale that shows the robots as trained
+    # The side whose multiple of 32 comes nearest sets the scale; the other is the smallest that holds it.
+    scale = min((max(32, 32 * round(v * want / 32)) / v for v in frame_wh), key=lambda s: abs(s - want))
+    hw = tuple(max(32, 32 * math.ceil(v * scale / 32 - 1e-6)) for v in frame_wh[::-1])
+    cfg = at_input_size(model_cfg, hw, frame_wh)  # robots of the trained length, measured at this input
+    g = robot_length_px / trained  # ... and those of this camera
+    return dataclasses.replace(cfg, anchors=tuple(tuple(float(v) * g for v in a) for a in cfg.anchors),
+                               robot_length_px=float(cfg.robot_length_px) * g)
 
 
 def load_weights(path=None):

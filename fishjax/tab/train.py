@@ -25,7 +25,7 @@ from fishjax.tab.loss import LossConfig
 class TrainConfig:
     """Everything a TAB run depends on.  Experiment files under experiments/tab/ build one."""
 
-    model: TABConfig = field(default_factory=TABConfig)
+    model: TABConfig | None = field(default_factory=TABConfig)  # None: the init_from weights' (fine-tuning)
     loss: LossConfig = field(default_factory=LossConfig)
     data: str = "data/synth"  # dataset root in the Robotic-Fish-Pose-Dataset layout
     train_split: str = "trainImages"
@@ -50,7 +50,10 @@ class TrainConfig:
     eval_images: int = 100
     fit_anchors: bool = True  # k-means the 9 anchors on the training boxes before step 0
     fit_robot_length: bool = True  # measure model.robot_length_px on the training keypoints before step 0
-    init_from: str | None = None  # start from these weights (export_weights file; anchors kept from it)
+    init_from: str | None = None  # start from these weights (export_weights file or "bundled"; anchors kept from it)
+    # with init_from: run at the input size where these labels' robots look as the weights' did, with the
+    # parsing gates set to them (`tab.predict.at_robot_length`): a camera that shows the robots smaller
+    match_robot_length: bool = False
 
     def replace(self, **kw) -> "TrainConfig":
         return dataclasses.replace(self, **kw)
@@ -274,15 +277,20 @@ def _resolve_model_config(cfg: TrainConfig, coco, workdir: Path) -> TABConfig:
     if cfg.init_from:
         from fishjax.tab.predict import load_weights
 
-        file_cfg, _ = load_weights(cfg.init_from)
+        file_cfg, _ = load_weights(_init_path(cfg.init_from))
         model_cfg = file_cfg
+        run_cfg = file_cfg if cfg.model is None else cfg.model
         fitted = dict(anchors=None, robot_length_px=None)
-        if _grown(file_cfg, cfg.model):  # new skips, offsets, refinement and cascade start at zero, a wider head kernel with the old at its centre
-            model_cfg = dataclasses.replace(file_cfg, **{f: getattr(cfg.model, f) for f in _GROWN_FIELDS})
-        mine, theirs = (dict(model_config_to_json(m), **fitted) for m in (cfg.model, model_cfg))
+        if _grown(file_cfg, run_cfg):  # new skips, offsets, refinement and cascade start at zero, a wider head kernel with the old at its centre
+            model_cfg = dataclasses.replace(file_cfg, **{f: getattr(run_cfg, f) for f in _GROWN_FIELDS})
+        mine, theirs = (dict(model_config_to_json(m), **fitted) for m in (run_cfg, model_cfg))
         if mine != theirs:
             raise ValueError(f"init_from {cfg.init_from}: its model config differs from this run's beyond the "
-                             f"anchors, robot length, added estimator skips, head kernel, offsets, refinement and cascade stages:\n  file: {file_cfg}\n  run:  {cfg.model}")
+                             f"anchors, robot length, added estimator skips, head kernel, offsets, refinement and cascade stages:\n  file: {file_cfg}\n  run:  {run_cfg}")
+        if cfg.match_robot_length:
+            model_cfg = _match_robot_length(coco, model_cfg)
+    elif cfg.model is None:
+        raise ValueError("model=None takes the model config of the init_from weights: set init_from (a weights file, or 'bundled')")
     else:
         model_cfg = _fit_to_labels(coco, cfg.model, anchors=cfg.fit_anchors and cfg.model.detector,
                                    robot_length=cfg.fit_robot_length)
@@ -294,11 +302,27 @@ def _load_initial_weights(state, model, model_cfg: TABConfig, path):
     """state with params and batch stats from an exported weights file (optimizer state fresh)."""
     from fishjax.tab.predict import check_variables, load_weights
 
-    file_cfg, variables = load_weights(path)
+    file_cfg, variables = load_weights(_init_path(path))
     if _grown(file_cfg, model_cfg):
         variables = _grow(variables, {"params": state.params, "batch_stats": state.batch_stats})
     check_variables(model, model_cfg, variables)
     return state.replace(params=variables["params"], batch_stats=variables.get("batch_stats", {}))
+
+
+def _match_robot_length(coco, model_cfg: TABConfig) -> TABConfig:
+    """model_cfg at the input size where the robots of coco look as model_cfg's did (`at_robot_length`,
+    measured on the labels as `_fit_to_labels` does, in the frame size of the first image)."""
+    from fishjax.data.pipeline import letterbox_params
+    from fishjax.tab.predict import at_robot_length
+
+    frame = (coco.samples[0].width, coco.samples[0].height)
+    measured = _fit_to_labels(coco, model_cfg, anchors=False, robot_length=True).robot_length_px  # input px
+    return at_robot_length(model_cfg, measured / letterbox_params(frame, model_cfg.input_hw[::-1]).scale, frame)
+
+
+def _init_path(init_from: str):
+    """init_from -> what `load_weights` takes: "bundled" is the package's weights (None)."""
+    return None if init_from == "bundled" else init_from
 
 
 # The model config fields a run may change from its init_from weights' (when `_grown` says it grows them).

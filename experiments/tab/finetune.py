@@ -1,0 +1,28 @@
+"""Fine-tune the bundled TAB weights on your own labels (the real dataset's layout).
+
+    fishjax check /path/to/your-dataset
+    fishjax train tab --config experiments/tab/finetune.py --workdir runs/finetune --set data=/path/to/your-dataset
+    fishjax predict /path/to/your-dataset/testing/testImages.json --out preds.json --checkpoint runs/finetune
+    fishjax eval pose --gt /path/to/your-dataset/testing/testImages.json --pred preds.json
+
+The network, its anchors and every setting of training are the bundled model's (`model=None` takes the
+config of the `init_from` weights); only the labels are yours.  If your camera shows the robots larger
+or smaller than ours (`fishjax check` prints their median head-body-tail length; ours ~96 px in a
+752x480 frame), the input is resized so they look as ours did, and parsing's gates are set to them
+(`match_robot_length`; the weights file written at the end carries that input size, so `predict`
+and `track --checkpoint` need nothing more).  The schedule is stage 13's (2000 steps at lr 5e-4
+after 100 warm-up steps, halved on plateau, cut 4x at 1400 and 1800), ~25-30 min on a 2-core CPU;
+rerun the same command to resume.  `--set steps=...` for a shorter or longer run.
+
+Measured (session 18, experiments/tab/README.md "Fine-tuning the bundled weights"): on the seed-100
+stills shrunk 0.7x (a higher camera; `rescaled_set.py`), scored on the seed-7 stills shrunk alike.
+"""
+
+from pathlib import Path
+
+from fishjax.config import load_config
+
+
+def get_config():
+    base = load_config(Path(__file__).with_name("cpu_skips4_more4.py"))  # stage 13's recipe
+    return base.replace(model=None, init_from="bundled", match_robot_length=True, data="data/mine", seed=18)

@@ -1,0 +1,86 @@
+"""A dataset seen by a camera farther away: every image shrunk by --scale about its centre, labels with it.
+
+Stands in for a lab whose camera hangs higher than ours (robots smaller in the frame), to measure what
+fine-tuning the bundled weights on such labels buys (experiments/tab/README.md, "Fine-tuning the bundled
+weights"):
+
+    python experiments/tab/rescaled_set.py --src data/synth_tab --out data/synth_tab_s070 --scale 0.7
+    python experiments/tab/rescaled_set.py --src data/synth_eval --out data/synth_eval_s070 --scale 0.7
+
+Each image keeps its size (752x480): the shrunk frame sits in the middle and the band around it is
+filled with the mean colour of the frame's outer 8 px (the floor beyond the pool), so no unlabelled
+robot appears there.  Keypoints and boxes are mapped, `area` scaled by scale^2; visibility is kept.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+SPLITS = (("training", "trainImages"), ("testing", "testImages"))
+
+
+def shrink(img: np.ndarray, scale: float) -> tuple[np.ndarray, tuple, tuple]:
+    """(H, W, 3) uint8 -> the same size with the frame shrunk by ~scale about its centre, and (sx, dx),
+    (sy, dy): a native point (x, y) (integer = pixel centre) lands at (x * sx + dx, y * sy + dy)."""
+    h, w = img.shape[:2]
+    sw, sh = round(w * scale), round(h * scale)
+    small = cv2.resize(img, (sw, sh), interpolation=cv2.INTER_AREA)
+    band = np.concatenate([img[:8].reshape(-1, 3), img[-8:].reshape(-1, 3), img[:, :8].reshape(-1, 3), img[:, -8:].reshape(-1, 3)])
+    out = np.empty_like(img)
+    out[:] = band.mean(0).round().astype(np.uint8)
+    x0, y0 = (w - sw) // 2, (h - sh) // 2
+    out[y0:y0 + sh, x0:x0 + sw] = small
+    # cv2.resize maps pixel centres: native x lands at (x + 0.5) * sw / w - 0.5, then shifted by x0
+    sx, sy = sw / w, sh / h
+    return out, (sx, x0 + 0.5 * sx - 0.5), (sy, y0 + 0.5 * sy - 0.5)
+
+
+def rescale_split(src: Path, out: Path, folder: str, split: str, scale: float) -> int:
+    ann_path = src / folder / f"{split}.json"
+    if not ann_path.is_file():
+        return 0
+    coco = json.loads(ann_path.read_text())
+    (out / folder / split).mkdir(parents=True, exist_ok=True)
+    offsets = {}
+    for im in coco["images"]:
+        img = cv2.imread(str(src / folder / split / im["file_name"]))
+        if img is None:
+            raise ValueError(f"{src / folder / split / im['file_name']}: unreadable")
+        small, mx, my = shrink(img, scale)
+        cv2.imwrite(str(out / folder / split / im["file_name"]), small, [cv2.IMWRITE_JPEG_QUALITY, 95])
+        offsets[im["id"]] = (mx, my)
+    for a in coco["annotations"]:
+        (sx, dx), (sy, dy) = offsets[a["image_id"]]
+        kp = np.asarray(a["keypoints"], float).reshape(-1, 3)
+        kp[:, 0], kp[:, 1] = kp[:, 0] * sx + dx, kp[:, 1] * sy + dy
+        a["keypoints"] = [round(float(v), 2) if i % 3 < 2 else int(v) for i, v in enumerate(kp.reshape(-1))]
+        x, y, bw, bh = a["bbox"]
+        a["bbox"] = [round(x * sx + dx, 2), round(y * sy + dy, 2), round(bw * sx, 2), round(bh * sy, 2)]
+        a["area"] = round(a["area"] * sx * sy, 1)
+    coco.setdefault("info", {})["rescaled"] = dict(src=str(src), scale=scale)
+    (out / folder / f"{split}.json").write_text(json.dumps(coco))
+    return len(coco["images"])
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--src", required=True, help="dataset root (training/, testing/)")
+    p.add_argument("--out", required=True)
+    p.add_argument("--scale", type=float, required=True, help="shrink factor, 0 < scale <= 1")
+    args = p.parse_args()
+    if not 0 < args.scale <= 1:
+        p.error(f"--scale must be in (0, 1], got {args.scale}")
+    for folder, split in SPLITS:
+        n = rescale_split(Path(args.src), Path(args.out), folder, split, args.scale)
+        if n:
+            print(f"{folder}/{split}: {n} images -> {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
