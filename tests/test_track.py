@@ -555,6 +555,35 @@ def test_bundled_tab_told_the_robot_length_finds_heads_of_smaller_robots(video):
     assert share_of_heads_found(Predictor.from_file()) <= 0.5
 
 
+@pytest.mark.skipif(not BUNDLED_TAB.is_file(), reason="no bundled TAB weights (fishjax/weights/tab.msgpack) yet")
+def test_tracker_told_the_robot_length_tracks_smaller_robots(video, tmp_path):
+    """The video shrunk 0.7x (experiments/tab/rescaled_set.py): told the robots' length, the tracker
+    (bundled TAB and IOL) keeps every robot with its identity, where it loses many without."""
+    import importlib.util
+
+    from fishjax.ops.grouping import LIMB_FRACTIONS
+    from fishjax.track.evaluate import evaluate_tracks
+    from fishjax.track.pipeline import build_tracker, track_source
+
+    path = Path(__file__).resolve().parents[1] / "experiments" / "tab" / "rescaled_set.py"
+    spec = importlib.util.spec_from_file_location("rescaled_set", path)
+    rescaled = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(rescaled)
+    assert rescaled.rescale_split(video.parents[1], tmp_path, "testing", "testVideos", 0.7) == 40
+    gt = tmp_path / "testing" / "testVideos.json"
+    kp = np.concatenate([s.keypoints for s in load_coco(gt).samples])
+    ok = (kp[:, 0, 2] > 0) & (kp[:, 1, 2] > 0)
+    length = float(np.median(np.linalg.norm(kp[ok, 0, :2] - kp[ok, 1, :2], axis=-1)) / LIMB_FRACTIONS[0])
+    reports = {}
+    for told in (length, None):
+        tracker = build_tracker(cfg=TrackerConfig(robots=4), robot_length=told)
+        track_source(gt, tmp_path / f"{told}.csv", tracker, progress=False)
+        reports[told] = evaluate_tracks(gt, tmp_path / f"{told}.csv")
+    assert reports[length]["mota"] >= 0.97 and reports[length]["id_switches"] == 0
+    assert reports[length]["rmse_body"] < 2.0
+    assert reports[None]["mota"] < 0.9
+
+
 def test_roi_slot_groups_run_concurrently_give_one_batchs_detections(video, tiny_tab):
     """Crops split over two concurrent calls (3 + 2 slots; the second skipped when unused) find
     exactly what one 5-slot call finds, in the same order."""

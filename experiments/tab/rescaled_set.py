@@ -6,6 +6,7 @@ weights"):
 
     python experiments/tab/rescaled_set.py --src data/synth_tab --out data/synth_tab_s070 --scale 0.7
     python experiments/tab/rescaled_set.py --src data/synth_eval --out data/synth_eval_s070 --scale 0.7
+    python experiments/tab/rescaled_set.py --src data/track/seed101 --out data/track/seed101_s070 --scale 0.7
 
 Each image keeps its size (752x480): the shrunk frame sits in the middle and the band around it is
 filled with the mean colour of the frame's outer 8 px (the floor beyond the pool), so no unlabelled
@@ -21,7 +22,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-SPLITS = (("training", "trainImages"), ("testing", "testImages"))
+SPLITS = (("training", "trainImages"), ("testing", "testImages"), ("training", "trainVideos"), ("testing", "testVideos"))
 
 
 def shrink(img: np.ndarray, scale: float) -> tuple[np.ndarray, tuple, tuple]:

@@ -265,8 +265,8 @@ def at_robot_length(model_cfg, robot_length_px: float, frame_wh: tuple[int, int]
     trained = model_cfg.robot_length_px / scale  # in frame px
     want = scale * trained / robot_length_px  # the letterbox scale that shows the robots as trained
     # The side whose multiple of 32 comes nearest sets the scale; the other is the smallest that holds it.
-    scale = min((max(32, 32 * round(v * want / 32)) / v for v in frame_wh), key=lambda s: abs(s - want))
-    hw = tuple(max(32, 32 * math.ceil(v * scale / 32 - 1e-6)) for v in frame_wh[::-1])
+    chosen = min((max(32, 32 * round(v * want / 32)) / v for v in frame_wh), key=lambda s: abs(s - want))
+    hw = tuple(max(32, 32 * math.ceil(v * chosen / 32 - 1e-6)) for v in frame_wh[::-1])
     cfg = at_input_size(model_cfg, hw, frame_wh)  # robots of the trained length, measured at this input
     g = robot_length_px / trained  # ... and those of this camera
     return dataclasses.replace(cfg, anchors=tuple(tuple(float(v) * g for v in a) for a in cfg.anchors),

@@ -18,6 +18,8 @@ import json
 import sys
 import warnings
 
+from fishjax.cli import positive_float
+
 
 def _warnings_to_stderr() -> None:
     """Warnings (skipped frames, truncated video) as one 'warning: ...' line each on stderr."""
@@ -38,7 +40,9 @@ def run_track(args) -> int:
     _warnings_to_stderr()
     if args.robots is not None and args.robots < 1:
         raise ValueError(f"--robots must be >= 1, got {args.robots}")
-    tracker = build_tracker(args.checkpoint, iol=args.iol, cfg=_tracker_config(args))
+    frame_wh = _first_frame_wh(args) if args.robot_length else (752, 480)
+    tracker = build_tracker(args.checkpoint, iol=args.iol, cfg=_tracker_config(args), robot_length=args.robot_length,
+                            frame_wh=frame_wh)
     try:
         summary = track_source(args.source, args.out, tracker, render=args.render, progress=not args.quiet,
                                max_frames=args.max_frames, video=args.video)
@@ -51,6 +55,15 @@ def run_track(args) -> int:
         print(format_summary(summary, args.out))
         print(f"summary -> {summary_path(args.out)}" + (f"; overlay -> {args.render}" if args.render else ""))
     return 0
+
+
+def _first_frame_wh(args) -> tuple[int, int]:
+    """(w, h) of the source's first usable frame: the size `--robot-length` is measured in."""
+    from fishjax.track.sources import open_source
+
+    for frame in open_source(args.source, max_frames=args.max_frames, video=args.video):
+        return frame.image.shape[1], frame.image.shape[0]
+    raise ValueError(f"{args.source}: no usable frame to measure --robot-length against")
 
 
 def run_eval_track(args) -> int:
@@ -90,6 +103,10 @@ def add_track_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--robots", type=int, default=None, metavar="N",
                    help="exactly-N mode: N robots are in the pool (ids 0..N-1, a lost id is re-found)")
     p.add_argument("--checkpoint", default=None, help="TAB weights file or training workdir (default: bundled)")
+    p.add_argument("--robot-length", type=positive_float, default=None, metavar="PX",
+                   help="the robots' median head-body-tail length in the frames' px, when they look larger or "
+                        "smaller than ours (~96 px at 752x480; fishjax check prints it for a labelled set): TAB's "
+                        "input is resized so they look as trained, and the tracker's gates follow them")
     p.add_argument("--iol", default="iol_t30",
                    help="next-frame predictor: iol_t30 (default), iol_t10, an IOL weights file, or kalman")
     p.add_argument("--full-every", type=int, default=25, metavar="K", help="whole frame at least every K frames (default 25)")

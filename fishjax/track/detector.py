@@ -98,6 +98,9 @@ def _robots_to_detections(robots: list[dict], truncated: list[bool] | None = Non
 
 
 REFERENCE_WH = (752, 480)  # the camera's frame size: the one every px figure of TrackerConfig is for
+# ... and the robots' length (head-body-tail, px) in it: what TABConfig's default robot length (53.0 input
+# px at 416x288) measures in a 752x480 frame, 95.8 px
+REFERENCE_ROBOT_PX = 53.0 / (416 / 752)
 
 
 def frame_scale(image_hw: tuple[int, int], input_hw: tuple[int, int], reference_wh: tuple[int, int] = REFERENCE_WH) -> float:
@@ -296,8 +299,16 @@ class TABDetector:
         return {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
 
     def frame_scale(self, image_hw: tuple[int, int]) -> float:
-        """Frame px per 752x480-frame px for frames of `image_hw` (:func:`frame_scale`)."""
-        return frame_scale(image_hw, self.predictor.model_cfg.input_hw)
+        """Frame px per px of the tracker's figures for frames of `image_hw`: how long the network's robots
+        are in this frame's px over the length those figures are for (`REFERENCE_ROBOT_PX`).  For a
+        network of our robots' length this is :func:`frame_scale`; for one told another robot length
+        (`tab.predict.at_robot_length`, `fishjax track --robot-length`) the gates follow the robots."""
+        from fishjax.data.pipeline import letterbox_params
+
+        mc = self.predictor.model_cfg
+        in_h, in_w = mc.input_hw
+        length = mc.robot_length_px / letterbox_params((image_hw[1], image_hw[0]), (in_w, in_h)).scale
+        return round(length / REFERENCE_ROBOT_PX, 6)
 
     def prepare(self, image: np.ndarray) -> None:
         """Letterbox `image` now (the tracker calls this while IOL's last step is still running);

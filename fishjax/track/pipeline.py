@@ -38,9 +38,12 @@ def summary_path(tracks_csv) -> Path:
     return p.with_name(p.stem + ".summary.json")
 
 
-def build_tracker(checkpoint=None, iol: str = "iol_t30", cfg=None, detector=None):
+def build_tracker(checkpoint=None, iol: str = "iol_t30", cfg=None, detector=None, robot_length: float | None = None,
+                  frame_wh: tuple[int, int] = (752, 480)):
     """A Tracker with TAB weights `checkpoint` (None = bundled) and IOL weights `iol` (a bundled
-    name, a file, or "kalman")."""
+    name, a file, or "kalman").  robot_length: the robots' head-body-tail length in px of frames of
+    size frame_wh, when they look larger or smaller than ours (`tab.predict.at_robot_length`): TAB's
+    input is resized so they look as trained, and the tracker's px figures follow them."""
     from fishjax.iol.predictor import KalmanPredictor, load_predictor
     from fishjax.track.detector import TABDetector
     from fishjax.track.tracker import FusedIOL, Tracker, TrackerConfig
@@ -49,7 +52,8 @@ def build_tracker(checkpoint=None, iol: str = "iol_t30", cfg=None, detector=None
     if detector is None:
         from fishjax.tab.predict import Predictor
 
-        detector = TABDetector(Predictor.from_file(checkpoint), slots=cfg.robots or cfg.max_tracks, crop=cfg.crop)
+        detector = TABDetector(Predictor.from_file(checkpoint, robot_length=robot_length, frame_wh=frame_wh),
+                               slots=cfg.robots or cfg.max_tracks, crop=cfg.crop)
     predictor = KalmanPredictor() if iol == "kalman" else load_predictor(iol, mode="stream")
     return Tracker(detector, FusedIOL(predictor), cfg)
 
