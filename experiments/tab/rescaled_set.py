@@ -1,4 +1,5 @@
-"""A dataset seen by a camera farther away: every image shrunk by --scale about its centre, labels with it.
+"""A dataset seen by a camera farther away (or nearer): every image shrunk (or enlarged) by --scale about
+its centre, labels with it.
 
 Stands in for a lab whose camera hangs higher than ours (robots smaller in the frame), to measure what
 fine-tuning the bundled weights on such labels buys (experiments/tab/README.md, "Fine-tuning the bundled
@@ -11,6 +12,9 @@ weights"):
 Each image keeps its size (752x480): the shrunk frame sits in the middle and the band around it is
 filled with the mean colour of the frame's outer 8 px (the floor beyond the pool), so no unlabelled
 robot appears there.  Keypoints and boxes are mapped, `area` scaled by scale^2; visibility is kept.
+Enlarged (scale > 1): the frame's centre 1/scale is resized to the whole frame; a point that falls
+outside it is no longer visible (v = 0), a robot with no point left inside is dropped, and a robot cut
+by the edge keeps its whole area.
 """
 
 from __future__ import annotations
@@ -41,6 +45,17 @@ def shrink(img: np.ndarray, scale: float) -> tuple[np.ndarray, tuple, tuple]:
     return out, (sx, x0 + 0.5 * sx - 0.5), (sy, y0 + 0.5 * sy - 0.5)
 
 
+def enlarge(img: np.ndarray, scale: float) -> tuple[np.ndarray, tuple, tuple]:
+    """(H, W, 3) uint8 -> the same size showing the frame's centre 1/scale of it, enlarged (a lower
+    camera), and (sx, dx), (sy, dy) as `shrink` gives them."""
+    h, w = img.shape[:2]
+    cw, ch = round(w / scale), round(h / scale)
+    x0, y0 = (w - cw) // 2, (h - ch) // 2
+    big = cv2.resize(img[y0:y0 + ch, x0:x0 + cw], (w, h), interpolation=cv2.INTER_LINEAR)
+    sx, sy = w / cw, h / ch
+    return big, (sx, (0.5 - x0) * sx - 0.5), (sy, (0.5 - y0) * sy - 0.5)
+
+
 def rescale_split(src: Path, out: Path, folder: str, split: str, scale: float) -> int:
     ann_path = src / folder / f"{split}.json"
     if not ann_path.is_file():
@@ -52,17 +67,26 @@ def rescale_split(src: Path, out: Path, folder: str, split: str, scale: float) -
         img = cv2.imread(str(src / folder / split / im["file_name"]))
         if img is None:
             raise ValueError(f"{src / folder / split / im['file_name']}: unreadable")
-        small, mx, my = shrink(img, scale)
+        small, mx, my = (shrink if scale <= 1 else enlarge)(img, scale)
         cv2.imwrite(str(out / folder / split / im["file_name"]), small, [cv2.IMWRITE_JPEG_QUALITY, 95])
         offsets[im["id"]] = (mx, my)
+        H, W = img.shape[:2]
+    kept = []
     for a in coco["annotations"]:
         (sx, dx), (sy, dy) = offsets[a["image_id"]]
         kp = np.asarray(a["keypoints"], float).reshape(-1, 3)
         kp[:, 0], kp[:, 1] = kp[:, 0] * sx + dx, kp[:, 1] * sy + dy
+        outside = (kp[:, 0] < -0.5) | (kp[:, 1] < -0.5) | (kp[:, 0] > W - 0.5) | (kp[:, 1] > H - 0.5)
+        kp[outside, 2] = 0  # a point outside the image is not visible (the dataset's rule)
+        if not (kp[:, 2] > 0).any():
+            continue  # enlarged out of the frame
+        kept.append(a)
+        a["num_keypoints"] = int((kp[:, 2] > 0).sum())
         a["keypoints"] = [round(float(v), 2) if i % 3 < 2 else int(v) for i, v in enumerate(kp.reshape(-1))]
         x, y, bw, bh = a["bbox"]
         a["bbox"] = [round(x * sx + dx, 2), round(y * sy + dy, 2), round(bw * sx, 2), round(bh * sy, 2)]
-        a["area"] = round(a["area"] * sx * sy, 1)
+        a["area"] = round(a["area"] * sx * sy, 1)  # (enlarged: a robot cut by the edge keeps its whole area)
+    coco["annotations"] = kept
     coco.setdefault("info", {})["rescaled"] = dict(src=str(src), scale=scale)
     (out / folder / f"{split}.json").write_text(json.dumps(coco))
     return len(coco["images"])
@@ -72,10 +96,11 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--src", required=True, help="dataset root (training/, testing/)")
     p.add_argument("--out", required=True)
-    p.add_argument("--scale", type=float, required=True, help="shrink factor, 0 < scale <= 1")
+    p.add_argument("--scale", type=float, required=True,
+                   help="robots' size factor: < 1 shrinks the frame into a band of floor, > 1 enlarges its centre")
     args = p.parse_args()
-    if not 0 < args.scale <= 1:
-        p.error(f"--scale must be in (0, 1], got {args.scale}")
+    if not 0 < args.scale <= 2:
+        p.error(f"--scale must be in (0, 2], got {args.scale}")
     for folder, split in SPLITS:
         n = rescale_split(Path(args.src), Path(args.out), folder, split, args.scale)
         if n:
