@@ -124,8 +124,9 @@ def _predict(args) -> int:
 
     source = Path(args.source)
     if source.is_dir():
-        frame_wh = _first_frame_wh(sorted(p for p in source.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES))
-        predictor = Predictor.from_file(args.checkpoint, flip=args.flip, robot_length=args.robot_length, frame_wh=frame_wh)
+        files = sorted(p for p in source.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        length, frame_wh = robot_length_for(args.robot_length, _first_images(files), args.checkpoint)
+        predictor = Predictor.from_file(args.checkpoint, flip=args.flip, robot_length=length, frame_wh=frame_wh)
         results = predictor.predict_folder(source, progress=not args.quiet)
         n = len([p for p in source.iterdir()])
     elif source.suffix == ".json":
@@ -134,8 +135,9 @@ def _predict(args) -> int:
         coco = load_coco(source, on_error="skip")
         for record, reason in coco.skipped:
             print(f"warning: skipped {record}: {reason}", file=sys.stderr)
-        frame_wh = (coco.samples[0].width, coco.samples[0].height) if coco.samples else (752, 480)
-        predictor = Predictor.from_file(args.checkpoint, flip=args.flip, robot_length=args.robot_length, frame_wh=frame_wh)
+        length, frame_wh = robot_length_for(args.robot_length, _first_images([s.path for s in coco.samples]),
+                                            args.checkpoint)
+        predictor = Predictor.from_file(args.checkpoint, flip=args.flip, robot_length=length, frame_wh=frame_wh)
         results = predictor.predict_coco(coco, progress=not args.quiet)
         predictor.skipped += coco.skipped
         n = len(coco.samples) + len(coco.skipped)
@@ -155,16 +157,40 @@ def positive_float(text: str) -> float:
     return x
 
 
-def _first_frame_wh(files) -> tuple[int, int]:
-    """(w, h) of the first readable image of files (752x480 when none is): the frame size that
-    `--robot-length` is measured in."""
+def robot_length_arg(text: str):
+    """argparse type of --robot-length: a length in px (> 0) or "auto"."""
+    return "auto" if text == "auto" else positive_float(text)
+
+
+def robot_length_for(arg, images, checkpoint=None) -> tuple[float | None, tuple[int, int]]:
+    """(--robot-length as a length or None, the frame size it is in) given the source's first images:
+    "auto" measures it on them (`tab.predict.estimate_robot_length`) and says so on stderr."""
+    images = list(images)
+    frame_wh = (images[0].shape[1], images[0].shape[0]) if images else (752, 480)
+    if arg != "auto":
+        return arg, frame_wh
+    from fishjax.tab.predict import estimate_robot_length
+
+    length, rounds = estimate_robot_length(images, checkpoint)
+    steps = "; ".join(("as trained" if r["run_at"] is None else f"at {r['run_at']:.1f}")
+                      + f": {r['robots']} robots, {r['estimate']:.1f}" for r in rounds)
+    print(f"robot length: {length:.1f} px in {frame_wh[0]}x{frame_wh[1]} frames, measured on {len(images[:8])} "
+          f"of them ({steps})", file=sys.stderr)
+    return length, frame_wh
+
+
+def _first_images(files, n: int = 8) -> list:
+    """The first n readable images of files (what --robot-length is measured against)."""
     import cv2
 
+    out = []
     for f in files:
         img = cv2.imread(str(f))
         if img is not None:
-            return img.shape[1], img.shape[0]
-    return 752, 480
+            out.append(img)
+            if len(out) == n:
+                break
+    return out
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -231,10 +257,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--flip", action="store_true",
                    help="average the estimator maps over each image and its mirror (more precise where robots "
                         "touch, ~1.56x the time per frame)")
-    p.add_argument("--robot-length", type=positive_float, default=None, metavar="PX",
+    p.add_argument("--robot-length", type=robot_length_arg, default=None, metavar="PX|auto",
                    help="your robots' median head-body-tail length in your frames' pixels (fishjax check prints "
                         "it for a labelled set; ours ~96 px at 752x480), when they look larger or smaller than "
-                        "ours: the input is resized so they appear at the size the weights were trained on")
+                        "ours: the input is resized so they appear at the size the weights were trained on; "
+                        "'auto' measures it on the first 8 images")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_predict)
 

@@ -273,6 +273,64 @@ def at_robot_length(model_cfg, robot_length_px: float, frame_wh: tuple[int, int]
                                robot_length_px=float(cfg.robot_length_px) * g)
 
 
+def estimate_robot_length(images, path=None, frames: int = 8, max_rounds: int = 4, tol: float = 0.01,
+                          min_robots: int = 3) -> tuple[float, list[dict]]:
+    """The robots' head-body-tail length (px) in `images` (a list of (H, W, 3) frames of one size),
+    measured by the network itself, for `at_robot_length` (`--robot-length auto`).
+
+    Round by round on the first `frames` images: run TAB at the current guess (first: as trained),
+    without the parse steps that hold a head to the expected length (clip_head, fill_missing), and
+    take the median head->body distance of the robots whose head and body peaks are sure (> 0.5) over
+    the rigid head's share of the length; repeat at that length until it moves by less than `tol`.
+    A network sees robots far from its size poorly, so the first rounds only approach the length
+    (robots 0.7x ours: 58.8 -> 66.4 -> 66.4 px, labels 67.9).  If the first guess finds fewer than
+    `min_robots` robots, 0.7x, 1.4x, 0.5x and 2x the trained length are tried as first guesses.
+    Returns (length, rounds: [{"run_at", "estimate", "robots"}]); raises ValueError if no guess finds
+    `min_robots` robots.
+    """
+    from fishjax.data.pipeline import letterbox_params
+    from fishjax.ops.grouping import LIMB_FRACTIONS
+
+    images = list(images)[:frames]
+    if not images:
+        raise ValueError("no image to measure the robot length on")
+    frame_wh = (images[0].shape[1], images[0].shape[0])
+    model_cfg, variables = load_weights(path)
+    parse = ParseConfig(clip_head=False, fill_missing=False)
+
+    def measure(length):
+        cfg = model_cfg if length is None else at_robot_length(model_cfg, length, frame_wh)
+        heads = []
+        for robots in Predictor(cfg, variables, parse).predict_images(images):
+            for r in robots:
+                k = np.asarray(r["keypoints"])
+                if r["score"] > 0.3 and k[0, 2] > 0.5 and k[1, 2] > 0.5:
+                    heads.append(np.linalg.norm(k[0, :2] - k[1, :2]))
+        return (float(np.median(heads)) / LIMB_FRACTIONS[0] if heads else float("nan")), len(heads)
+
+    trained = model_cfg.robot_length_px / letterbox_params(frame_wh, tuple(model_cfg.input_hw[::-1])).scale
+    rounds, guess = [], None
+    for first in (None, 0.7, 1.4, 0.5, 2.0):
+        guess = None if first is None else first * trained
+        est, n = measure(guess)
+        rounds.append(dict(run_at=guess, estimate=est, robots=n))
+        if n >= min_robots:
+            break
+    else:
+        raise ValueError(f"found fewer than {min_robots} robots with a sure head and body at any robot length "
+                         f"from 0.5x to 2x {trained:.0f} px: cannot measure it; pass --robot-length PX")
+    for _ in range(max_rounds - 1):
+        if abs(est / (trained if guess is None else guess) - 1) < tol:
+            break
+        guess = est
+        est, n = measure(guess)
+        rounds.append(dict(run_at=guess, estimate=est, robots=n))
+        if n < min_robots:
+            est = guess
+            break
+    return est, rounds
+
+
 def load_weights(path=None):
     """(TABConfig, variables) from a file written by `fishjax.tab.train.export_weights`."""
     from flax import serialization

@@ -18,7 +18,7 @@ import json
 import sys
 import warnings
 
-from fishjax.cli import positive_float
+from fishjax.cli import robot_length_arg, robot_length_for
 
 
 def _warnings_to_stderr() -> None:
@@ -40,8 +40,9 @@ def run_track(args) -> int:
     _warnings_to_stderr()
     if args.robots is not None and args.robots < 1:
         raise ValueError(f"--robots must be >= 1, got {args.robots}")
-    frame_wh = _first_frame_wh(args) if args.robot_length else (752, 480)
-    tracker = build_tracker(args.checkpoint, iol=args.iol, cfg=_tracker_config(args), robot_length=args.robot_length,
+    length, frame_wh = robot_length_for(args.robot_length, _first_frames(args) if args.robot_length else [],
+                                        args.checkpoint)
+    tracker = build_tracker(args.checkpoint, iol=args.iol, cfg=_tracker_config(args), robot_length=length,
                             frame_wh=frame_wh)
     try:
         summary = track_source(args.source, args.out, tracker, render=args.render, progress=not args.quiet,
@@ -57,13 +58,19 @@ def run_track(args) -> int:
     return 0
 
 
-def _first_frame_wh(args) -> tuple[int, int]:
-    """(w, h) of the source's first usable frame: the size `--robot-length` is measured in."""
+def _first_frames(args, n: int = 8) -> list:
+    """The source's first n usable frames: what `--robot-length` is measured against (a camera gives
+    them up to the tracker)."""
     from fishjax.track.sources import open_source
 
+    frames = []
     for frame in open_source(args.source, max_frames=args.max_frames, video=args.video):
-        return frame.image.shape[1], frame.image.shape[0]
-    raise ValueError(f"{args.source}: no usable frame to measure --robot-length against")
+        frames.append(frame.image)
+        if len(frames) == n:
+            break
+    if not frames:
+        raise ValueError(f"{args.source}: no usable frame to measure --robot-length against")
+    return frames
 
 
 def run_eval_track(args) -> int:
@@ -103,10 +110,11 @@ def add_track_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--robots", type=int, default=None, metavar="N",
                    help="exactly-N mode: N robots are in the pool (ids 0..N-1, a lost id is re-found)")
     p.add_argument("--checkpoint", default=None, help="TAB weights file or training workdir (default: bundled)")
-    p.add_argument("--robot-length", type=positive_float, default=None, metavar="PX",
+    p.add_argument("--robot-length", type=robot_length_arg, default=None, metavar="PX|auto",
                    help="the robots' median head-body-tail length in the frames' px, when they look larger or "
                         "smaller than ours (~96 px at 752x480; fishjax check prints it for a labelled set): TAB's "
-                        "input is resized so they look as trained, and the tracker's gates follow them")
+                        "input is resized so they look as trained, and the tracker's gates follow them; 'auto' "
+                        "measures it on the first 8 frames")
     p.add_argument("--iol", default="iol_t30",
                    help="next-frame predictor: iol_t30 (default), iol_t10, an IOL weights file, or kalman")
     p.add_argument("--full-every", type=int, default=25, metavar="K", help="whole frame at least every K frames (default 25)")
