@@ -125,7 +125,8 @@ def _predict(args) -> int:
     source = Path(args.source)
     if source.is_dir():
         files = sorted(p for p in source.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
-        length, frame_wh = robot_length_for(args.robot_length, _first_images(files), args.checkpoint)
+        length, frame_wh = robot_length_for(args.robot_length, _first_images(files) if args.robot_length else [],
+                                            args.checkpoint)
         predictor = Predictor.from_file(args.checkpoint, flip=args.flip, robot_length=length, frame_wh=frame_wh)
         results = predictor.predict_folder(source, progress=not args.quiet)
         n = len([p for p in source.iterdir()])
@@ -135,8 +136,8 @@ def _predict(args) -> int:
         coco = load_coco(source, on_error="skip")
         for record, reason in coco.skipped:
             print(f"warning: skipped {record}: {reason}", file=sys.stderr)
-        length, frame_wh = robot_length_for(args.robot_length, _first_images([s.path for s in coco.samples]),
-                                            args.checkpoint)
+        first = _first_images([s.path for s in coco.samples]) if args.robot_length else []
+        length, frame_wh = robot_length_for(args.robot_length, first, args.checkpoint)
         predictor = Predictor.from_file(args.checkpoint, flip=args.flip, robot_length=length, frame_wh=frame_wh)
         results = predictor.predict_coco(coco, progress=not args.quiet)
         predictor.skipped += coco.skipped

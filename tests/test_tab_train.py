@@ -57,6 +57,10 @@ def test_train_resume_and_predict(data, tmp_path, capsys):
     assert main(["predict", str(data / "testing" / "testImages"), "--out", str(out), "--checkpoint", str(work),
                  "--robot-length", "80", "--quiet"]) == 0  # a folder, robots told smaller than labelled
     assert isinstance(json.loads(out.read_text()), list)
+    capsys.readouterr()  # an untrained network finds no robot to measure: a clear error, not a guess
+    assert main(["predict", str(data / "testing" / "testImages"), "--out", str(out), "--checkpoint", str(work),
+                 "--robot-length", "auto", "--quiet"]) != 0
+    assert "cannot measure it; pass --robot-length PX" in capsys.readouterr().err
     _check_weights_files(data, work, tmp_path, capsys)
 
 
