@@ -11,11 +11,14 @@ or smaller than ours (`fishjax check` prints their median head-body-tail length;
 752x480 frame), the input is resized so they look as ours did, and parsing's gates are set to them
 (`match_robot_length`; the weights file written at the end carries that input size, so `predict`
 and `track --checkpoint` need nothing more).  The schedule is stage 13's (2000 steps at lr 5e-4
-after 100 warm-up steps, halved on plateau, cut 4x at 1400 and 1800), ~25-30 min on a 2-core CPU;
-rerun the same command to resume.  `--set steps=...` for a shorter or longer run.
+after 100 warm-up steps, halved on plateau, cut 4x at 1400 and 1800): 35 min on this 2-core CPU;
+rerun the same command to resume.  `--set steps=...` for a shorter or longer run; `--set
+val_split=None` if the set has no testing/testImages.json.
 
 Measured (session 18, experiments/tab/README.md "Fine-tuning the bundled weights"): on the seed-100
-stills shrunk 0.7x (a higher camera; `rescaled_set.py`), scored on the seed-7 stills shrunk alike.
+stills shrunk 0.7x (a higher camera; `rescaled_set.py`; trained at 640x416), scored on the seed-7
+stills shrunk alike: AP 0.955 (touching 0.911, apart 0.999), against 0.945 for the bundled weights
+told the robots' length; validation 0.952 against 0.927.
 """
 
 from pathlib import Path
