@@ -96,10 +96,10 @@ def draw(img, robots) -> np.ndarray:
     return img
 
 
-def real_overlays(weights, out_path, flip: bool = False) -> list[dict]:
+def real_overlays(weights, out_path, flip: bool = False, robot_length: float | None = None) -> list[dict]:
     from fishjax.tab.predict import Predictor
 
-    predictor = Predictor.from_file(weights, flip=flip)
+    predictor = Predictor.from_file(weights, flip=flip, robot_length=robot_length, frame_wh=(750, 480))
     files = sorted((ROOT.parent / "shared" / "real").glob("sample*.jpg"))
     tiles, found = [], []
     for f in files:
@@ -143,7 +143,7 @@ def main() -> int:
     result["robot_length"] = args.robot_length
     if not args.no_real:
         real_out = args.real_out or ROOT / "docs" / f"real_overlays{suffix}.jpg"
-        result["real"] = real_overlays(args.weights, real_out, flip=args.flip)
+        result["real"] = real_overlays(args.weights, real_out, flip=args.flip, robot_length=args.robot_length)
     out = ROOT / "experiments" / "tab" / "results" / f"eval_{name}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1))
