@@ -111,7 +111,7 @@ def _bench_tab(args) -> int:
 
     from fishjax.tab.bench import bench_tab, format_bench
 
-    r = bench_tab(args.checkpoint, n_frames=args.frames, reps=args.reps, flip=args.flip)
+    r = bench_tab(args.checkpoint, n_frames=args.frames, reps=args.reps, flip=args.flip, robot_length=args.robot_length)
     print(json.dumps(r) if args.json else format_bench(r))
     return 0
 
@@ -305,6 +305,8 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--frames", type=int, default=20, help="distinct frames (default 20)")
     q.add_argument("--reps", type=int, default=3, help="passes over the frames (default 3)")
     q.add_argument("--flip", action="store_true", help="time it with flip averaging (as `fishjax predict --flip`)")
+    q.add_argument("--robot-length", type=positive_float, default=None, metavar="PX",
+                   help="time it at the input size `fishjax predict --robot-length PX` uses (752x480 frames)")
     q.add_argument("--json", action="store_true", help="print one JSON object (tab_full_ms, compile_s, ...)")
     q.set_defaults(func=_bench_tab)
     add_bench_track_parser(bn)

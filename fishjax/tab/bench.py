@@ -36,19 +36,20 @@ def synthetic_jpegs(n: int = 20, seed: int = 9090) -> list[bytes]:
 
 
 def bench_tab(weights=None, n_frames: int = 20, reps: int = 3, frames: list[bytes] | None = None,
-              flip: bool = False) -> dict:
+              flip: bool = False, robot_length: float | None = None) -> dict:
     """Median ms per frame of each stage and of their sum; compile time apart.
 
     weights: a TAB weights file or training workdir (default: the bundled model).
     Every frame is run `reps` times (after one warm-up pass over all frames).  flip: with flip
-    averaging (`fishjax.tab.flip`), the frame and its mirror in one batch of 2.
+    averaging (`fishjax.tab.flip`), the frame and its mirror in one batch of 2.  robot_length: at the
+    input size `fishjax predict --robot-length` would use for robots that long in 752x480 frames.
     """
     import cv2
     import jax
 
     from fishjax.tab.predict import Predictor
 
-    predictor = Predictor.from_file(weights, flip=flip)
+    predictor = Predictor.from_file(weights, flip=flip, robot_length=robot_length)
     frames = frames or synthetic_jpegs(n_frames)
     h, w = predictor.model_cfg.input_hw
     t0 = time.perf_counter()
