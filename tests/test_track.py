@@ -518,8 +518,8 @@ def test_roi_detections_agree_with_whole_frame(video):
 @pytest.mark.skipif(not BUNDLED_TAB.is_file(), reason="no bundled TAB weights (fishjax/weights/tab.msgpack) yet")
 def test_bundled_tab_told_the_robot_length_finds_heads_of_smaller_robots(video):
     """Frames shrunk 0.7x about their centre (a higher camera): the bundled TAB as it is puts most heads
-    far off (its gates expect robots of its own size); told the robots' length, or measuring it
-    (`estimate_robot_length`, --robot-length auto), it finds them."""
+    far off (its gates expect robots of its own size); measuring their length itself
+    (`estimate_robot_length`, --robot-length auto: within 5 % of the labels') and run at it, it finds them."""
     import cv2
 
     from fishjax.data.coco import read_image, video_frames
@@ -550,14 +550,13 @@ def test_bundled_tab_told_the_robot_length_finds_heads_of_smaller_robots(video):
             near += list(d < 3.0)
         return np.mean(near)
 
-    told = Predictor.from_file(robot_length=length)
-    assert told.model_cfg.input_hw[1] > 600  # the frame resized ~1/0.7x
-    assert share_of_heads_found(told) >= 0.8
     assert share_of_heads_found(Predictor.from_file()) <= 0.5
     # --robot-length auto: the network measures the length itself, near enough to find the heads.
     measured, rounds = estimate_robot_length(frames)
     assert abs(measured / length - 1) < 0.05 and len(rounds) >= 2
-    assert share_of_heads_found(Predictor.from_file(robot_length=measured)) >= 0.8
+    told = Predictor.from_file(robot_length=measured)
+    assert told.model_cfg.input_hw[1] > 600  # the frame resized ~1/0.7x
+    assert share_of_heads_found(told) >= 0.8
 
 
 @pytest.mark.skipif(not BUNDLED_TAB.is_file(), reason="no bundled TAB weights (fishjax/weights/tab.msgpack) yet")
