@@ -41,7 +41,8 @@ def _check(args) -> int:
             print(f"    skipped {record}: {reason}")
         line = (f"    {r['robots']} robots; sizes {r['sizes']}; body points on robot colour "
                 f"{100 * r['body_on_robot_colour']:.1f} % of {r['visible_body_points']}; "
-                f"median head-body-tail {r['median_length_px']:.1f} px")
+                f"median head-body-tail {r['median_length_px']:.1f} px; robot length {r['robot_length_px']:.1f} px "
+                f"(for --robot-length)")
         if "track_ids" in r:
             line += f"; {r['track_ids']} track ids, largest body jump {r['max_body_jump_px']:.1f} px"
         print(line)
@@ -259,8 +260,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="average the estimator maps over each image and its mirror (more precise where robots "
                         "touch, ~1.56x the time per frame)")
     p.add_argument("--robot-length", type=robot_length_arg, default=None, metavar="PX|auto",
-                   help="your robots' median head-body-tail length in your frames' pixels (fishjax check prints "
-                        "it for a labelled set; ours ~96 px at 752x480), when they look larger or smaller than "
+                   help="your robots' head-body-tail length in your frames' pixels (fishjax check prints it as "
+                        "'robot length' for a labelled set; ours ~96 px at 752x480), when they look larger or smaller than "
                         "ours: the input is resized so they appear at the size the weights were trained on; "
                         "'auto' measures it on the first 8 images")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -47,6 +47,8 @@ def test_labels_agree_with_pixels_and_scale(dataset):
         assert report["sizes"] == [(752, 480)]
         assert report["body_on_robot_colour"] >= 0.97, report
         assert 80 <= report["median_length_px"] <= 120, report
+        # TAB's rule (head->body / 0.55) agrees with the polyline on robots this straight, within 5 %
+        assert abs(report["robot_length_px"] / report["median_length_px"] - 1) < 0.05, report
 
 
 def test_video_identities_persist_and_move_smoothly(dataset):

@@ -4,7 +4,8 @@
 - image sizes;
 - the share of visible body keypoints that sit on robot-coloured pixels (red/orange/yellow: the
   labels and the pixels agree);
-- the head-body-tail polyline length in pixels (robot scale, ~95 px on the real platform);
+- the head-body-tail polyline length in pixels (robot scale, ~95 px on the real platform), and the
+  robot length by TAB's rule (head->body over the rigid head's share), what `--robot-length` takes;
 - for videos with track ids: ids that persist and the largest body-point jump between frames.
 """
 
@@ -37,7 +38,7 @@ def polyline_lengths(keypoints: np.ndarray) -> np.ndarray:
 
 def check_split(coco: CocoSet, max_images: int | None = None) -> dict:
     """Statistics of one split (see module docstring).  Reads the images (up to max_images)."""
-    sizes, on_colour, n_body, lengths = set(), 0, 0, []
+    sizes, on_colour, n_body, lengths, heads = set(), 0, 0, [], []
     samples = coco.samples[:max_images] if max_images else coco.samples
     for s in samples:
         img = read_image(s)
@@ -54,6 +55,7 @@ def check_split(coco: CocoSet, max_images: int | None = None) -> dict:
             n_body += len(xy)
         all_vis = (s.keypoints[:, :, 2] > 0).all(axis=1)
         lengths.extend(polyline_lengths(s.keypoints[all_vis]).tolist())
+        heads.append(s.keypoints[(s.keypoints[:, 0, 2] > 0) & (s.keypoints[:, 1, 2] > 0)])
     report = {
         "images": len(samples),
         "robots": int(sum(len(s.keypoints) for s in samples)),
@@ -61,10 +63,22 @@ def check_split(coco: CocoSet, max_images: int | None = None) -> dict:
         "body_on_robot_colour": on_colour / max(n_body, 1),
         "visible_body_points": n_body,
         "median_length_px": float(np.median(lengths)) if lengths else float("nan"),
+        "robot_length_px": _robot_length(heads),
     }
     if any((s.track_ids >= 0).any() for s in samples):
         report.update(track_report(samples))
     return report
+
+
+def _robot_length(keypoints: list) -> float:
+    """The robot length by TAB's rule (median head->body over the rigid head's share): what
+    `--robot-length` takes and what training measures; nan without a robot whose head and body show."""
+    from fishjax.ops.grouping import fit_robot_length
+
+    kp = np.concatenate(keypoints) if keypoints else np.zeros((0, 3, 3))
+    if not len(kp):
+        return float("nan")
+    return fit_robot_length(kp[..., :2], kp[..., 2] > 0)
 
 
 def track_report(samples) -> dict:

@@ -112,7 +112,7 @@ def add_track_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--checkpoint", default=None, help="TAB weights file or training workdir (default: bundled)")
     p.add_argument("--robot-length", type=robot_length_arg, default=None, metavar="PX|auto",
                    help="the robots' median head-body-tail length in the frames' px, when they look larger or "
-                        "smaller than ours (~96 px at 752x480; fishjax check prints it for a labelled set): TAB's "
+                        "smaller than ours (~96 px at 752x480; fishjax check prints it as 'robot length' for a labelled set): TAB's "
                         "input is resized so they look as trained, and the tracker's gates follow them; 'auto' "
                         "measures it on the first 8 frames")
     p.add_argument("--iol", default="iol_t30",
