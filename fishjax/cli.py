@@ -154,8 +154,8 @@ def _predict(args) -> int:
 def positive_float(text: str) -> float:
     """argparse type: a float > 0."""
     x = float(text)
-    if not x > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    if not (x > 0 and x < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
     return x
 
 
@@ -168,7 +168,11 @@ def robot_length_for(arg, images, checkpoint=None) -> tuple[float | None, tuple[
     """(--robot-length as a length or None, the frame size it is in) given the source's first images:
     "auto" measures it on them (`tab.predict.estimate_robot_length`) and says so on stderr."""
     images = list(images)
-    frame_wh = (images[0].shape[1], images[0].shape[0]) if images else (752, 480)
+    if arg is None:
+        return None, (752, 480)
+    if not images:
+        raise ValueError("no readable image in the source to measure --robot-length against")
+    frame_wh = (images[0].shape[1], images[0].shape[0])
     if arg != "auto":
         return arg, frame_wh
     from fishjax.tab.predict import estimate_robot_length
@@ -182,13 +186,16 @@ def robot_length_for(arg, images, checkpoint=None) -> tuple[float | None, tuple[
 
 
 def _first_images(files, n: int = 8) -> list:
-    """The first n readable images of files (what --robot-length is measured against)."""
-    import cv2
+    """The first n readable images of files (what --robot-length is measured against); truncated
+    files are passed over as prediction skips them."""
+    from pathlib import Path
+
+    from fishjax.data.coco import _decode
 
     out = []
     for f in files:
-        img = cv2.imread(str(f))
-        if img is not None:
+        img = _decode(Path(f))
+        if not isinstance(img, str) and img is not None and img.ndim == 3:
             out.append(img)
             if len(out) == n:
                 break

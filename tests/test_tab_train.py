@@ -124,6 +124,11 @@ def _check_weights_files(data, work, tmp_path, capsys):
     assert off_cfg.keypoint_offsets and not np.any(head["kernel"]) and not np.any(head["bias"])
     jax.tree.map(np.testing.assert_array_equal, off, final)
 
+    # Distillation: the teacher's flip-averaged maps are a second target, its loss logged.
+    assert _train(data, tmp_path / "ft9", 1, [f"init_from='{src}'", f"distill_from='{src}'", "loss.w_distill=1.0"]) == 0
+    rec = [json.loads(line) for line in (tmp_path / "ft9" / "log.jsonl").read_text().splitlines()][-1]
+    assert rec["kind"] == "train" and np.isfinite(rec["distill_heatmap"]) and rec["distill_heatmap"] > 0
+
     # Fine-tuning: model=None takes the weights' own config; match_robot_length sizes the input to the
     # labels' robots.  Weights that say they were trained on robots 0.7x as long as these run at ~0.7x.
     small = dict(config, estimator_features=[16, 16, 16])
@@ -290,6 +295,22 @@ def test_a_model_run_at_another_input_size_parses_robots_in_native_px():
     variables = jax.jit(make_tab(big).init)(jax.random.key(0), np.zeros((1, 288, 448, 3), np.float32))
     got = sorted((r["keypoints"][:, :2] for r in Predictor(big, variables).parse(outputs, 0, lb)), key=lambda p: p[0, 0])
     assert len(got) == 2 and all(np.abs(g - w).max() < 1.0 for g, w in zip(got, native))
+
+
+def test_distill_loss_is_the_weighted_error_to_the_teachers_maps():
+    from fishjax.tab.loss import LossConfig, distill_loss
+
+    rng = np.random.default_rng(0)
+    t = {"heatmaps": rng.uniform(0, 1, (2, 4, 5, 3)).astype(np.float32), "pafs": rng.normal(size=(2, 4, 5, 4)).astype(np.float32)}
+    cfg = LossConfig(w_heatmap=5.0, w_heatmap_peak=4.0, w_paf=1.0, w_distill=0.5)
+    loss, parts = distill_loss(t["heatmaps"], t["pafs"], t, cfg)
+    assert float(loss) == 0.0
+    hm, paf = t["heatmaps"] + 0.1, t["pafs"] - 0.2
+    loss, parts = distill_loss(hm, paf, t, cfg)
+    want_hm = np.sum((1 + 4.0 * t["heatmaps"]) * 0.01) / 2
+    want_paf = np.sum(np.full(paf.shape, 0.04)) / 2
+    np.testing.assert_allclose([parts["distill_heatmap"], parts["distill_paf"]], [want_hm, want_paf], rtol=1e-5)
+    np.testing.assert_allclose(float(loss), 0.5 * (5.0 * want_hm + want_paf), rtol=1e-5)
 
 
 def test_contact_weight_adds_error_only_at_parts_against_another_robot():

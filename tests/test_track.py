@@ -477,6 +477,12 @@ def test_track_and_eval_commands(video, tiny_tab, tmp_path, capsys):
     assert {"mota", "idf1", "id_switches", "rmse_head", "rmse_body", "rmse_tail", "roi_share"} <= set(r)
     code, _, err = _cli(capsys, "track", tmp_path / "missing.avi", "--out", out, "--quiet")
     assert code == 2 and "error" in err
+    # --robot-length: the length is read against the source's frames; a robot far off the weights' refused.
+    code, stdout, err = _cli(capsys, "track", video, "--out", out, "--robots", 4, "--checkpoint", tiny_tab,
+                             "--iol", "kalman", "--max-frames", 3, "--quiet", "--json", "--robot-length", 80)
+    assert code == 0 and json.loads(stdout)["frames"] == 3, err
+    code, _, err = _cli(capsys, "track", video, "--out", out, "--checkpoint", tiny_tab, "--quiet", "--robot-length", 5)
+    assert code != 0 and "0.25-4x" in err
 
 
 def test_module_entry_point_runs():
@@ -513,6 +519,29 @@ def test_roi_detections_agree_with_whole_frame(video):
     for d in (roi, whole):
         dist = np.linalg.norm(d.kps[:, 1, :2][:, None] - gt_body[None], axis=-1).min(0)
         assert (dist < 4.0).mean() >= 0.75  # most robots found, where they are, in frame pixels
+
+
+def test_detector_frame_scale_is_the_robots_length_over_the_reference():
+    """TABDetector.frame_scale: the letterbox factor it always was for networks of our robots' length
+    (any input, any frame size), and the robots' own length over REFERENCE_ROBOT_PX for one told another."""
+    from types import SimpleNamespace
+
+    from fishjax.models.tab import TABConfig
+    from fishjax.tab.predict import at_input_size, at_robot_length
+    from fishjax.track.detector import REFERENCE_ROBOT_PX, TABDetector, frame_scale
+
+    def scale(cfg, hw):
+        return TABDetector.frame_scale(SimpleNamespace(predictor=SimpleNamespace(model_cfg=cfg)), hw)
+
+    cfg = TABConfig(backbone="tiny")  # 416x288, 53 px: the reference
+    for c in (cfg, at_input_size(cfg, (288, 448)), at_input_size(cfg, (320, 480))):
+        for hw in ((480, 752), (720, 1280), (1080, 1920), (752, 480)):
+            assert scale(c, hw) == pytest.approx(frame_scale(hw, c.input_hw), abs=1e-6)
+    assert scale(cfg, (480, 752)) == 1.0
+    told = at_robot_length(cfg, 0.7 * REFERENCE_ROBOT_PX)
+    assert scale(told, (480, 752)) == pytest.approx(0.7, abs=1e-5)
+    told = at_robot_length(cfg, 120.0, (1280, 720))
+    assert scale(told, (720, 1280)) == pytest.approx(120.0 / REFERENCE_ROBOT_PX, abs=1e-5)
 
 
 @pytest.mark.skipif(not BUNDLED_TAB.is_file(), reason="no bundled TAB weights (fishjax/weights/tab.msgpack) yet")

@@ -69,11 +69,10 @@ def rescale_split(src: Path, out: Path, folder: str, split: str, scale: float) -
             raise ValueError(f"{src / folder / split / im['file_name']}: unreadable")
         small, mx, my = (shrink if scale <= 1 else enlarge)(img, scale)
         cv2.imwrite(str(out / folder / split / im["file_name"]), small, [cv2.IMWRITE_JPEG_QUALITY, 95])
-        offsets[im["id"]] = (mx, my)
-        H, W = img.shape[:2]
+        offsets[im["id"]] = (mx, my, img.shape[1], img.shape[0])
     kept = []
     for a in coco["annotations"]:
-        (sx, dx), (sy, dy) = offsets[a["image_id"]]
+        (sx, dx), (sy, dy), W, H = offsets[a["image_id"]]
         kp = np.asarray(a["keypoints"], float).reshape(-1, 3)
         kp[:, 0], kp[:, 1] = kp[:, 0] * sx + dx, kp[:, 1] * sy + dy
         outside = (kp[:, 0] < -0.5) | (kp[:, 1] < -0.5) | (kp[:, 0] > W - 0.5) | (kp[:, 1] > H - 0.5)
@@ -84,7 +83,9 @@ def rescale_split(src: Path, out: Path, folder: str, split: str, scale: float) -
         a["num_keypoints"] = int((kp[:, 2] > 0).sum())
         a["keypoints"] = [round(float(v), 2) if i % 3 < 2 else int(v) for i, v in enumerate(kp.reshape(-1))]
         x, y, bw, bh = a["bbox"]
-        a["bbox"] = [round(x * sx + dx, 2), round(y * sy + dy, 2), round(bw * sx, 2), round(bh * sy, 2)]
+        x0, y0 = max(0.0, x * sx + dx), max(0.0, y * sy + dy)  # enlarged: the part in the frame
+        x1, y1 = min(float(W), (x + bw) * sx + dx), min(float(H), (y + bh) * sy + dy)
+        a["bbox"] = [round(x0, 2), round(y0, 2), round(x1 - x0, 2), round(y1 - y0, 2)]
         a["area"] = round(a["area"] * sx * sy, 1)  # (enlarged: a robot cut by the edge keeps its whole area)
     coco["annotations"] = kept
     coco.setdefault("info", {})["rescaled"] = dict(src=str(src), scale=scale)

@@ -36,6 +36,9 @@ class LossConfig:
     w_offset: float = 1.0
     offset_radius: float = 1.5
     ignore_iou: float = 0.5  # YOLOv3: no objectness loss for negatives overlapping a GT this much
+    # With TrainConfig.distill_from: the heatmaps' and PAFs' squared error to the teacher's
+    # flip-averaged maps (weighted as the labels' error is), times w_distill, is added.  0: off.
+    w_distill: float = 0.0
 
 
 def _bce_logits(logits, targets):
@@ -97,6 +100,17 @@ def estimator_loss(heatmaps, pafs, keypoints, mask, stride, cfg: LossConfig, off
     return loss, parts
 
 
+def distill_loss(heatmaps, pafs, teacher: dict, cfg: LossConfig):
+    """Squared error of heatmaps (B, H, W, K) and PAFs to a teacher's maps of the same shapes (its
+    "heatmaps", "pafs"), heatmaps weighted by 1 + w_heatmap_peak * the teacher's; sum over the map,
+    mean over the batch, each term weighted as `estimator_loss` weighs the labels'.  (loss, parts)."""
+    b = heatmaps.shape[0]
+    t_hm, t_paf = teacher["heatmaps"], teacher["pafs"]
+    l_hm = jnp.sum((1.0 + cfg.w_heatmap_peak * t_hm) * (heatmaps - t_hm) ** 2) / b
+    l_paf = jnp.sum((pafs - t_paf) ** 2) / b
+    return cfg.w_distill * (cfg.w_heatmap * l_hm + cfg.w_paf * l_paf), {"distill_heatmap": l_hm, "distill_paf": l_paf}
+
+
 def tab_loss(outputs: dict, batch: dict, model_cfg, cfg: LossConfig):
     """Total loss over whatever parts the model has (ablations drop the missing terms).
 
@@ -113,4 +127,7 @@ def tab_loss(outputs: dict, batch: dict, model_cfg, cfg: LossConfig):
         l_est, p = estimator_loss(outputs["heatmaps"], outputs["pafs"], batch["keypoints"], batch["mask"],
                                   model_cfg.heatmap_stride, cfg, outputs.get("offsets"), model_cfg.offset_residual)
         loss, parts = loss + l_est, {**parts, **p}
+        if "teacher" in batch:
+            l_d, p = distill_loss(outputs["heatmaps"], outputs["pafs"], batch["teacher"], cfg)
+            loss, parts = loss + l_d, {**parts, **p}
     return loss, parts

@@ -258,11 +258,12 @@ def at_robot_length(model_cfg, robot_length_px: float, frame_wh: tuple[int, int]
 
     from fishjax.data.pipeline import letterbox_params
 
-    if not robot_length_px > 0:
-        raise ValueError(f"robot length {robot_length_px!r}: expected a positive length in pixels")
     h, w = model_cfg.input_hw
     scale = letterbox_params(frame_wh, (w, h)).scale
     trained = model_cfg.robot_length_px / scale  # in frame px
+    if not (math.isfinite(robot_length_px) and 0.25 <= robot_length_px / trained <= 4.0):
+        raise ValueError(f"robot length {robot_length_px!r} px: expected 0.25-4x the {trained:.0f} px these weights "
+                         f"were trained on in {frame_wh[0]}x{frame_wh[1]} frames (--robot-length)")
     want = scale * trained / robot_length_px  # the letterbox scale that shows the robots as trained
     # The side whose multiple of 32 comes nearest sets the scale; the other is the smallest that holds it.
     chosen = min((max(32, 32 * round(v * want / 32)) / v for v in frame_wh), key=lambda s: abs(s - want))
@@ -283,7 +284,7 @@ def estimate_robot_length(images, path=None, frames: int = 8, max_rounds: int = 
     take the median head->body distance of the robots whose head and body peaks are sure (> 0.5) over
     the rigid head's share of the length; repeat at that length until it moves by less than `tol`.
     A network sees robots far from its size poorly, so the first rounds only approach the length
-    (robots 0.7x ours: 58.8 -> 66.4 -> 66.4 px, labels 67.9).  If the first guess finds fewer than
+    (robots 0.7x ours, 8 stills: 58.8 -> 66.0 -> 65.9 px, labels 67.9 by the same rule).  If the first guess finds fewer than
     `min_robots` robots, 0.7x, 1.4x, 0.5x and 2x the trained length are tried as first guesses.
     Returns (length, rounds: [{"run_at", "estimate", "robots"}]); raises ValueError if no guess finds
     `min_robots` robots.

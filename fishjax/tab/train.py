@@ -54,6 +54,9 @@ class TrainConfig:
     # with init_from: run at the input size where these labels' robots look as the weights' did, with the
     # parsing gates set to them (`tab.predict.at_robot_length`): a camera that shows the robots smaller
     match_robot_length: bool = False
+    # learn the flip-averaged heatmaps and PAFs of these weights too (a weights file or "bundled"; the
+    # teacher runs in inference mode on each training window and its mirror, `tab.flip`): loss.w_distill
+    distill_from: str | None = None
 
     def replace(self, **kw) -> "TrainConfig":
         return dataclasses.replace(self, **kw)
@@ -138,6 +141,20 @@ def make_state_and_step(cfg: TrainConfig, model_cfg: TABConfig):
 
     model = make_tab(model_cfg)
     h, w = model_cfg.input_hw
+    teacher = None
+    if cfg.distill_from:
+        from fishjax.tab.flip import flip_averaged
+        from fishjax.tab.predict import load_weights
+
+        teacher_cfg, teacher_vars = load_weights(_init_path(cfg.distill_from))
+        if teacher_cfg.heatmap_stride != model_cfg.heatmap_stride or not teacher_cfg.estimator:
+            raise ValueError(f"distill_from {cfg.distill_from}: its maps (stride {teacher_cfg.heatmap_stride}, "
+                             f"estimator {teacher_cfg.estimator}) are not this model's (stride {model_cfg.heatmap_stride})")
+        teacher_net = make_tab(teacher_cfg)
+
+        def teacher(x):  # (B, h, w, 3) -> the teacher's flip-averaged maps, no gradient
+            out = flip_averaged(lambda v, y: teacher_net.apply(v, y, train=False)[0], teacher_vars, x)
+            return jax.lax.stop_gradient({"heatmaps": out["heatmaps"], "pafs": out["pafs"]})
 
     @struct.dataclass
     class State:
@@ -159,6 +176,8 @@ def make_state_and_step(cfg: TrainConfig, model_cfg: TABConfig):
         x = batch["image"].astype(jnp.float32) / 255.0
         targets = {"keypoints": batch["keypoints"], "boxes": batch["boxes"], "mask": batch["mask"],
                    "yolo": [batch[f"yolo{s}"] for s in range(3)] if model_cfg.detector else None}
+        if teacher is not None:
+            targets["teacher"] = teacher(x)
         key = jax.random.fold_in(jax.random.key(cfg.seed), state.step)
 
         def loss_fn(params):
@@ -289,8 +308,9 @@ def _resolve_model_config(cfg: TrainConfig, coco, workdir: Path) -> TABConfig:
                              f"anchors, robot length, added estimator skips, head kernel, offsets, refinement and cascade stages:\n  file: {file_cfg}\n  run:  {run_cfg}")
         if cfg.match_robot_length:
             model_cfg = _match_robot_length(coco, model_cfg)
-    elif cfg.model is None:
-        raise ValueError("model=None takes the model config of the init_from weights: set init_from (a weights file, or 'bundled')")
+    elif cfg.model is None or cfg.match_robot_length:
+        raise ValueError("model=None and match_robot_length work from the init_from weights: set init_from "
+                         "(a weights file, or 'bundled')")
     else:
         model_cfg = _fit_to_labels(coco, cfg.model, anchors=cfg.fit_anchors and cfg.model.detector,
                                    robot_length=cfg.fit_robot_length)

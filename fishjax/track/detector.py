@@ -34,6 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fishjax.ops.grouping import ROBOT_LENGTH_PX as _ROBOT_LENGTH_PX
+
 EDGE_NET_PX = 2.5  # a part this close to a crop edge may belong to a robot cut by the crop
 
 
@@ -98,9 +100,10 @@ def _robots_to_detections(robots: list[dict], truncated: list[bool] | None = Non
 
 
 REFERENCE_WH = (752, 480)  # the camera's frame size: the one every px figure of TrackerConfig is for
-# ... and the robots' length (head-body-tail, px) in it: what TABConfig's default robot length (53.0 input
-# px at 416x288) measures in a 752x480 frame, 95.8 px
-REFERENCE_ROBOT_PX = 53.0 / (416 / 752)
+# ... and the robots' length (px) in it the figures are for: the default robot length (`ops.grouping.
+# ROBOT_LENGTH_PX`, 53.0 input px at 416 px wide, the bundled weights' own) in a 752x480 frame, 95.8 px.
+# (Our stills measure 97.0 px by TAB's rule, head->body / 0.55; stage 1 kept the default.)
+REFERENCE_ROBOT_PX = _ROBOT_LENGTH_PX * REFERENCE_WH[0] / 416
 
 
 def frame_scale(image_hw: tuple[int, int], input_hw: tuple[int, int], reference_wh: tuple[int, int] = REFERENCE_WH) -> float:
