@@ -11,7 +11,10 @@ Stage 14 (`cpu_skips4_more5.py`) is its control: same start, data order and sche
     fishjax train tab --config experiments/tab/cpu_distill.py --workdir experiments/tab/runs/cpu_distill
     python experiments/tab/evaluate.py --weights experiments/tab/runs/cpu_distill/tab_weights.msgpack --name cpu_distill [--flip]
 
-Needs data/synth_tab_touch3 (see the README's retrain commands).
+Needs data/synth_tab_touch3 (see the README's retrain commands).  26 min here.  Measured (session 18;
+AP all / touching / apart): seed 7 0.963 / 0.924 / 0.989, with --flip 0.966 / 0.929 / 0.989;
+validation 0.955 / 0.914 / 0.992.  Below its control (stage 14: 0.965 / 0.928 / 0.989 and 0.956 /
+0.916 / 0.993) and below stage 13 with the mirror (0.968 / 0.933): not bundled.
 """
 
 from dataclasses import replace
