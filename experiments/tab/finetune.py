@@ -12,8 +12,8 @@ or smaller than ours (`fishjax check` prints their median head-body-tail length;
 (`match_robot_length`; the weights file written at the end carries that input size, so `predict`
 and `track --checkpoint` need nothing more).  The schedule is stage 13's (2000 steps at lr 5e-4
 after 100 warm-up steps, halved on plateau, cut 4x at 1400 and 1800): 35 min on this 2-core CPU;
-rerun the same command to resume.  `--set steps=...` for a shorter or longer run; `--set
-val_split=None` if the set has no testing/testImages.json.
+rerun the same command to resume.  `--set steps=...` for a shorter or longer run.  A set without
+testing/testImages.json trains without the evaluation every 1000 steps (a warning says so at the start).
 
 Measured (session 18, experiments/tab/README.md "Fine-tuning the bundled weights"): on the seed-100
 stills shrunk 0.7x (a higher camera; `rescaled_set.py`; trained at 640x416), scored on the seed-7

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -238,6 +239,15 @@ def train_and_evaluate(cfg: TrainConfig, workdir, progress: bool = True) -> dict
     coco = load_split(cfg.data, cfg.train_split, on_error="skip")
     if len(coco.samples) < cfg.batch_size:
         raise ValueError(f"{coco.json_path}: {len(coco.samples)} usable images, fewer than batch_size {cfg.batch_size}")
+    if cfg.val_split and cfg.eval_every:
+        from fishjax.data.coco import DatasetError, find_split
+
+        try:
+            find_split(cfg.data, cfg.val_split)
+        except DatasetError as e:  # found now, not at the first evaluation step
+            warnings.warn(f"no {cfg.val_split} split to evaluate on, so no evaluation during training ({e})",
+                          stacklevel=2)
+            cfg = cfg.replace(eval_every=0)
     model_cfg = _resolve_model_config(cfg, coco, workdir)
     init_state, train_step, model = make_state_and_step(cfg, model_cfg)
     mesh = parallel.data_mesh()
