@@ -126,25 +126,25 @@ def _predict(args) -> int:
     source = Path(args.source)
     if source.is_dir():
         files = sorted(p for p in source.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
-        length, frame_wh = robot_length_for(args.robot_length, _first_images(files) if args.robot_length else [],
-                                            args.checkpoint)
-        predictor = Predictor.from_file(args.checkpoint, flip=args.flip, robot_length=length, frame_wh=frame_wh)
-        results = predictor.predict_folder(source, progress=not args.quiet)
-        n = len([p for p in source.iterdir()])
     elif source.suffix == ".json":
         from fishjax.data import load_coco
 
         coco = load_coco(source, on_error="skip")
         for record, reason in coco.skipped:
             print(f"warning: skipped {record}: {reason}", file=sys.stderr)
-        first = _first_images([s.path for s in coco.samples]) if args.robot_length else []
-        length, frame_wh = robot_length_for(args.robot_length, first, args.checkpoint)
-        predictor = Predictor.from_file(args.checkpoint, flip=args.flip, robot_length=length, frame_wh=frame_wh)
+        files = [s.path for s in coco.samples]
+    else:
+        raise ValueError(f"{source}: expected a COCO json or a folder of images")
+    length, frame_wh = robot_length_for(args.robot_length, _first_images(files) if args.robot_length else [],
+                                        args.checkpoint)
+    predictor = Predictor.from_file(args.checkpoint, flip=args.flip, robot_length=length, frame_wh=frame_wh)
+    if source.is_dir():
+        results = predictor.predict_folder(source, progress=not args.quiet)
+        n = len([p for p in source.iterdir()])
+    else:
         results = predictor.predict_coco(coco, progress=not args.quiet)
         predictor.skipped += coco.skipped
         n = len(coco.samples) + len(coco.skipped)
-    else:
-        raise ValueError(f"{source}: expected a COCO json or a folder of images")
     Path(args.out).write_text(json.dumps(results))
     print(f"{len(results)} robots in {n - len(predictor.skipped)} images -> {args.out}"
           f" ({len(predictor.skipped)} skipped)")

@@ -131,8 +131,6 @@ def _bench(args) -> int:
     return 0
 
 
-
-
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Add the `formation` command (train / eval / demo / bench) to an argparse subparsers object."""
     p = subparsers.add_parser("formation", help="circle-formation control: train | eval | demo | bench",

@@ -284,8 +284,9 @@ def estimate_robot_length(images, path=None, frames: int = 8, max_rounds: int = 
     take the median head->body distance of the robots whose head and body peaks are sure (> 0.5) over
     the rigid head's share of the length; repeat at that length until it moves by less than `tol`.
     A network sees robots far from its size poorly, so the first rounds only approach the length
-    (robots 0.7x ours, 8 stills: 58.8 -> 66.0 -> 65.9 px, labels 67.9 by the same rule).  If the first guess finds fewer than
-    `min_robots` robots, 0.7x, 1.4x, 0.5x and 2x the trained length are tried as first guesses.
+    (robots 0.7x ours, 8 stills: 58.8 -> 66.0 -> 65.9 px, labels 67.9 by the same rule).  If the
+    first guess finds fewer than `min_robots` robots, 0.7x, 1.4x, 0.5x and 2x the trained length are
+    tried as first guesses.
     Returns (length, rounds: [{"run_at", "estimate", "robots"}]); raises ValueError if no guess finds
     `min_robots` robots.
     """
@@ -333,12 +334,13 @@ def estimate_robot_length(images, path=None, frames: int = 8, max_rounds: int = 
 
 
 def load_weights(path=None):
-    """(TABConfig, variables) from a file written by `fishjax.tab.train.export_weights`."""
+    """(TABConfig, variables) from a file written by `fishjax.tab.train.export_weights` (None or
+    "bundled": the package's weights)."""
     from flax import serialization
 
     from fishjax.tab.train import model_config_from_json
 
-    path = Path(path) if path else BUNDLED
+    path = Path(path) if path and path != "bundled" else BUNDLED
     if path.is_dir():  # a training workdir: its final weights, else its newest checkpoint
         if not (path / "tab_weights.msgpack").is_file() and (path / "checkpoints").is_dir():
             import tempfile

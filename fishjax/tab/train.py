@@ -147,7 +147,7 @@ def make_state_and_step(cfg: TrainConfig, model_cfg: TABConfig):
         from fishjax.tab.flip import flip_averaged
         from fishjax.tab.predict import load_weights
 
-        teacher_cfg, teacher_vars = load_weights(_init_path(cfg.distill_from))
+        teacher_cfg, teacher_vars = load_weights(cfg.distill_from)
         if teacher_cfg.heatmap_stride != model_cfg.heatmap_stride or not teacher_cfg.estimator:
             raise ValueError(f"distill_from {cfg.distill_from}: its maps (stride {teacher_cfg.heatmap_stride}, "
                              f"estimator {teacher_cfg.estimator}) are not this model's (stride {model_cfg.heatmap_stride})")
@@ -306,7 +306,7 @@ def _resolve_model_config(cfg: TrainConfig, coco, workdir: Path) -> TABConfig:
     if cfg.init_from:
         from fishjax.tab.predict import load_weights
 
-        file_cfg, _ = load_weights(_init_path(cfg.init_from))
+        file_cfg, _ = load_weights(cfg.init_from)
         model_cfg = file_cfg
         run_cfg = file_cfg if cfg.model is None else cfg.model
         fitted = dict(anchors=None, robot_length_px=None)
@@ -332,7 +332,7 @@ def _load_initial_weights(state, model, model_cfg: TABConfig, path):
     """state with params and batch stats from an exported weights file (optimizer state fresh)."""
     from fishjax.tab.predict import check_variables, load_weights
 
-    file_cfg, variables = load_weights(_init_path(path))
+    file_cfg, variables = load_weights(path)
     if _grown(file_cfg, model_cfg):
         variables = _grow(variables, {"params": state.params, "batch_stats": state.batch_stats})
     check_variables(model, model_cfg, variables)
@@ -348,11 +348,6 @@ def _match_robot_length(coco, model_cfg: TABConfig) -> TABConfig:
     frame = (coco.samples[0].width, coco.samples[0].height)
     measured = _fit_to_labels(coco, model_cfg, anchors=False, robot_length=True).robot_length_px  # input px
     return at_robot_length(model_cfg, measured / letterbox_params(frame, model_cfg.input_hw[::-1]).scale, frame)
-
-
-def _init_path(init_from: str):
-    """init_from -> what `load_weights` takes: "bundled" is the package's weights (None)."""
-    return None if init_from == "bundled" else init_from
 
 
 # The model config fields a run may change from its init_from weights' (when `_grown` says it grows them).
