@@ -112,7 +112,8 @@ def _bench_tab(args) -> int:
 
     from fishjax.tab.bench import bench_tab, format_bench
 
-    r = bench_tab(args.checkpoint, n_frames=args.frames, reps=args.reps, flip=args.flip, robot_length=args.robot_length)
+    r = bench_tab(args.checkpoint, n_frames=args.frames, reps=args.reps, flip=args.flip, robot_length=args.robot_length,
+                  refine=args.refine)
     print(json.dumps(r) if args.json else format_bench(r))
     return 0
 
@@ -137,7 +138,8 @@ def _predict(args) -> int:
         raise ValueError(f"{source}: expected a COCO json or a folder of images")
     length, frame_wh = robot_length_for(args.robot_length, _first_images(files) if args.robot_length else [],
                                         args.checkpoint)
-    predictor = Predictor.from_file(args.checkpoint, flip=args.flip, robot_length=length, frame_wh=frame_wh)
+    predictor = Predictor.from_file(args.checkpoint, flip=args.flip, robot_length=length, frame_wh=frame_wh,
+                                    refine=args.refine)
     if source.is_dir():
         results = predictor.predict_folder(source, progress=not args.quiet)
         n = len([p for p in source.iterdir()])
@@ -149,6 +151,10 @@ def _predict(args) -> int:
     print(f"{len(results)} robots in {n - len(predictor.skipped)} images -> {args.out}"
           f" ({len(predictor.skipped)} skipped)")
     return 0
+
+
+REFINE_HELP = ("move each part found to where the keypoint refiner sees it at native resolution "
+               "(fishjax.tab.refine): the bundled refiner, or the file given")
 
 
 def positive_float(text: str) -> float:
@@ -266,6 +272,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--flip", action="store_true",
                    help="average the estimator maps over each image and its mirror (more precise where robots "
                         "touch, ~1.56x the time per frame)")
+    p.add_argument("--refine", nargs="?", const=True, default=True, metavar="REFINER", help=REFINE_HELP + " (default)")
+    p.add_argument("--no-refine", dest="refine", action="store_const", const=False,
+                   help="report the parts as TAB's maps place them, without the refiner")
     p.add_argument("--robot-length", type=robot_length_arg, default=None, metavar="PX|auto",
                    help="your robots' head-body-tail length in your frames' pixels (fishjax check prints it as "
                         "'robot length' for a labelled set; ours ~96 px at 752x480), when they look larger or smaller than "
@@ -313,6 +322,11 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--frames", type=int, default=20, help="distinct frames (default 20)")
     q.add_argument("--reps", type=int, default=3, help="passes over the frames (default 3)")
     q.add_argument("--flip", action="store_true", help="time it with flip averaging (as `fishjax predict --flip`)")
+    q.add_argument("--refine", nargs="?", const=True, default=True, metavar="REFINER",
+                   help="time it with the keypoint refiner, as `fishjax predict` runs by default (the bundled one, "
+                        "or the file given)")
+    q.add_argument("--no-refine", dest="refine", action="store_const", const=False,
+                   help="time it without the refiner (as `fishjax predict --no-refine`)")
     q.add_argument("--robot-length", type=positive_float, default=None, metavar="PX",
                    help="time it at the input size `fishjax predict --robot-length PX` uses (752x480 frames)")
     q.add_argument("--json", action="store_true", help="print one JSON object (tab_full_ms, compile_s, ...)")

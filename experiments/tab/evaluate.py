@@ -56,7 +56,8 @@ def touching_images(coco) -> set:
     return out
 
 
-def score(weights, data, offsets: bool = True, flip: bool = False, robot_length: float | None = None) -> dict:
+def score(weights, data, offsets: bool = True, flip: bool = False, robot_length: float | None = None,
+          refine=False) -> dict:
     from fishjax.data import load_split
     from fishjax.eval import evaluate_pose
     from fishjax.tab.predict import ParseConfig, Predictor
@@ -64,7 +65,7 @@ def score(weights, data, offsets: bool = True, flip: bool = False, robot_length:
     coco = load_split(data, "testImages")
     frame_wh = (coco.samples[0].width, coco.samples[0].height)
     predictor = Predictor.from_file(weights, ParseConfig(offsets=offsets), flip=flip, robot_length=robot_length,
-                                    frame_wh=frame_wh)
+                                    frame_wh=frame_wh, refine=refine)
     results = predictor.predict_coco(coco)
     touching = touching_images(coco)
     apart = {s.image_id for s in coco.samples} - touching
@@ -96,10 +97,10 @@ def draw(img, robots) -> np.ndarray:
     return img
 
 
-def real_overlays(weights, out_path, flip: bool = False, robot_length: float | None = None) -> list[dict]:
+def real_overlays(weights, out_path, flip: bool = False, robot_length: float | None = None, refine=False) -> list[dict]:
     from fishjax.tab.predict import Predictor
 
-    predictor = Predictor.from_file(weights, flip=flip, robot_length=robot_length, frame_wh=(750, 480))
+    predictor = Predictor.from_file(weights, flip=flip, robot_length=robot_length, frame_wh=(750, 480), refine=refine)
     files = sorted((ROOT.parent / "shared" / "real").glob("sample*.jpg"))
     tiles, found = [], []
     for f in files:
@@ -130,20 +131,26 @@ def main() -> int:
     p.add_argument("--flip", action="store_true", help="flip averaging (fishjax predict --flip)")
     p.add_argument("--robot-length", type=float, default=None, metavar="PX",
                    help="the robots' head-body-tail length in the test frames (fishjax predict --robot-length)")
+    p.add_argument("--refine", nargs="?", const=True, default=False, metavar="REFINER",
+                   help="move the parts with the keypoint refiner (fishjax predict --refine): the bundled one, "
+                        "or the file given")
     p.add_argument("--real-out", default=None,
                    help="the real frames' overlay image (default docs/real_overlays.jpg, _flip.jpg with --flip)")
     args = p.parse_args()
     from fishjax.runtime import enable_compilation_cache
 
     enable_compilation_cache()
-    suffix = "_flip" if args.flip else ""
+    suffix = ("_flip" if args.flip else "") + ("_refiner" if args.refine else "")
     name = args.name or Path(args.weights).stem + suffix
-    result = score(args.weights, args.data, offsets=not args.no_offsets, flip=args.flip, robot_length=args.robot_length)
+    result = score(args.weights, args.data, offsets=not args.no_offsets, flip=args.flip, robot_length=args.robot_length,
+                   refine=args.refine)
     result["flip"] = args.flip
+    result["refine"] = args.refine
     result["robot_length"] = args.robot_length
     if not args.no_real:
         real_out = args.real_out or ROOT / "docs" / f"real_overlays{suffix}.jpg"
-        result["real"] = real_overlays(args.weights, real_out, flip=args.flip, robot_length=args.robot_length)
+        result["real"] = real_overlays(args.weights, real_out, flip=args.flip, robot_length=args.robot_length,
+                                       refine=args.refine)
     out = ROOT / "experiments" / "tab" / "results" / f"eval_{name}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1))

@@ -36,20 +36,21 @@ def synthetic_jpegs(n: int = 20, seed: int = 9090) -> list[bytes]:
 
 
 def bench_tab(weights=None, n_frames: int = 20, reps: int = 3, frames: list[bytes] | None = None,
-              flip: bool = False, robot_length: float | None = None) -> dict:
+              flip: bool = False, robot_length: float | None = None, refine=False) -> dict:
     """Median ms per frame of each stage and of their sum; compile time apart.
 
     weights: a TAB weights file or training workdir (default: the bundled model).
     Every frame is run `reps` times (after one warm-up pass over all frames).  flip: with flip
     averaging (`fishjax.tab.flip`), the frame and its mirror in one batch of 2.  robot_length: at the
     input size `fishjax predict --robot-length` would use for robots that long in 752x480 frames.
+    refine: with the keypoint refiner (`fishjax predict --refine`; True: the bundled one).
     """
     import cv2
     import jax
 
     from fishjax.tab.predict import Predictor
 
-    predictor = Predictor.from_file(weights, flip=flip, robot_length=robot_length)
+    predictor = Predictor.from_file(weights, flip=flip, robot_length=robot_length, refine=refine)
     frames = frames or synthetic_jpegs(n_frames)
     h, w = predictor.model_cfg.input_hw
     t0 = time.perf_counter()
@@ -66,8 +67,11 @@ def bench_tab(weights=None, n_frames: int = 20, reps: int = 3, frames: list[byte
         t.append(time.perf_counter())
         robots = predictor.parse(out, 0, lb)
         t.append(time.perf_counter())
+        if predictor.refiner is not None:
+            robots = predictor.refiner(img, robots)
+            t.append(time.perf_counter())
         ms = 1e3 * np.diff(t)
-        return dict(zip(("decode", "resize", "network", "parse"), ms)), len(robots)
+        return dict(zip(("decode", "resize", "network", "parse", "refine"), ms)), len(robots)
 
     for jpeg in frames:  # warm-up: first-call allocations, parsing code paths
         one(jpeg)
@@ -86,7 +90,7 @@ def bench_tab(weights=None, n_frames: int = 20, reps: int = 3, frames: list[byte
         "fps": round(1e3 / float(np.median(full)), 1),
         "compile_s": round(compile_s, 2),
         "frames": len(frames), "reps": reps, "robots_found_median": float(np.median(found)),
-        "backbone": predictor.model_cfg.backbone, "flip": flip, "input_hw": list(predictor.model_cfg.input_hw),
+        "backbone": predictor.model_cfg.backbone, "flip": flip, "refine": bool(refine), "input_hw": list(predictor.model_cfg.input_hw),
         "devices": len(jax.devices()), "cpu_count": os.cpu_count(),
         "load_avg_1min": round(os.getloadavg()[0], 2),
     }
@@ -94,7 +98,8 @@ def bench_tab(weights=None, n_frames: int = 20, reps: int = 3, frames: list[byte
 
 def format_bench(r: dict) -> str:
     flip = ", flip-averaged: batch 2" if r.get("flip") else ""
+    refine = f" + refine {r['refine_ms']:.1f}" if r.get("refine") else ""
     return (f"TAB ({r['backbone']}, input {r['input_hw'][1]}x{r['input_hw'][0]}{flip}) per 752x480 frame, median of "
             f"{r['frames']} frames x {r['reps']}: {r['tab_full_ms']:.1f} ms ({r['fps']:.1f} fps) = decode "
             f"{r['decode_ms']:.1f} + resize {r['resize_ms']:.1f} + network {r['network_ms']:.1f} + parse "
-            f"{r['parse_ms']:.1f} ms; compile {r['compile_s']:.1f} s; load average {r['load_avg_1min']}")
+            f"{r['parse_ms']:.1f}{refine} ms; compile {r['compile_s']:.1f} s; load average {r['load_avg_1min']}")

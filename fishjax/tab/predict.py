@@ -34,9 +34,11 @@ class ParseConfig:
 class Predictor:
     """Runs a TAB model on images.  variables = {"params", "batch_stats"}."""
 
-    def __init__(self, model_cfg, variables, parse: ParseConfig = ParseConfig(), flip: bool = False):
+    def __init__(self, model_cfg, variables, parse: ParseConfig = ParseConfig(), flip: bool = False, refiner=None):
         """flip: average the estimator maps over the frame and its mirror image (`fishjax.tab.flip`;
-        more precise where robots touch, ~1.56x the time per frame)."""
+        more precise where robots touch, ~1.56x the time per frame).  refiner: a
+        `fishjax.tab.refine.Refiner` that moves each part found to where it sees it at native
+        resolution (predict_images; None: the parts as parsed)."""
         import jax
 
         from fishjax.models.tab import make_tab
@@ -48,20 +50,28 @@ class Predictor:
         self.variables = variables
         self.parse_cfg = parse
         self.flip = flip
+        self.refiner = refiner
         apply = lambda v, x: self.model.apply(v, x, train=False)[0]  # noqa: E731
         net = (lambda v, x: flip_averaged(apply, v, x)) if flip else apply
         self._forward = jax.jit(lambda v, x: net(v, x.astype("float32") / 255.0))
 
     @classmethod
     def from_file(cls, path=None, parse: ParseConfig = ParseConfig(), flip: bool = False,
-                  robot_length: float | None = None, frame_wh: tuple[int, int] = (752, 480)) -> "Predictor":
+                  robot_length: float | None = None, frame_wh: tuple[int, int] = (752, 480),
+                  refine=False) -> "Predictor":
         """Load weights written by `export_weights` (default: the bundled ones).  robot_length: the
         robots' head-body-tail length in px of frames of size frame_wh, when they look larger or
-        smaller than the weights were trained on (`at_robot_length`)."""
+        smaller than the weights were trained on (`at_robot_length`).  refine: False, True (the
+        bundled refiner) or a refiner file (`fishjax.tab.refine`)."""
+        from fishjax.tab.refine import Refiner
+
         model_cfg, variables = load_weights(path)
         if robot_length is not None:
             model_cfg = at_robot_length(model_cfg, robot_length, frame_wh)
-        return cls(model_cfg, variables, parse, flip)
+        refiner = None
+        if refine:
+            refiner = Refiner.from_file(None if refine is True else refine, robot_length=robot_length)
+        return cls(model_cfg, variables, parse, flip, refiner)
 
     # -- stages -------------------------------------------------------------------------------
     def preprocess(self, img: np.ndarray):
@@ -123,7 +133,10 @@ class Predictor:
         """Native BGR images (any size) -> robots per image, in native px."""
         pre = [self.preprocess(im) for im in images]
         out = self.forward(np.stack([p[0] for p in pre]))
-        return [self.parse(out, b, pre[b][1]) for b in range(len(images))]
+        robots = [self.parse(out, b, pre[b][1]) for b in range(len(images))]
+        if self.refiner is not None:
+            robots = [self.refiner(img, r) for img, r in zip(images, robots)]
+        return robots
 
     # -- datasets -----------------------------------------------------------------------------
     def predict_coco(self, coco, batch_size: int = 4, progress: bool = True) -> list[dict]:

@@ -76,7 +76,7 @@ def bench_track(checkpoint=None, data=None, frames: int = 200, robots: int = 5, 
     per = summary["per_frame"][warmup:]
     paths = [p for _, p in summary["paths"]][warmup:]
     total = [t.get("decode", 0) + t.get("prepare", 0) + t.get("tab_frame", 0) + t.get("tab_roi", 0)
-             + t.get("parse", 0) + t.get("iol", 0) + t.get("assoc", 0) for t in per]
+             + t.get("parse", 0) + t.get("refine", 0) + t.get("iol", 0) + t.get("assoc", 0) for t in per]
     roi = [t for t, p in zip(per, paths) if p == "roi"]
     full = [t for t, p in zip(per, paths) if p == "full"]
     pipeline_ms = _median_ms(total)
@@ -93,6 +93,7 @@ def bench_track(checkpoint=None, data=None, frames: int = 200, robots: int = 5, 
         "parse_ms": _median_ms(t.get("parse", 0) for t in per),
         "parse_roi_ms": _median_ms(t.get("parse", 0) for t in roi),
         "parse_full_ms": _median_ms(t.get("parse", 0) for t in full),
+        "refine_ms": _median_ms(t.get("refine", 0) for t in per),
         "iol_ms": _median_ms(t["iol"] for t in per),
         "iol_step_ms": _median_ms(steps[5:]),
         "assoc_ms": _median_ms(t["assoc"] for t in per),

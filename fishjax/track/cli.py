@@ -43,7 +43,7 @@ def run_track(args) -> int:
     length, frame_wh = robot_length_for(args.robot_length, _first_frames(args) if args.robot_length else [],
                                         args.checkpoint)
     tracker = build_tracker(args.checkpoint, iol=args.iol, cfg=_tracker_config(args), robot_length=length,
-                            frame_wh=frame_wh)
+                            frame_wh=frame_wh, refine=args.refine)
     try:
         summary = track_source(args.source, args.out, tracker, render=args.render, progress=not args.quiet,
                                max_frames=args.max_frames, video=args.video)
@@ -115,6 +115,8 @@ def add_track_parser(subparsers) -> argparse.ArgumentParser:
                         "smaller than ours (~96 px at 752x480; fishjax check prints it as 'robot length' for a labelled set): TAB's "
                         "input is resized so they look as trained, and the tracker's gates follow them; 'auto' "
                         "measures it on the first 8 frames")
+    p.add_argument("--refine", nargs="?", const=True, default=False, metavar="REFINER",
+                   help="move each detected part with the keypoint refiner (as `fishjax predict --refine`)")
     p.add_argument("--iol", default="iol_t30",
                    help="next-frame predictor: iol_t30 (default), iol_t10, an IOL weights file, or kalman")
     p.add_argument("--full-every", type=int, default=25, metavar="K", help="whole frame at least every K frames (default 25)")

@@ -333,9 +333,12 @@ class TABDetector:
         t0 = self._tick("prepare", t0)
         out = self._forward_whole(net)
         t0 = self._tick("tab_frame", t0)
-        det = _robots_to_detections(self.predictor.parse(out, 0, lb))
-        self._tick("parse", t0)
-        return det
+        robots = self.predictor.parse(out, 0, lb)
+        t0 = self._tick("parse", t0)
+        if self.predictor.refiner is not None:
+            robots = self.predictor.refiner(image, robots)
+            self._tick("refine", t0)
+        return _robots_to_detections(robots)
 
     def rois(self, image: np.ndarray, centres_px: np.ndarray) -> Detections:
         """Robots in crops centred on `centres_px` (S' <= slots, 2) native px (pooled, deduplicated
@@ -356,7 +359,7 @@ class TABDetector:
         t0 = self._tick("prepare", t0)
         out = self._forward_rois(net, padded, n)
         t0 = self._tick("tab_roi", t0)
-        parts = []
+        found, truncs = [], []
         c, e = self.crop, EDGE_NET_PX
         for b in range(n):
             ox, oy = offsets[b]
@@ -371,9 +374,13 @@ class TABDetector:
                 near = ((cut_l & (xy[:, 0] < e)) | (cut_t & (xy[:, 1] < e))
                         | (cut_r & (xy[:, 0] > c - 1 - e)) | (cut_b & (xy[:, 1] > c - 1 - e)))
                 trunc.append(bool(near.any()))
-            parts.append(_robots_to_detections(robots, trunc))
-        self._tick("parse", t0)
-        return Detections.concat(parts)
+            found += robots
+            truncs += trunc
+        t0 = self._tick("parse", t0)
+        if self.predictor.refiner is not None and found:
+            found = self.predictor.refiner(image, found)  # every crop's robots in one batch
+            self._tick("refine", t0)
+        return _robots_to_detections(found, truncs)
 
 
 class LabelDetector:

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 CSV_COLUMNS = ["frame", "file_name", "track_id", "head_x", "head_y", "body_x", "body_y", "tail_x", "tail_y", "score"]
-STAGES = ("decode", "prepare", "tab_frame", "tab_roi", "parse", "iol", "assoc")
+STAGES = ("decode", "prepare", "tab_frame", "tab_roi", "parse", "refine", "iol", "assoc")
 
 
 class TrackingInterrupted(KeyboardInterrupt):
@@ -39,11 +39,12 @@ def summary_path(tracks_csv) -> Path:
 
 
 def build_tracker(checkpoint=None, iol: str = "iol_t30", cfg=None, detector=None, robot_length: float | None = None,
-                  frame_wh: tuple[int, int] = (752, 480)):
+                  frame_wh: tuple[int, int] = (752, 480), refine=False):
     """A Tracker with TAB weights `checkpoint` (None = bundled) and IOL weights `iol` (a bundled
     name, a file, or "kalman").  robot_length: the robots' head-body-tail length in px of frames of
     size frame_wh, when they look larger or smaller than ours (`tab.predict.at_robot_length`): TAB's
-    input is resized so they look as trained, and the tracker's px figures follow them."""
+    input is resized so they look as trained, and the tracker's px figures follow them.  refine:
+    the keypoint refiner on every detection (False, True for the bundled one, or a file)."""
     from fishjax.iol.predictor import KalmanPredictor, load_predictor
     from fishjax.track.detector import TABDetector
     from fishjax.track.tracker import FusedIOL, Tracker, TrackerConfig
@@ -52,7 +53,8 @@ def build_tracker(checkpoint=None, iol: str = "iol_t30", cfg=None, detector=None
     if detector is None:
         from fishjax.tab.predict import Predictor
 
-        detector = TABDetector(Predictor.from_file(checkpoint, robot_length=robot_length, frame_wh=frame_wh),
+        detector = TABDetector(Predictor.from_file(checkpoint, robot_length=robot_length, frame_wh=frame_wh,
+                                                   refine=refine),
                                slots=cfg.robots or cfg.max_tracks, crop=cfg.crop)
     predictor = KalmanPredictor() if iol == "kalman" else load_predictor(iol, mode="stream")
     return Tracker(detector, FusedIOL(predictor), cfg)
