@@ -111,7 +111,7 @@ def test_the_refiner_moves_only_found_parts_near_another_robot_and_not_too_far()
     from fishjax.tab.refine import Refiner
 
     ref = Refiner.__new__(Refiner)
-    ref.max_shift_px, ref.near_px = 3.0, 10.0
+    ref.max_shift_px, ref.near_px, ref.scale = 3.0, 10.0, 1.0
     ref.offsets = lambda img, pts, kinds: np.where(kinds[:, None] == 2, [5.0, 0.0], [1.0, -1.0])
     r0 = {"keypoints": np.array([[100.0, 100, 0.9], [130, 100, 0.9], [160, 100, 0.0]]), "score": 0.9}
     r1 = {"keypoints": np.array([[100.0, 106, 0.9], [130, 106, 0.9], [160, 106, 0.8]]), "score": 0.9}
