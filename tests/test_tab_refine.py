@@ -2,6 +2,7 @@
 the symmetries move patch and target together, soft-argmax reads cell centres, a refiner learns to
 find a spot, and only the parts asked for are moved."""
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -156,3 +157,25 @@ def test_the_bundled_refiner_brings_the_bundled_models_parts_closer_to_the_label
     plain_med, refined_med = np.median(errs["plain"]), np.median(errs["refined"])
     assert len(errs["plain"]) > 60 and len(errs["refined"]) == len(errs["plain"])
     assert refined_med < 0.85 * plain_med, (plain_med, refined_med)
+
+
+def test_a_stopped_refiner_run_resumes_to_the_same_weights(tmp_path):
+    """Stopped at step 10 (after its step-5 checkpoint and one at the stop) and rerun in the same
+    workdir, a run ends with the weights of one that never stopped: the same batches by step and the
+    optimizer state restored.  A run stopped at step 5 and not resumed ends elsewhere."""
+    import jax
+
+    from fishjax.tab.refine import RefinerTrainConfig, train_refiner
+
+    rng = np.random.default_rng(1)
+    data = {"patches": rng.integers(0, 255, (64, 32, 32, 3), np.uint8), "kind": rng.integers(0, 3, 64).astype(np.int32),
+            "target": rng.normal(0, 2, (64, 2)).astype(np.float32)}
+    cfg = RefinerTrainConfig(steps=16, batch=8, warmup=2)
+    flat = lambda p: np.concatenate([np.ravel(x) for x in jax.tree.leaves(p)])  # noqa: E731
+    whole = flat(train_refiner(data, cfg, progress=False))
+    part = flat(train_refiner(data, cfg, workdir=tmp_path, progress=False, ckpt_every=5, until=10))
+    resumed = flat(train_refiner(data, cfg, workdir=tmp_path, progress=False, ckpt_every=5))
+    np.testing.assert_allclose(resumed, whole, rtol=1e-6, atol=1e-7)
+    assert not np.allclose(part, whole)
+    steps = [json.loads(line)["step"] for line in (tmp_path / "log.jsonl").read_text().splitlines()]
+    assert steps == [10, 16]  # logged at the stop (a multiple of 50 or the end) and the end

@@ -9,7 +9,7 @@ the part is.  It is trained on patches cut around labelled parts moved by random
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -77,6 +77,8 @@ def sample_patches(samples, sampling: PatchSampling, seed: int, progress: bool =
         patches.append(extract_patches(img, centres))
         kinds.append(kind)
         targets.append(-err)
+    if not patches:
+        raise ValueError("no visible labelled part in these images: nothing to train the refiner on")
     return {"patches": np.concatenate(patches), "kind": np.concatenate(kinds).astype(np.int32),
             "target": np.concatenate(targets).astype(np.float32)}
 
@@ -122,13 +124,15 @@ def refiner_loss(params, model, patches, kind, target):
     return jnp.abs(pred - target).sum(-1).mean()
 
 
-def train_refiner(data: dict, cfg: RefinerTrainConfig, workdir=None, progress: bool = True, ckpt_every: int = 250):
+def train_refiner(data: dict, cfg: RefinerTrainConfig, workdir=None, progress: bool = True, ckpt_every: int = 250,
+                  until: int | None = None):
     """Train a KeypointRefiner on `sample_patches` output -> params.
 
     Batch i is drawn from a generator seeded with (cfg.seed, i), so the data order depends on the
     step alone.  With a workdir, the state is saved every ckpt_every steps (workdir/state.msgpack)
     and a rerun resumes from it at the same step with the same batches; losses go to
-    workdir/log.jsonl."""
+    workdir/log.jsonl.  until: stop after this step (default cfg.steps), as a kill would; the
+    rerun goes on from there."""
     import jax
     import jax.numpy as jnp
     import optax
@@ -160,7 +164,8 @@ def train_refiner(data: dict, cfg: RefinerTrainConfig, workdir=None, progress: b
 
     params, opt, start = state["params"], state["opt"], state["step"]
     n = len(data["kind"])
-    bar = tqdm(range(start, cfg.steps), desc="refiner", initial=start, total=cfg.steps, disable=not progress)
+    stop = cfg.steps if until is None else min(int(until), cfg.steps)
+    bar = tqdm(range(start, stop), desc="refiner", initial=start, total=cfg.steps, disable=not progress)
     losses = []
     for i in bar:
         rng = np.random.default_rng((cfg.seed, i))
@@ -169,14 +174,14 @@ def train_refiner(data: dict, cfg: RefinerTrainConfig, workdir=None, progress: b
         params, opt, loss = step(params, opt, p, data["kind"][idx], t)
         losses.append(loss)
         done = i + 1
-        if done % 50 == 0 or done == cfg.steps:
+        if done % 50 == 0 or done == stop:
             mean = float(np.mean(jax.device_get(losses)))
             losses = []
             bar.set_postfix(l1_px=f"{mean:.3f}")
             if log_path is not None:
                 with open(log_path, "a") as f:
                     f.write(json.dumps({"step": done, "l1_px": round(mean, 4), "lr": float(sched(done))}) + "\n")
-        if ckpt is not None and (done % ckpt_every == 0 or done == cfg.steps):
+        if ckpt is not None and (done % ckpt_every == 0 or done == stop):
             tmp = ckpt.with_suffix(".tmp")
             tmp.write_bytes(serialization.to_bytes({"params": params, "opt": opt, "step": done}))
             tmp.replace(ckpt)  # atomic: a kill mid-write leaves the last checkpoint whole
