@@ -106,7 +106,7 @@ def dihedral(patches: np.ndarray, target: np.ndarray, code: np.ndarray):
 # --------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class RefinerTrainConfig:
-    steps: int = 4000
+    steps: int = 8000
     batch: int = 256
     lr: float = 2e-3
     warmup: int = 200
