@@ -179,3 +179,18 @@ def test_a_stopped_refiner_run_resumes_to_the_same_weights(tmp_path):
     assert not np.allclose(part, whole)
     steps = [json.loads(line)["step"] for line in (tmp_path / "log.jsonl").read_text().splitlines()]
     assert steps == [10, 16]  # logged at the stop (a multiple of 50 or the end) and the end
+
+
+def test_a_file_that_is_not_a_refiner_is_refused_by_name(tmp_path):
+    from fishjax.tab.refine import load_refiner
+
+    bad = tmp_path / "junk.msgpack"
+    bad.write_bytes(b"not msgpack at all")
+    with pytest.raises(ValueError, match="junk.msgpack: not a keypoint refiner file"):
+        load_refiner(bad)
+    tab = Path(__file__).resolve().parents[1] / "fishjax" / "weights" / "tab.msgpack"
+    if tab.is_file():  # TAB's weights passed to --refine
+        with pytest.raises(ValueError, match="not"):
+            load_refiner(tab)
+    params, meta = load_refiner(BUNDLED)
+    assert meta["robot_length_px"] > 0

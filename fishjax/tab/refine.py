@@ -196,10 +196,26 @@ def save_refiner(params, path, meta: dict | None = None) -> None:
 
 
 def load_refiner(path):
+    """(params, meta) of a `save_refiner` file; ValueError if it is not one for `KeypointRefiner`."""
+    import jax
+    import jax.numpy as jnp
     from flax import serialization
 
-    raw = serialization.msgpack_restore(Path(path).read_bytes())
-    return raw["params"], json.loads(raw.get("meta", "{}"))
+    from fishjax.models.refiner import KeypointRefiner, refiner_input
+
+    try:
+        raw = serialization.msgpack_restore(Path(path).read_bytes())
+        params, meta = raw["params"], json.loads(raw.get("meta", "{}"))
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"{path}: not a keypoint refiner file ({type(e).__name__}: {e})") from None
+    want = jax.eval_shape(KeypointRefiner().init, jax.random.key(0),
+                          refiner_input(jnp.zeros((1, PATCH, PATCH, 3), jnp.uint8)))["params"]
+    shapes = lambda t: {jax.tree_util.keystr(k): tuple(v.shape) for k, v in jax.tree_util.tree_flatten_with_path(t)[0]}  # noqa: E731
+    got, exp = shapes(params), shapes(want)
+    if got != exp:
+        diff = sorted(set(got.items()) ^ set(exp.items()))[:1]
+        raise ValueError(f"{path}: not weights of this keypoint refiner (first difference: {diff})")
+    return params, meta
 
 
 # --------------------------------------------------------------------------------------------
