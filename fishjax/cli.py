@@ -113,7 +113,7 @@ def _bench_tab(args) -> int:
     from fishjax.tab.bench import bench_tab, format_bench
 
     r = bench_tab(args.checkpoint, n_frames=args.frames, reps=args.reps, flip=args.flip, robot_length=args.robot_length,
-                  refine=args.refine)
+                  refine=default_refine(args))
     print(json.dumps(r) if args.json else format_bench(r))
     return 0
 
@@ -139,7 +139,7 @@ def _predict(args) -> int:
     length, frame_wh = robot_length_for(args.robot_length, _first_images(files) if args.robot_length else [],
                                         args.checkpoint)
     predictor = Predictor.from_file(args.checkpoint, flip=args.flip, robot_length=length, frame_wh=frame_wh,
-                                    refine=args.refine)
+                                    refine=default_refine(args))
     if source.is_dir():
         results = predictor.predict_folder(source, progress=not args.quiet)
         n = len([p for p in source.iterdir()])
@@ -151,6 +151,12 @@ def _predict(args) -> int:
     print(f"{len(results)} robots in {n - len(predictor.skipped)} images -> {args.out}"
           f" ({len(predictor.skipped)} skipped)")
     return 0
+
+
+def default_refine(args):
+    """--refine / --no-refine as given; unsaid, the bundled refiner with the bundled TAB only (it was
+    trained on our synthetic robots; a network trained on other labels gets no refiner it did not ask for)."""
+    return args.refine if args.refine is not None else args.checkpoint is None
 
 
 REFINE_HELP = ("move each part found to where the keypoint refiner sees it at native resolution "
@@ -272,7 +278,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--flip", action="store_true",
                    help="average the estimator maps over each image and its mirror (more precise where robots "
                         "touch, ~1.56x the time per frame)")
-    p.add_argument("--refine", nargs="?", const=True, default=True, metavar="REFINER", help=REFINE_HELP + " (default)")
+    p.add_argument("--refine", nargs="?", const=True, default=None, metavar="REFINER",
+                   help=REFINE_HELP + " (default with the bundled TAB; with --checkpoint, only when asked: the bundled "
+                                      "refiner was trained on our synthetic robots, experiments/tab/train_refiner.py "
+                                      "trains one on your labels)")
     p.add_argument("--no-refine", dest="refine", action="store_const", const=False,
                    help="report the parts as TAB's maps place them, without the refiner")
     p.add_argument("--robot-length", type=robot_length_arg, default=None, metavar="PX|auto",
@@ -322,9 +331,9 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--frames", type=int, default=20, help="distinct frames (default 20)")
     q.add_argument("--reps", type=int, default=3, help="passes over the frames (default 3)")
     q.add_argument("--flip", action="store_true", help="time it with flip averaging (as `fishjax predict --flip`)")
-    q.add_argument("--refine", nargs="?", const=True, default=True, metavar="REFINER",
-                   help="time it with the keypoint refiner, as `fishjax predict` runs by default (the bundled one, "
-                        "or the file given)")
+    q.add_argument("--refine", nargs="?", const=True, default=None, metavar="REFINER",
+                   help="time it with the keypoint refiner, as `fishjax predict` runs it by default with the bundled "
+                        "TAB (the bundled refiner, or the file given)")
     q.add_argument("--no-refine", dest="refine", action="store_const", const=False,
                    help="time it without the refiner (as `fishjax predict --no-refine`)")
     q.add_argument("--robot-length", type=positive_float, default=None, metavar="PX",

@@ -194,3 +194,19 @@ def test_a_file_that_is_not_a_refiner_is_refused_by_name(tmp_path):
             load_refiner(tab)
     params, meta = load_refiner(BUNDLED)
     assert meta["robot_length_px"] > 0
+
+
+def test_predict_refines_by_default_only_the_bundled_models_parts():
+    """The bundled refiner was trained on our synthetic robots: `fishjax predict` and `bench tab` use
+    it with the bundled TAB, and with a checkpoint of the user's only when asked."""
+    from fishjax.cli import build_parser, default_refine
+
+    p = build_parser()
+    cases = [(["predict", "d.json", "--out", "o.json"], True),
+             (["predict", "d.json", "--out", "o.json", "--checkpoint", "w"], False),
+             (["predict", "d.json", "--out", "o.json", "--checkpoint", "w", "--refine"], True),
+             (["predict", "d.json", "--out", "o.json", "--checkpoint", "w", "--refine", "mine.msgpack"], "mine.msgpack"),
+             (["predict", "d.json", "--out", "o.json", "--no-refine"], False),
+             (["bench", "tab"], True), (["bench", "tab", "--checkpoint", "w"], False)]
+    for argv, want in cases:
+        assert default_refine(p.parse_args(argv)) == want, argv
