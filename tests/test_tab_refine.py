@@ -115,7 +115,9 @@ def test_the_refiner_moves_only_found_parts_near_another_robot_and_not_too_far()
     ref.max_shift_px, ref.near_px, ref.scale = 3.0, 10.0, 1.0
     ref.offsets = lambda img, pts, kinds: np.where(kinds[:, None] == 2, [5.0, 0.0], [1.0, -1.0])
     r0 = {"keypoints": np.array([[100.0, 100, 0.9], [130, 100, 0.9], [160, 100, 0.0]]), "score": 0.9}
-    r1 = {"keypoints": np.array([[100.0, 106, 0.9], [130, 106, 0.9], [160, 106, 0.8]]), "score": 0.9}
+    # r1 lies beside r0, 6 px away; its tail is 7.8 px from r0's head-body segment (r0's placed
+    # tail spans no segment)
+    r1 = {"keypoints": np.array([[100.0, 106, 0.9], [130, 106, 0.9], [135, 106, 0.8]]), "score": 0.9}
     far = {"keypoints": np.array([[400.0, 300, 0.9], [430, 300, 0.9], [460, 300, 0.9]]), "score": 0.9}
     out = ref(np.zeros((480, 752, 3), np.uint8), [r0, r1, far])
     np.testing.assert_allclose(out[0]["keypoints"][:2, :2], [[101, 99], [131, 99]])  # near: moved

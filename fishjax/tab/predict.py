@@ -210,18 +210,28 @@ def check_variables(model, model_cfg, variables) -> None:
 
     h, w = model_cfg.input_hw
     expected = jax.eval_shape(model.init, jax.random.key(0), jnp.zeros((1, h, w, 3), jnp.float32))
-    want = {jax.tree_util.keystr(k): v.shape for k, v in jax.tree_util.tree_flatten_with_path(expected)[0]}
-    got = {jax.tree_util.keystr(k): np.shape(v) for k, v in jax.tree_util.tree_flatten_with_path(dict(variables))[0]}
-    for name in sorted(want.keys() | got.keys()):
-        if name not in got:
-            raise ValueError(f"these weights do not fit the model config (backbone {model_cfg.backbone!r}): "
-                             f"{name} {tuple(want[name])} is missing")
+    problem = first_shape_mismatch(expected, dict(variables))
+    if problem:
+        raise ValueError(f"these weights do not fit the model config (backbone {model_cfg.backbone!r}): {problem}")
+
+
+def first_shape_mismatch(expected, got) -> str | None:
+    """The first leaf (by path) missing from, extra in, or of another shape in pytree `got` than in
+    `expected` (arrays or shape structs), said in words; None when they match."""
+    import jax
+
+    def shapes(tree):
+        return {jax.tree_util.keystr(k): tuple(np.shape(v)) for k, v in jax.tree_util.tree_flatten_with_path(tree)[0]}
+
+    want, have = shapes(expected), shapes(got)
+    for name in sorted(want.keys() | have.keys()):
+        if name not in have:
+            return f"{name} {want[name]} is missing"
         if name not in want:
-            raise ValueError(f"these weights do not fit the model config (backbone {model_cfg.backbone!r}): "
-                             f"{name} {tuple(got[name])} is not part of it")
-        if tuple(want[name]) != tuple(got[name]):
-            raise ValueError(f"these weights do not fit the model config (backbone {model_cfg.backbone!r}): "
-                             f"{name} has shape {tuple(got[name])}, the config needs {tuple(want[name])}")
+            return f"{name} {have[name]} is not part of it"
+        if want[name] != have[name]:
+            return f"{name} has shape {have[name]}, the config needs {want[name]}"
+    return None
 
 
 def to_coco_results(image_id, robots: list[dict]) -> list[dict]:

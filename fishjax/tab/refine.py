@@ -208,13 +208,13 @@ def load_refiner(path):
         params, meta = raw["params"], json.loads(raw.get("meta", "{}"))
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise ValueError(f"{path}: not a keypoint refiner file ({type(e).__name__}: {e})") from None
+    from fishjax.tab.predict import first_shape_mismatch
+
     want = jax.eval_shape(KeypointRefiner().init, jax.random.key(0),
                           refiner_input(jnp.zeros((1, PATCH, PATCH, 3), jnp.uint8)))["params"]
-    shapes = lambda t: {jax.tree_util.keystr(k): tuple(v.shape) for k, v in jax.tree_util.tree_flatten_with_path(t)[0]}  # noqa: E731
-    got, exp = shapes(params), shapes(want)
-    if got != exp:
-        diff = sorted(set(got.items()) ^ set(exp.items()))[:1]
-        raise ValueError(f"{path}: not weights of this keypoint refiner (first difference: {diff})")
+    problem = first_shape_mismatch(want, params)
+    if problem:
+        raise ValueError(f"{path}: not weights of this keypoint refiner ({problem})")
     return params, meta
 
 
@@ -234,7 +234,6 @@ class Refiner:
         from fishjax.models.refiner import KeypointRefiner, refiner_input, soft_argmax
 
         model = KeypointRefiner()
-        self.params = params
         self.max_shift_px = max_shift_px
         self.near_px = near_px
         self.scale = float(scale)
@@ -266,35 +265,20 @@ class Refiner:
     def __call__(self, img: np.ndarray, robots: list[dict]) -> list[dict]:
         """robots as `Predictor.parse` returns them (native px); parts with score 0 (placed, not
         found) are left as they are."""
-        pts, where = [], []
-        for r_i, r in enumerate(robots):
-            kp = r["keypoints"]
-            for k in range(3):
-                if kp[k, 2] <= 0:
-                    continue
-                if self.near_px is not None and _distance_to_others(kp[k, :2], r_i, robots) > self.near_px * self.scale:
-                    continue
-                pts.append(kp[k, :2])
-                where.append((r_i, k))
-        if not pts:
+        if not robots:
             return robots
-        off = self.offsets(img, np.asarray(pts, np.float32), np.array([k for _, k in where]))
+        kps = np.stack([r["keypoints"] for r in robots])  # (R, 3, 3) [x, y, score]
+        take = kps[..., 2] > 0
+        if self.near_px is not None:
+            from fishjax.ops.heatmaps import near_other_robots
+
+            take &= np.asarray(near_other_robots(kps, np.ones(len(robots), bool), self.near_px * self.scale))
+        r_idx, k_idx = np.nonzero(take)
+        if not len(r_idx):
+            return robots
+        off = self.offsets(img, kps[r_idx, k_idx, :2].astype(np.float32), k_idx)
         out = [{**r, "keypoints": r["keypoints"].copy()} for r in robots]
-        for (r_i, k), d in zip(where, off):
+        for r_i, k, d in zip(r_idx, k_idx, off):
             if np.linalg.norm(d) <= self.max_shift_px * self.scale:
                 out[r_i]["keypoints"][k, :2] += d
         return out
-
-
-def _distance_to_others(p: np.ndarray, r_i: int, robots: list[dict]) -> float:
-    """Distance (px) from point p to the nearest head-body-tail polyline of the other robots."""
-    best = np.inf
-    for j, r in enumerate(robots):
-        if j == r_i:
-            continue
-        kp = r["keypoints"][:, :2]
-        for a, b in ((kp[0], kp[1]), (kp[1], kp[2])):
-            ab = b - a
-            t = np.clip(np.dot(p - a, ab) / max(float(np.dot(ab, ab)), 1e-9), 0.0, 1.0)
-            best = min(best, float(np.linalg.norm(p - (a + t * ab))))
-    return best
