@@ -57,9 +57,21 @@ def test_straight_outline_has_the_platform_size():
     pts = np.concatenate([np.asarray(body), np.asarray(fin)])
     length = pts[:, 0].max() - pts[:, 0].min()
     width = pts[:, 1].max() - pts[:, 1].min()
-    assert length == pytest.approx(kin.ROBOT_LENGTH_M, abs=1e-5)  # snout to fork tips
-    assert 0.07 < width <= kin.ROBOT_WIDTH_M  # hull 7.5 cm (~18 px); 10 cm with the pectoral fins
-    # The tail keypoint is the fork notch, between the two fork tips.
-    tips = np.asarray(fin)[[2, 4]]
-    np.testing.assert_allclose(np.asarray(fin)[3], [1.0 - (kin.S_TAIL_M - kin.HEAD_LEN_M), 1.0], atol=1e-6)
-    assert np.all(tips[:, 0] < np.asarray(fin)[3, 0])
+    assert length == pytest.approx(kin.S_TAIL_M, abs=1e-5)  # snout to the fin's visible end
+    assert 0.07 < width <= kin.ROBOT_WIDTH_M  # hull 7.5 cm (~18 px)
+    # DESIGN.md: the tail keypoint is the midpoint of the two lobe tips, the rear end of the fin as seen.
+    tail = [1.0 - (kin.S_TAIL_M - kin.HEAD_LEN_M), 1.0]
+    np.testing.assert_allclose(np.asarray(fin)[[2, 4]].mean(0), tail, atol=1e-6)
+    assert np.asarray(fin)[3, 0] > tail[0]  # the notch lies in front of the tips
+
+
+def test_slim_hull_and_tapered_fin_end_at_the_same_keypoints():
+    args = (jnp.array([1.0, 1.0]), jnp.array(0.0), jnp.zeros(3))
+    body, _ = kin.outline(*args)
+    slim, taper = kin.outline(*args, slim=True, fin="taper")
+    half_w = lambda b: (np.asarray(b)[:, 1].max() - np.asarray(b)[:, 1].min()) / 2  # noqa: E731
+    assert 0.8 * half_w(body) < half_w(slim) < half_w(body)
+    np.testing.assert_allclose(np.asarray(slim)[0], np.asarray(body)[0], atol=1e-7)  # same snout
+    tail_x = 1.0 - (kin.S_TAIL_M - kin.HEAD_LEN_M)
+    assert abs(np.asarray(taper)[:, 0].min() - tail_x) < 0.002  # the taper ends at the tail keypoint
+    assert np.abs(np.asarray(taper)[:, 1] - 1.0).max() < 0.012  # a thin fin, no lobes

@@ -122,16 +122,18 @@ def simulate(seed_seq: np.random.SeedSequence, n_alive: np.ndarray, n_steps: int
 # --------------------------------------------------------------------------------------------
 # Labels from a rendered frame.
 # --------------------------------------------------------------------------------------------
-def silhouette(geom_px, k) -> tuple[int, list[float] | None]:
-    """Amodal silhouette of robot k inside the image: (area px, COCO bbox with margin or None)."""
-    pts = np.concatenate([geom_px.body[k], geom_px.fin[k]], axis=0)
+def silhouette(body_px, fin_px) -> tuple[int, list[float] | None]:
+    """Amodal silhouette of one robot inside the image: (area px, COCO bbox with margin or None).
+
+    body_px (P, 2), fin_px (7, 2): the robot's hull and fin as drawn (`render.scene.robot_shapes`)."""
+    pts = np.concatenate([body_px, fin_px], axis=0)
     x0, y0 = np.maximum(np.floor(pts.min(0)).astype(int) - 1, 0)
     x1, y1 = np.minimum(np.ceil(pts.max(0)).astype(int) + 2, [IMAGE_W, IMAGE_H])
     if x1 <= x0 or y1 <= y0:
         return 0, None
     mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
     o = np.array([x0, y0], np.float32)
-    polys = [np.round((p - o) * 16).astype(np.int32) for p in (geom_px.body[k], geom_px.fin[k])]
+    polys = [np.round((p - o) * 16).astype(np.int32) for p in (body_px, fin_px)]
     cv2.fillPoly(mask, polys, 1, cv2.LINE_8, 4)
     area = cv2.countNonZero(mask)
     if area == 0:
@@ -144,19 +146,26 @@ def silhouette(geom_px, k) -> tuple[int, list[float] | None]:
     return area, [float(bx0), float(by0), float(bx1 - bx0 + 1), float(by1 - by0 + 1)]
 
 
-def frame_annotations(geom_px, ids: np.ndarray, z_rank: np.ndarray, track_ids) -> list[dict]:
+def frame_annotations(geom_px, ids: np.ndarray, z_rank: np.ndarray, track_ids, style=None) -> list[dict]:
     """COCO annotations (without ids) for one frame.
 
+    style: the scene's `RobotStyle` (the shapes the robots were drawn with); None = the prototype's.
     ids: (H, W) uint8 from `draw_robots` (k + 1 = robot k on top); z_rank[k] = drawing position of
     robot k.  A keypoint is hidden (v = 0) when it is outside the image or the pixel under it
     belongs to a robot drawn later; the snout and fork tips, thinner than a pixel, are visible on
     water.
     """
+    if style is None:
+        body_px, fin_px = geom_px.body, geom_px.fin
+    else:
+        from fishjax.render.scene import robot_shapes
+
+        body_px, _, fin_px = robot_shapes(geom_px, style)
     anns = []
     for k in range(len(geom_px.alive)):
         if not geom_px.alive[k]:
             continue
-        area, bbox = silhouette(geom_px, k)
+        area, bbox = silhouette(body_px[k], fin_px[k])
         if bbox is None:
             continue
         kps = []
@@ -182,7 +191,7 @@ def render_labelled(scene, t: int, geom_m: dict, alive, track_ids):
     ids = sc.draw_robots(img, scene, g)
     img = sc.finish(img, scene, t)
     z_rank = np.argsort(scene.z_order)
-    return img, frame_annotations(g, ids, z_rank, track_ids)
+    return img, frame_annotations(g, ids, z_rank, track_ids, scene.style)
 
 
 # --------------------------------------------------------------------------------------------

@@ -45,9 +45,10 @@ class Camera:
 
 
 def random_camera(rng: np.random.Generator) -> Camera:
-    """Camera placement varied by a few per cent: scale +-3 %, shift +-12 px, roll +-1 degree."""
+    """Camera placement: scale 0.85-1.06x (recordings of the pool differ in camera height: robots of
+    ~82-103 px head to tail), shift +-12 px, roll +-1 degree."""
     return Camera(
-        px_per_m=PX_PER_M * rng.uniform(0.97, 1.03),
+        px_per_m=PX_PER_M * rng.uniform(0.85, 1.06),
         centre_px=(IMAGE_W / 2 - 8.0 + rng.uniform(-12, 12), IMAGE_H / 2 - 3.0 + rng.uniform(-8, 8)),
         rotation_rad=np.deg2rad(rng.uniform(-1.0, 1.0)),
     )

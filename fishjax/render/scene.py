@@ -23,9 +23,46 @@ from fishjax.render.camera import IMAGE_H, IMAGE_W, Camera, random_camera
 WALL_BAND_M = 0.085  # width of the inclined pool wall seen through the water, as in the real frames
 _PAD = 48  # caustic fields are larger than the frame so they can drift
 
-# Base robot colours (BGR): red, orange, yellow, as on the platform.
-# Measured on ../shared/real: red robots are a pinkish red, BGR median (128, 127, 240).
-ROBOT_COLOURS = np.array([[100, 90, 240], [60, 135, 245], [80, 200, 240]], np.float32)
+# Base robot colours (BGR): red, pink-red, orange, yellow, pale yellow, as on the platform.  The hulls
+# measured on ../shared/real (experiments/real/profiles.py) run from red (100, 65, 220) through pink
+# (135, 105, 250) to pale yellow (150, 235, 250), often near saturation.
+ROBOT_COLOURS = np.array([[105, 80, 235], [135, 105, 248], [60, 135, 245], [85, 200, 240], [145, 232, 250]],
+                         np.float32)
+
+
+@dataclass
+class RobotStyle:
+    """How each of R robots looks, drawn per scene so that no one look decides where a keypoint is.
+
+    Shapes are blends of the two outlines of `fishjax.render.geometry.geometry_m`; all arrays (R,).
+    """
+
+    slim: np.ndarray  # 0 = the prototype's hull, 1 = the real robots' slimmer width profile
+    taper: np.ndarray  # 0 = a forked fin, 1 = a thin taper with no visible fork
+    fin_alpha: np.ndarray  # opacity of the caudal fin
+    pectoral_alpha: np.ndarray  # opacity of the pectoral fins (0: not seen, as on most real robots)
+    spot_dark: np.ndarray  # eye-spot colour as a fraction of the hull's (1 = no spot)
+    spot_r_px: np.ndarray  # eye-spot radius
+    snout_white: np.ndarray  # how far the snout's colour goes to white (the real snouts are pale)
+    shine: np.ndarray  # strength of the specular stripe along the back
+    edge_soft_px: np.ndarray  # blur of the robot's outline (motion, focus): sigma in px
+    gain: np.ndarray  # exposure of the hull (> 1 saturates, as the real yellow hulls do)
+
+
+def random_style(rng: np.random.Generator, n_robots: int) -> RobotStyle:
+    """Per-robot looks spanning the synthetic prototype and the real robots (experiments/real)."""
+    def u(lo, hi):
+        return rng.uniform(lo, hi, n_robots).astype(np.float32)
+
+    def sometimes(p, values):
+        return np.where(rng.random(n_robots) < p, values, 0.0).astype(np.float32)
+
+    return RobotStyle(
+        slim=u(0.0, 1.0), taper=u(0.0, 1.0), fin_alpha=u(0.45, 0.95),
+        pectoral_alpha=sometimes(0.35, u(0.15, 0.6)), spot_dark=1.0 - sometimes(0.8, u(0.1, 0.5)),
+        spot_r_px=u(0.9, 2.0), snout_white=sometimes(0.6, u(0.2, 0.8)), shine=u(0.0, 0.45),
+        edge_soft_px=u(0.0, 1.4), gain=u(0.9, 1.25),
+    )
 
 
 @dataclass
@@ -44,11 +81,14 @@ class Scene:
     glint_sharpness: float
     noise: np.ndarray  # (2, H + 2 PAD, W + 2 PAD, 3) uint8 sensor noise (+, -), cropped at random offsets
     blur_sigma: float
+    resample: float  # the camera's effective resolution: frames are shrunk by it and enlarged back (1 = sharp)
+    hull_texture: np.ndarray  # (H + 2 PAD, W + 2 PAD) float32 zero-mean mottling and glare on the hulls
     jpeg_quality: int
     timestamp: str
     robot_colours: np.ndarray  # (R, 3) BGR per robot
     z_order: np.ndarray  # (R,) drawing order, later = on top
     seed: int
+    style: RobotStyle  # per-robot shape and look
 
 
 def _smooth_noise(rng, h, w, cell):
@@ -175,14 +215,23 @@ def make_scene(rng: np.random.Generator, n_robots: int, camera: Camera | None = 
     # Stored as its positive and negative parts so a frame adds noise with two saturating uint8 ops.
     noise = np.stack([np.clip(noise, 0, 255), np.clip(-noise, 0, 255)]).astype(np.uint8)
 
-    palette = rng.integers(0, 3, n_robots)
+    # The real frames are softer than their 752x480 (a camera of lower effective resolution, strong
+    # JPEG): half of the scenes lose detail by a shrink-and-enlarge of up to 1.7x.
+    resample = float(rng.uniform(1.0, 1.7)) if rng.random() < 0.5 else 1.0
+    # Hull mottling and glare blotches (the real hulls are anything but flat): fine and coarse noise.
+    tex_h, tex_w = H + 2 * _PAD, W + 2 * _PAD
+    hull_texture = (_smooth_noise(rng, tex_h, tex_w, 3) * rng.uniform(4, 14)
+                    + np.maximum(_smooth_noise(rng, tex_h, tex_w, 9) - 1.0, 0) * rng.uniform(20, 60)).astype(np.float32)
+
+    palette = rng.integers(0, len(ROBOT_COLOURS), n_robots)
     colours = ROBOT_COLOURS[palette] + rng.uniform(-18, 18, (n_robots, 3)).astype(np.float32)
     return Scene(
         camera=cam, background=background, light=light, haze=haze, haze_colour=haze_col, caustic_a=ca.astype(np.float32), caustic_b=cb.astype(np.float32),
         caustic_vel=vel, glint_mask=glint_mask, glint_colour=glint_colour, sparkle=sparkle,
         glint_sharpness=float(rng.uniform(1.6, 3.0)), noise=noise, blur_sigma=float(rng.uniform(0.8, 1.5)),
-        jpeg_quality=int(rng.integers(72, 93)), timestamp=f"{int(rng.choice([40, 60, 80]))} ms",
+        resample=resample, hull_texture=hull_texture, jpeg_quality=int(rng.integers(45, 93)), timestamp=f"{int(rng.choice([40, 60, 80]))} ms",
         robot_colours=np.clip(colours, 0, 255), z_order=rng.permutation(n_robots), seed=int(rng.integers(1 << 31)),
+        style=random_style(np.random.default_rng(rng.integers(1 << 31)), n_robots),
     )
 
 
@@ -212,9 +261,12 @@ def water(scene: Scene, t: int) -> np.ndarray:
 class RobotGeometry:
     """Pixel geometry of the robots in one frame (from `fishjax.render.geometry`); R robots."""
 
-    body: np.ndarray  # (R, P, 2) outline polygon, px
+    body: np.ndarray  # (R, P, 2) outline polygon, px: the prototype's hull
     core: np.ndarray  # (R, P, 2) thinner outline for the lit centre of the hull
-    fin: np.ndarray  # (R, 7, 2) caudal fin
+    fin: np.ndarray  # (R, 7, 2) caudal fin, forked
+    body_slim: np.ndarray  # (R, P, 2) the real robots' slimmer hull, same vertices as `body`
+    core_slim: np.ndarray  # (R, P, 2)
+    fin_taper: np.ndarray  # (R, 7, 2) a thin tapered fin, same vertices as `fin`
     pectoral: np.ndarray  # (R, 2, 3, 2) the two pectoral fins
     highlight: np.ndarray  # (R, K, 2) specular stripe along the back
     eye: np.ndarray  # (R, 1, 2) dark spot on the head
@@ -228,8 +280,21 @@ def to_pixels(geom_m: dict, camera: Camera, alive) -> RobotGeometry:
     return RobotGeometry(alive=np.asarray(alive, bool), **g)
 
 
+def robot_shapes(geom: RobotGeometry, style: RobotStyle) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each robot's hull, lit core and fin as its style blends them: (R, P, 2), (R, P, 2), (R, 7, 2) px.
+
+    The silhouette labels (area, box) and the drawing both use these, so they agree."""
+    slim = style.slim[:, None, None]
+    taper = style.taper[:, None, None]
+    body = geom.body + slim * (geom.body_slim - geom.body)
+    core = geom.core + slim * (geom.core_slim - geom.core)
+    fin = geom.fin + taper * (geom.fin_taper - geom.fin)
+    return body, core, fin
+
+
 _SHIFT = 4  # sub-pixel bits for cv2 drawing
 _S = float(1 << _SHIFT)
+_SNOUT_VERTICES = 4  # outline samples from the snout back (s <= 3.5 cm) painted by `snout_white`
 
 
 def _ipts(p):
@@ -244,35 +309,58 @@ def draw_robots(img: np.ndarray, scene: Scene, geom: RobotGeometry):
     """
     ids = np.zeros(img.shape[:2], np.uint8)
     H, W = img.shape[:2]
+    st = scene.style
+    body_px, core_px, fin_px = robot_shapes(geom, st)
     # Everything that can be done for all robots at once is, outside the drawing loop.
-    outline = np.concatenate([geom.body, geom.fin], axis=1)  # (R, P, 2)
-    lo = np.maximum(np.floor(outline.min(1)).astype(int) - 3, 0)
-    hi = np.minimum(np.ceil(outline.max(1)).astype(int) + 4, [W, H])
+    outline = np.concatenate([body_px, fin_px, geom.pectoral.reshape(len(body_px), -1, 2)], axis=1)
+    lo = np.maximum(np.floor(outline.min(1)).astype(int) - 5, 0)
+    hi = np.minimum(np.ceil(outline.max(1)).astype(int) + 6, [W, H])
     c = np.clip(np.round(geom.keypoints[:, 1]).astype(int), 0, [W - 1, H - 1])
-    gain = np.clip(scene.light[c[:, 1], c[:, 0]], 0.8, 1.2)[:, None]
+    gain = np.clip(scene.light[c[:, 1], c[:, 0]], 0.8, 1.2)[:, None] * st.gain[:, None]
     haze = 0.7 * scene.haze[c[:, 1], c[:, 0]][:, None]
     col = np.clip(scene.robot_colours * gain, 0, 255) * (1 - haze) + haze * scene.haze_colour
+    snout = col + st.snout_white[:, None] * (248.0 - col)
     colours = {"col": col, "edge": col * 0.88, "lit": np.clip(col * 1.04 + 10, 0, 255),
-               "shine": np.clip(col + 0.35 * (255 - col), 0, 255), "spot": col * 0.6}
+               "shine": col + st.shine[:, None] * (255 - col), "spot": col * st.spot_dark[:, None], "snout": snout}
     colours = {k: v.tolist() for k, v in colours.items()}
-    fixed = {k: _ipts(getattr(geom, k)) for k in ("body", "core", "fin", "pectoral", "highlight", "eye")}
-    spot_r = int(1.6 * _S)
+    body_i, core_i, fin_i = _ipts(body_px), _ipts(core_px), _ipts(fin_px)
+    fixed = {k: _ipts(getattr(geom, k)) for k in ("pectoral", "highlight", "eye")}
+    n_half = body_px.shape[1] // 2
     for k in scene.z_order:
         (x0, y0), (x1, y1) = lo[k], hi[k]
         if not geom.alive[k] or x1 <= x0 or y1 <= y0:
             continue
         roi = img[y0:y1, x0:x1]
+        layer = roi.copy()
         o = np.array([x0, y0]) * int(_S)
-        body, core, fin = fixed["body"][k] - o, fixed["core"][k] - o, fixed["fin"][k] - o
+        body, core, fin = body_i[k] - o, core_i[k] - o, fin_i[k] - o
         # Translucent fins first (the hull covers their roots).
-        over = roi.copy()
-        cv2.fillPoly(over, [fin, *(fixed["pectoral"][k] - o)], colours["col"][k], cv2.LINE_AA, _SHIFT)
-        cv2.addWeighted(over, 0.6, roi, 0.4, 0.0, dst=roi)
-        # Hull: slightly darker rim, lit core, a specular stripe on the back, the dark spot.
-        cv2.fillPoly(roi, [body], colours["edge"][k], cv2.LINE_AA, _SHIFT)
-        cv2.fillPoly(roi, [core], colours["lit"][k], cv2.LINE_AA, _SHIFT)
-        cv2.polylines(roi, [fixed["highlight"][k] - o], False, colours["shine"][k], 1, cv2.LINE_AA, _SHIFT)
-        cv2.circle(roi, tuple((fixed["eye"][k, 0] - o).tolist()), spot_r, colours["spot"][k], -1, cv2.LINE_AA, _SHIFT)
+        over = layer.copy()
+        cv2.fillPoly(over, [fin], colours["col"][k], cv2.LINE_AA, _SHIFT)
+        cv2.addWeighted(over, float(st.fin_alpha[k]), layer, 1.0 - float(st.fin_alpha[k]), 0.0, dst=layer)
+        if st.pectoral_alpha[k] > 0:
+            over = layer.copy()
+            cv2.fillPoly(over, list(fixed["pectoral"][k] - o), colours["col"][k], cv2.LINE_AA, _SHIFT)
+            cv2.addWeighted(over, float(st.pectoral_alpha[k]), layer, 1.0 - float(st.pectoral_alpha[k]), 0.0,
+                            dst=layer)
+        # Hull: slightly darker rim, lit core, a pale snout, a specular stripe on the back, the dark spot.
+        cv2.fillPoly(layer, [body], colours["edge"][k], cv2.LINE_AA, _SHIFT)
+        cv2.fillPoly(layer, [core], colours["lit"][k], cv2.LINE_AA, _SHIFT)
+        if st.snout_white[k] > 0:
+            tip = np.concatenate([body[:_SNOUT_VERTICES], body[2 * n_half - _SNOUT_VERTICES:]])
+            cv2.fillPoly(layer, [tip], colours["snout"][k], cv2.LINE_AA, _SHIFT)
+        cv2.polylines(layer, [fixed["highlight"][k] - o], False, colours["shine"][k], 1, cv2.LINE_AA, _SHIFT)
+        if st.spot_dark[k] < 1:
+            cv2.circle(layer, tuple((fixed["eye"][k, 0] - o).tolist()), int(st.spot_r_px[k] * _S),
+                       colours["spot"][k], -1, cv2.LINE_AA, _SHIFT)
+        # The robot's pixels replace the water's through a mask whose edge is as soft as its style says.
+        mask = np.zeros(roi.shape[:2], np.float32)
+        cv2.fillPoly(mask, [body, fin, *(fixed["pectoral"][k] - o)], 1.0, cv2.LINE_AA, _SHIFT)
+        if st.edge_soft_px[k] > 0.3:
+            mask = cv2.GaussianBlur(mask, (0, 0), float(st.edge_soft_px[k]))
+        tex = scene.hull_texture[_PAD + y0:_PAD + y1, _PAD + x0:_PAD + x1]
+        mask = mask[..., None]
+        roi[:] = np.clip((layer + tex[..., None]) * mask + roi * (1.0 - mask) + 0.5, 0, 255).astype(np.uint8)
         # Label map: this robot now owns its hull and fin pixels.
         cv2.fillPoly(ids[y0:y1, x0:x1], [body, fin], int(k) + 1, cv2.LINE_8, _SHIFT)
     return ids
@@ -282,6 +370,10 @@ def finish(img: np.ndarray, scene: Scene, t: int) -> np.ndarray:
     """Timestamp, optics blur and sensor noise: (H, W, 3) uint8 -> (H, W, 3) uint8."""
     cv2.putText(img, scene.timestamp, (6, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (40, 40, 215), 1, cv2.LINE_AA)
     img = cv2.GaussianBlur(img, (5, 5), scene.blur_sigma)
+    if scene.resample > 1.0:
+        small = (round(IMAGE_W / scene.resample), round(IMAGE_H / scene.resample))
+        img = cv2.resize(cv2.resize(img, small, interpolation=cv2.INTER_AREA), (IMAGE_W, IMAGE_H),
+                         interpolation=cv2.INTER_LINEAR)
     # Per-frame offsets into the noise bank, from (seed, t): the same frame always gets the same noise.
     dx, dy = (np.random.SeedSequence([scene.seed, t]).generate_state(2) % (2 * _PAD)).tolist()
     plus = scene.noise[0, dy:dy + IMAGE_H, dx:dx + IMAGE_W]

@@ -22,26 +22,37 @@ ROBOT_WIDTH_M = 0.10
 HEAD_LEN_M = 0.224  # snout -> joint 1 (= body keypoint, 55 % of the head->tail keypoint length)
 LINK1_LEN_M = 0.060  # joint 1 -> joint 2
 LINK2_LEN_M = 0.055  # joint 2 -> joint 3
-FIN_LEN_M = 0.104  # joint 3 -> fork tips (fin outline end)
-FIN_NOTCH_M = 0.069  # joint 3 -> fork notch = the `tail` keypoint (midpoint of the two fork tips)
+FIN_LEN_M = 0.104  # joint 3 -> the physical fin's end (its translucent rim is not seen by the camera)
+FIN_VISIBLE_M = 0.069  # joint 3 -> the fin's end as the camera sees it = the `tail` keypoint
 
 S_JOINTS_M = np.array([HEAD_LEN_M, HEAD_LEN_M + LINK1_LEN_M, HEAD_LEN_M + LINK1_LEN_M + LINK2_LEN_M])
-S_TAIL_M = float(S_JOINTS_M[2] + FIN_NOTCH_M)  # 0.408 m
+S_TAIL_M = float(S_JOINTS_M[2] + FIN_VISIBLE_M)  # 0.408 m
 KEYPOINT_NAMES = ("head", "body", "tail")
 SKELETON = ((1, 2), (2, 3))  # COCO 1-based: head-body, body-tail
 
 # Midline samples for the body outline (snout .. peduncle) and their half-widths (m).  Seen from
-# above the hull is 7.5 cm wide (10 cm with the pectoral fins), ~18-20 px, and the silhouette
-# covers ~1200 px^2 in a 752x480 frame, as in the real data (DESIGN.md).
-# The width profile follows the prototype: a rounded snout, widest over the electronics, a long
-# taper to a thin peduncle in front of the fin.
+# above the hull is 7.5 cm wide, ~18 px, and the silhouette covers ~800-1300 px^2 in a 752x480 frame,
+# as in the real data (DESIGN.md).  Two profiles bound the hulls the renderer draws (it blends them
+# per robot): `_BODY_HW`, the prototype's (a rounded snout, widest over the electronics, a long taper
+# to a thin peduncle), and `_BODY_HW_SLIM`, the width profile measured on the real frames
+# (experiments/real/profiles.py): widest at ~30 % of the length, 20-25 % slimmer behind it, a
+# peduncle as wide as the fin's root.
 _BODY_S = np.array([0.0, 0.006, 0.018, 0.035, 0.06, 0.09, 0.12, 0.15, 0.18, 0.21, 0.24, 0.27,
                     0.30, 0.325, 0.35, 0.362])
 _BODY_HW = 0.75 * np.array([0.0, 0.016, 0.028, 0.038, 0.045, 0.049, 0.050, 0.048, 0.044, 0.039,
                             0.033, 0.027, 0.020, 0.015, 0.011, 0.010])  # 7.5 cm at the widest
-# Caudal fin polygon in the frame of link 3: (arc length from snout, lateral offset), a forked tail.
-_FIN_POLY = np.array([[0.345, -0.009], [0.395, -0.026], [ROBOT_LENGTH_M, -0.040],
-                      [S_TAIL_M, 0.0], [ROBOT_LENGTH_M, 0.040], [0.395, 0.026], [0.345, 0.009]])
+_BODY_HW_SLIM = np.array([0.0, 0.011, 0.019, 0.024, 0.029, 0.034, 0.0365, 0.033, 0.028, 0.024,
+                          0.020, 0.0165, 0.0135, 0.0115, 0.010, 0.0095])
+# Caudal fin polygons on link 3, as (arc length from snout, lateral offset), 7 points each so the
+# renderer can blend them.  Both end where the `tail` keypoint is (DESIGN.md: the rear end of the fin
+# as the camera sees it, the midpoint of the lobe tips where a fork shows): `_FIN_FORK` is a forked
+# fin whose lobe tips sit at S_TAIL_M; `_FIN_TAPER` is the real robots' thin translucent taper, no
+# visible fork, as wide at its root as the peduncle.  The physical fin reaches on to ROBOT_LENGTH_M
+# (its see-through rim is not seen by the camera); collisions and walls use the full length.
+_FIN_FORK = np.array([[0.345, -0.009], [0.380, -0.020], [S_TAIL_M, -0.034], [S_TAIL_M - 0.022, 0.0],
+                      [S_TAIL_M, 0.034], [0.380, 0.020], [0.345, 0.009]])
+_FIN_TAPER = np.array([[0.345, -0.0105], [0.372, -0.011], [S_TAIL_M - 0.004, -0.008], [S_TAIL_M + 0.001, 0.0],
+                       [S_TAIL_M - 0.004, 0.008], [0.372, 0.011], [0.345, 0.0105]])
 # Collision discs along the midline: arc length (m) and radius (m).  The radii are ~75 % of the
 # half-width, so outlines touch and overlap a little in a collision, as in the real frames, while
 # the midlines never cross.
@@ -109,23 +120,25 @@ def _normals(points):
     return jnp.stack([-d[..., 1], d[..., 0]], axis=-1)
 
 
-def outline(pos, heading, joint_angles, width_scale=1.0):
+def outline(pos, heading, joint_angles, width_scale=1.0, slim=False, fin="fork"):
     """Body outline (closed polygon, snout to peduncle and back) and caudal-fin polygon.
 
     Returns (body (..., 2k, 2), fin (..., 7, 2)) in metres.  `width_scale` thins the body (used by the
-    renderer for the shaded core of the body).
+    renderer for the shaded core of the body); `slim` takes the real robots' width profile; `fin` is
+    "fork" or "taper".
     """
     mid = midline_points(pos, heading, joint_angles, _BODY_S)
     n = _normals(mid)  # direction from snout to tail, so "left" is the robot's right; no matter
-    hw = (width_scale * _BODY_HW)[:, None].astype(np.float32)
+    hw = (width_scale * (_BODY_HW_SLIM if slim else _BODY_HW))[:, None].astype(np.float32)
     side_a = mid + hw * n
     side_b = mid - hw * n
     body = jnp.concatenate([side_a, side_b[..., ::-1, :]], axis=-2)
     # Fin: rigid on link 3; its points are expressed along link 3's axis.
-    fin_mid = midline_points(pos, heading, joint_angles, _FIN_POLY[:, 0])
+    poly = {"fork": _FIN_FORK, "taper": _FIN_TAPER}[fin]
+    fin_mid = midline_points(pos, heading, joint_angles, poly[:, 0])
     u3 = unit(link_angles(heading, joint_angles)[..., 3])
     n3 = jnp.stack([-u3[..., 1], u3[..., 0]], axis=-1)[..., None, :]
-    fin = fin_mid + _FIN_POLY[:, 1][:, None].astype(np.float32) * n3
+    fin = fin_mid + poly[:, 1][:, None].astype(np.float32) * n3
     return body, fin
 
 
