@@ -17,7 +17,7 @@ their bytes equal the bundled files'. `--tiny`: 2 updates of 8 worlds x 16 steps
 the recipe, ~2 min here).
 
 Time here: ppo_residual0 0.9 min with nothing else running (1.3 min beside other jobs), ppo_linear 12.3
-min with nothing else running (commit 9751e67: a rerun wrote weights byte-identical to the bundled file).
+min with nothing else running (commit 5c01fce: a rerun wrote weights byte-identical to the bundled file).
 Result (experiments/formation/README.md; results/eval.json, results/eval_ppo_linear_seed0.json; 64 random
 starts): the residual policy, noise-free, radius RMSE <= 0.07 cm and gap RMSE <= 0.15 deg, every start
 converged; under full noise 2.73-2.86 cm and 3.58-3.78 deg (the baseline 2.73-2.86 cm, 3.56-3.78 deg).

@@ -6,10 +6,11 @@ whatever PPO finds on top.
     python -m fishjax.formation.cli formation train --config experiments/formation/ppo_residual0.py --workdir experiments/formation/runs/ppo_residual0
 
 64 worlds x 128 steps per update, 60 updates = 0.49 M world steps (1.5 M robot steps).
-Time here: 0.9 min (TAB training paused; 1 min 2 s with start-up).  Result (64 starts, README.md):
-no worse than the baseline under full noise (2.66-2.85 cm / 3.64-3.71 deg vs 2.73-2.87 / 3.55-3.70),
-noise-free 0.07-0.15 cm / 0.04-0.18 deg (targets 2 cm / 2 deg).  It barely moves from the baseline
-(approx KL 3e-4 -> 1e-8 per update).  These are the bundled weights (fishjax/weights/formation_policy.*).
+Time here: 0.9 min with nothing else running (1.3 min beside other jobs).  Result (`fishjax formation
+eval --starts 64`, results/eval.json): under full noise 2.73-2.86 cm / 3.58-3.78 deg radius / gap RMSE
+(the baseline 2.73-2.86 cm / 3.56-3.78 deg), noise-free <= 0.07 cm / 0.15 deg (targets 2 cm / 2 deg).
+It barely moves from the baseline (approx KL 3e-4 -> 1e-8 per update).  These are the bundled weights
+(fishjax/weights/formation_policy.*; experiments/formation/bundled.py rebuilds them).
 """
 
 from fishjax.formation.ppo import PPOConfig

@@ -2,8 +2,8 @@
 its centre, labels with it.
 
 Stands in for a lab whose camera hangs higher than ours (robots smaller in the frame), to measure what
-fine-tuning the bundled weights on such labels buys (experiments/tab/README.md, "Fine-tuning the bundled
-weights"):
+fine-tuning the bundled weights on such labels buys (experiments/tab/README.md, "Fine-tuning on your
+labels"):
 
     python experiments/tab/rescaled_set.py --src data/synth_tab --out data/synth_tab_s070 --scale 0.7
     python experiments/tab/rescaled_set.py --src data/synth_eval --out data/synth_eval_s070 --scale 0.7

@@ -1,11 +1,11 @@
-"""Parsing's length gates follow the model's robot length (session 7): the bundled weights scored on the
+"""Parsing's length gates follow the model's robot length: the bundled weights scored on the
 seed-7 test stills with `robot_length_px` at its default (53.0), at the value training now measures on
 the labels (53.68), and run on a 1.08x larger input (448x320) with the gates left at 53 px or scaled.
 
     fishjax synth --out data/synth_eval --seed 7 --train-images 0 --test-images 300 --train-frames 0 --test-frames 0
     python experiments/tab/robot_length_check.py     # ~4 min here; one line per row
 
-Printed (17 Dec, the stage-4 weights then bundled; 1.5x tail gate), AP all / touching / apart: 416x288 at 53.0: 0.920 / 0.839 / 0.981; at 53.68: 0.920 /
+Printed for stage 4 (the weights bundled then; 1.5x tail gate), AP all / touching / apart: 416x288 at 53.0: 0.920 / 0.839 / 0.981; at 53.68: 0.920 /
 0.838 / 0.981; 448x320 at 53.0: 0.897 / 0.819 / 0.957; 448x320 at 57.08: 0.931 / 0.857 / 0.983.
 """
 

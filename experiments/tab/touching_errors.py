@@ -6,15 +6,14 @@ against the rest, parsed from the network's heatmaps and from the targets; then 
 
     python experiments/tab/touching_errors.py [--weights W] [--data data/synth_tab] [--flip]
 
-Session 10, bundled weights, validation stills (seed 100): 394 robots in 78 touching frames, 8 missed,
-41 heads > 4 px off (25 within 8 px), 19 tails; no peak within 4 px, network / target heatmaps:
-heads 14.8 % / 1.1 % (0.5 % / 0 in frames without contact), bodies 4.1 % / 0, tails 4.7 % / 0;
-oracle rescoring: touching AP 0.854 -> 0.869; keypoints 2-8 px off moved to 2 px: 0.908, to 1 px
-(1-8 px off): 0.930; 2-4 px off to 2 px: 0.876.  Stage 8 (cpu_skips.py): 7 missed, 41 heads, heads
-without a peak 13.4 %, oracle 0.869 -> 0.882.  Session 12, stage 11 (cpu_skips4_more2.py): heads without a peak 9.5 %;
-parts near another robot off by a median 2.62 / 1.71 / 2.58 px (head / body / tail; 61 / 36 / 70 %
-> 2 px), the rest 0.51 / 0.73 / 0.50 px; parsed from the targets, 0.00 px for both; touching AP 0.898,
-oracle 0.908, 2-8 px moved to 2 px 0.937.  ~1 min here.
+Printed on the validation stills (seed 100; 394 robots in 78 touching frames), for stage 5 at 448x288
+(experiments/tab/bundled.py's stages): 8 robots missed, 41 heads > 4 px off (25 within 8 px), 19
+tails; no peak within 4 px, network / target heatmaps: heads 14.8 % / 1.1 % (0.5 % / 0 in frames
+without contact), bodies 4.1 % / 0, tails 4.7 % / 0; oracle rescoring: touching AP 0.854 -> 0.869;
+keypoints 2-8 px off moved to 2 px: 0.908, to 1 px (1-8 px off): 0.930.  For stage 11: heads without
+a peak 9.5 %; parts near another robot off by a median 2.62 / 1.71 / 2.58 px (head / body / tail;
+61 / 36 / 70 % > 2 px), the rest 0.51 / 0.73 / 0.50 px; parsed from the targets, 0.00 px for both;
+touching AP 0.898, oracle 0.908, 2-8 px moved to 2 px 0.937.  ~1 min here.
 """
 
 from __future__ import annotations

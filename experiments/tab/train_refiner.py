@@ -2,14 +2,14 @@
 reads a 32x32 native-px patch around each part TAB found and moves the part to where it sees it.
 
     python experiments/tab/train_refiner.py --data data/synth_tab_touch5 --workdir experiments/tab/runs/refiner
-    cp experiments/tab/runs/refiner/refiner.msgpack fishjax/weights/refiner.msgpack
+
+The bundled refiner, with its dataset made on the way: experiments/tab/bundled_refiner.py.
 
 Patches: every visible labelled part of the training stills, 3 times, centred on the label moved
 by a random error (`PatchSampling`: sigma 1, 2.5 or 5 px, clipped to 10 px); 8 symmetries of the
 square as augmentation.  8000 steps of 256 patches, Adam 2e-3 with warm-up and cosine decay,
 L1 on the soft-argmax offset.  Rerunning in the same workdir resumes from its last checkpoint
-(every 250 steps) with the same batches.  Results: experiments/tab/README.md, "A refiner at
-native resolution (session 20)".
+(every 250 steps) with the same batches.  Results: experiments/tab/README.md, "The refiner".
 """
 
 from __future__ import annotations
