@@ -15,7 +15,7 @@ and `track --checkpoint` need nothing more).  The schedule is stage 13's of expe
 this 2-core CPU; rerun the same command to resume.  `--set steps=...` for a shorter or longer run.  A
 set without testing/testImages.json trains without the evaluation every 1000 steps (a warning says so).
 
-Measured (experiments/tab/README.md, "Fine-tuning on your labels"; results/eval_s18_finetune_s070.json):
+Measured (experiments/tab/README.md, "Fine-tuning on your labels"; results/eval_finetune_s070.json):
 on the seed-100 stills shrunk 0.7x (a higher camera; `rescaled_set.py`; trained at 640x416), scored on
 the seed-7 stills shrunk alike: AP 0.955 (touching 0.911, apart 0.999), against 0.945 for the bundled
 weights told the robots' length; validation 0.952 against 0.927.
