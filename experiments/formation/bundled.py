@@ -14,7 +14,7 @@ formation_policy_linear.msgpack, each with its .json) from nothing, in a workdir
 Each run checkpoints after every chunk of updates and resumes when rerun; a run is finished once it
 has written its weights.msgpack. W/formation_policy*.msgpack are the weights; the recipe says whether
 their bytes equal the bundled files'. `--tiny`: 2 updates of 8 worlds x 16 steps each (a check of
-the recipe, ~2 min here).
+the recipe, 4 min here on a loaded machine).
 
 Time here: ppo_residual0 0.9 min with nothing else running (1.3 min beside other jobs), ppo_linear 12.3
 min with nothing else running (commit 5c01fce: a rerun wrote weights byte-identical to the bundled file).

@@ -13,7 +13,7 @@ bundled weights were made (`--jobs 1`: one run at a time): iol_t10 -> iol_t30 an
 A run is finished when its weights.msgpack records its last step; a killed run resumes from its
 checkpoint (every 250 steps). Each run's output goes to W/runs/<name>.out. W/<name>.msgpack are the weights; the recipe says whether their bytes
 equal the bundled files'. `--tiny`: the tiny models, 2 steps on 4 simulated worlds (a check of the
-recipe, ~3 min here).
+recipe, 6 min here on a loaded machine).
 
 Time here, two chains beside a TAB training run (experiments/iol/results/logs/*.jsonl): iol_t10 67 min
 then iol_t30 35 min; il_t30 40 min then ol_t30 45 min: ~1 h 45 min of wall time in all.

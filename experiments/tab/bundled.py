@@ -23,7 +23,8 @@ Every stage is a `fishjax.tab.train.train_and_evaluate` run in W/runs/stageNN, w
 every 250 steps and resumes by itself; finished stages (their tab_weights.msgpack written) and
 datasets are skipped.  `--until STEP` stops after that step; `--stage stageNN` runs one stage alone
 (what the recipe runs for each).  `--tiny` runs the same steps on 24-still datasets, a tiny backbone
-and 2 steps a stage (a check of the recipe itself, ~5 min here, not a model).
+and 2 steps a stage (a check of the recipe itself, not a model: 17 min here on a loaded machine,
+most of it compiling each stage's step).
 
 Time here (2-core CPU; from the training logs in experiments/tab/results/logs/cpu_*.jsonl, which
 ran under these configs' former names): stage 1 2 h 00 min, 2 1 h 36, 3 1 h 14, 4 1 h 15, 5 46 min,
@@ -37,6 +38,9 @@ four pieces as its schedule was extended (its log's start records); the lr sched
 step count it ended with are the ones here, so one uninterrupted run is the same recipe.  And the
 robot length behind parsing's gates was not measured then: stage 1 keeps the 53.0 input px it had
 (`fit_robot_length=False`), which is what the bundled file carries (57.08 at 448x288).
+Regenerated with the current code, seed 100's 3000 stills give stage 1's nine anchors to the digit
+(results/logs/cpu_synth_model_config.json), and seed 100 + the touching stills of 103 give stage 2's
+4158 stills, 2347 of them touching, as its log counted.
 """
 
 from __future__ import annotations
