@@ -63,7 +63,8 @@ def main(argv=None) -> int:
     workdir = a.workdir.absolute()
     rc = run(steps_for(workdir, a.tiny), a.dry_run)
     if not a.dry_run:
-        compare({workdir / f"{n}{e}": ROOT / "fishjax" / "weights" / f"{n}{e}" for n in POLICIES for e in (".msgpack", ".json")})
+        compare({workdir / f"{n}{e}": ROOT / "fishjax" / "weights" / f"{n}{e}"
+                 for n in POLICIES for e in (".msgpack", ".json")})
     return rc
 
 

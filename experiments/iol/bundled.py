@@ -11,9 +11,9 @@ folder) and trains with the config beside this file (`fishjax train iol`): IOL T
 (il_t30.py) and OL (ol_t30.py), 800 steps each from scratch. Two chains run side by side, as the
 bundled weights were made (`--jobs 1`: one run at a time): iol_t10 -> iol_t30 and il_t30 -> ol_t30.
 A run is finished when its weights.msgpack records its last step; a killed run resumes from its
-checkpoint (every 250 steps). Each run's output goes to W/runs/<name>.out. W/<name>.msgpack are the weights; the recipe says whether their bytes
-equal the bundled files'. `--tiny`: the tiny models, 2 steps on 4 simulated worlds (a check of the
-recipe, 6 min here on a loaded machine).
+checkpoint (every 250 steps). Each run's output goes to W/runs/<name>.out. W/<name>.msgpack are the
+weights; the recipe says whether their bytes equal the bundled files'. `--tiny`: the tiny models,
+2 steps on 4 simulated worlds (a check of the recipe, 6 min here on a loaded machine).
 
 Time here, two chains beside a TAB training run (experiments/iol/results/logs/*.jsonl): iol_t10 67 min
 then iol_t30 35 min; il_t30 40 min then ol_t30 45 min: ~1 h 45 min of wall time in all.
@@ -59,8 +59,8 @@ def steps_for(workdir: Path, tiny: bool = False) -> list[Step]:
         sets += [*TINY, f"model={tiny_model}"] if tiny else []
         n = 2 if tiny else cfg.steps
         steps.append(Step(name, run_dir / "weights.msgpack", finished=_finished(n), after=[after] if after else [],
-                          cmd=[*FISHJAX, "train", "iol", "--config", str(HERE / f"{name}.py"), "--workdir", str(run_dir),
-                               *(["--set", *sets] if sets else [])],
+                          cmd=[*FISHJAX, "train", "iol", "--config", str(HERE / f"{name}.py"),
+                               "--workdir", str(run_dir), *(["--set", *sets] if sets else [])],
                           log=workdir / "runs" / f"{name}.out",
                           what=f"{cfg.model}, T={cfg.window}, {n} steps"
                                + (f", from {after}" if cfg.init_from else ", from scratch")))

@@ -158,9 +158,9 @@ def steps_for(workdir: Path, tiny: bool = False) -> list[Step]:
         if name == "stage01":  # the settings every later stage changes
             diff = {k: getattr(cfg, k) for k in ("steps", "lr", "warmup_steps", "decay_steps", "seed", "batch_size",
                                                  "crop_hw", "scale_range")}
-        extra = [f"{k}={v}" for k, v in (("input_hw", cfg.model.input_hw), ("estimator_skips", cfg.model.estimator_skips),
-                                         ("w_heatmap_peak", cfg.loss.w_heatmap_peak))
-                 if v != {"input_hw": base.model.input_hw, "estimator_skips": (), "w_heatmap_peak": 0.0}[k]]
+        beyond = {"input_hw": (cfg.model.input_hw, base.model.input_hw),
+                  "estimator_skips": (cfg.model.estimator_skips, ()), "w_heatmap_peak": (cfg.loss.w_heatmap_peak, 0.0)}
+        extra = [f"{k}={v}" for k, (v, v0) in beyond.items() if v != v0]
         steps.append(Step(name, workdir / "runs" / name / "tab_weights.msgpack",
                           cmd=[*PY, str(Path(__file__).resolve()), "--workdir", str(workdir), "--stage", name, *flag],
                           what=f"data {s['data']}, from {s['init'] or 'random weights (cpu preset)'}: "

@@ -1,7 +1,7 @@
 """Train TAB from random weights on your labels: the `cpu` preset with stage 1 of the bundled recipe.
 
     fishjax synth --out data/synth_tab --seed 100 --train-images 3000 --test-images 200 --train-frames 0 --test-frames 0
-    fishjax train tab --config experiments/tab/cpu_synth.py --workdir runs/tab_scratch [--set data=/path/to/your-dataset]
+    fishjax train tab --config experiments/tab/cpu_synth.py --workdir runs/tab_scratch [--set data=/path/to/dataset]
 
 Stage 1 of experiments/tab/bundled.py (its settings live there), on `data` (default: the seed-100
 stills above): 7000 steps of 8 windows of 256x192 of the 416x288 letterbox (zoom 0.85-1.2, flips,
