@@ -80,15 +80,33 @@ def compare(made: dict[Path, Path]) -> None:
             print(f"{out}: {'byte-identical to' if same else 'differs from'} {os.path.relpath(bundled, ROOT)}")
 
 
-def run(steps: list[Step], dry_run: bool, until: str | None = None, jobs: int = 1) -> int:
+def code_env(code: str | Path | None) -> dict | None:
+    """The environment for running the steps with the fishjax of another checkout (`--code DIR`, e.g.
+    `git archive` of the commit a bundled file was made with): DIR first on PYTHONPATH, and the
+    commands run in DIR, since `python -m` and `-c` put the working folder before PYTHONPATH.
+    None: this checkout's fishjax, the commands run in the repository's root."""
+    if code is None:
+        return None
+    code = Path(code).resolve()
+    if not (code / "fishjax" / "__init__.py").is_file():
+        raise SystemExit(f"--code {code}: no fishjax package there (a checkout of the repository is expected)")
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(code), *filter(None, [env.get("PYTHONPATH")])])
+    env["FISHJAX_RECIPE_CWD"] = str(code)
+    return env
+
+
+def run(steps: list[Step], dry_run: bool, until: str | None = None, jobs: int = 1, env: dict | None = None) -> int:
     """Run the steps not done yet, in order; with `jobs` > 1, up to that many at once, each as soon
-    as the steps it names in `after` have finished."""
+    as the steps it names in `after` have finished.  `env`: the commands' environment (`code_env`)."""
     names = [s.name for s in steps]
     if until is not None:
         if until not in names:
             raise SystemExit(f"--until {until!r} is not a step; steps: {', '.join(names)}")
         steps = steps[: names.index(until) + 1]
     if dry_run:
+        if env is not None:
+            print(f"(every command below runs with PYTHONPATH={env['PYTHONPATH']})")
         for s in steps:
             print(f"[{'done' if s.done() else 'todo'}] {s.name}: {s.shown()}")
             if s.cmd is not None and s.what:
@@ -118,7 +136,8 @@ def run(steps: list[Step], dry_run: bool, until: str | None = None, jobs: int = 
                     s.log.parent.mkdir(parents=True, exist_ok=True)
                     out = open(s.log, "a")
                     print(f"       output: {s.log}", flush=True)
-                running[s.name] = (s, subprocess.Popen(s.cmd, cwd=ROOT, stdout=out, stderr=out), time.time())
+                running[s.name] = (s, subprocess.Popen(s.cmd, cwd=(env or {}).get("FISHJAX_RECIPE_CWD", ROOT),
+                                                          stdout=out, stderr=out, env=env), time.time())
         if not running:
             if todo and not any(all(a in finished for a in s.after) for s in todo):
                 raise SystemExit(f"steps whose inputs are missing: {[s.name for s in todo]}")

@@ -33,7 +33,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))  # experiments/recipe.py
-from recipe import FISHJAX, ROOT, Step, compare, copy, run  # noqa: E402
+from recipe import FISHJAX, ROOT, Step, code_env, compare, copy, run  # noqa: E402
 
 # bundled name -> its config
 POLICIES = {"formation_policy": "ppo_residual0", "formation_policy_linear": "ppo_linear"}
@@ -59,9 +59,11 @@ def main(argv=None) -> int:
     p.add_argument("--workdir", required=True, type=Path, help="the runs and the weights go here")
     p.add_argument("--dry-run", action="store_true", help="print the steps and their commands, run nothing")
     p.add_argument("--tiny", action="store_true", help="tiny runs: checks the recipe")
+    p.add_argument("--code", default=None, metavar="DIR", help="run the steps with the fishjax of this checkout "
+                   "(e.g. a git worktree of the commit the bundled files were made with)")
     a = p.parse_args(argv)
     workdir = a.workdir.absolute()
-    rc = run(steps_for(workdir, a.tiny), a.dry_run)
+    rc = run(steps_for(workdir, a.tiny), a.dry_run, env=code_env(a.code))
     if not a.dry_run:
         compare({workdir / f"{n}{e}": ROOT / "fishjax" / "weights" / f"{n}{e}"
                  for n in POLICIES for e in (".msgpack", ".json")})

@@ -20,6 +20,10 @@ then iol_t30 35 min; il_t30 40 min then ol_t30 45 min: ~1 h 45 min of wall time 
 Result (experiments/iol/README.md; results/eval_iol.json): next-frame error on three unseen 5-robot
 videos, head / body / tail, IOL T=30 0.396 / 0.333 / 0.496 px, T=10 0.393 / 0.337 / 0.536, IL
 0.425 / 0.343 / 0.599, OL 0.421 / 0.352 / 0.587, against the Kalman filter's 0.623 / 0.380 / 1.774.
+The tracks are seen through a random camera per world (`fishjax.render.camera`), whose scale range
+changed in commit 442c37d (0.97-1.03x -> 0.85-1.06x), after the bundled weights were trained.
+`--code DIR` runs every step with another checkout's fishjax, e.g. of commit 5d2a7d7:
+`mkdir ../fishjax-5d2a7d7 && git archive 5d2a7d7 fishjax | tar -x -C ../fishjax-5d2a7d7`.
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))  # experiments/recipe.py
-from recipe import FISHJAX, ROOT, Step, compare, copy, run  # noqa: E402
+from recipe import FISHJAX, ROOT, Step, code_env, compare, copy, run  # noqa: E402
 
 # name -> (the run it starts from, tiny model)
 RUNS = {"iol_t10": (None, "tiny"), "iol_t30": ("iol_t10", "tiny"), "il_t30": (None, "tiny_il"),
@@ -77,9 +81,11 @@ def main(argv=None) -> int:
     p.add_argument("--dry-run", action="store_true", help="print the steps and their commands, run nothing")
     p.add_argument("--jobs", type=int, default=2, help="runs at a time (default 2, as the bundled weights were made)")
     p.add_argument("--tiny", action="store_true", help="tiny models and runs: checks the recipe")
+    p.add_argument("--code", default=None, metavar="DIR", help="run the steps with the fishjax of this checkout "
+                   "(e.g. a git worktree of the commit the bundled files were made with)")
     a = p.parse_args(argv)
     workdir = a.workdir.absolute()
-    rc = run(steps_for(workdir, a.tiny), a.dry_run, jobs=a.jobs)
+    rc = run(steps_for(workdir, a.tiny), a.dry_run, jobs=a.jobs, env=code_env(a.code))
     if not a.dry_run:
         compare({workdir / f"{n}.msgpack": ROOT / "fishjax" / "weights" / f"{n}.msgpack" for n in RUNS})
     return rc

@@ -40,7 +40,16 @@ robot length behind parsing's gates was not measured then: stage 1 keeps the 53.
 (`fit_robot_length=False`), which is what the bundled file carries (57.08 at 448x288).
 Regenerated with the current code, seed 100's 3000 stills give stage 1's nine anchors to the digit
 (results/logs/cpu_synth_model_config.json), and seed 100 + the touching stills of 103 give stage 2's
-4158 stills, 2347 of them touching, as its log counted.
+4158 stills, 2347 of them touching, as its log counted (both at commit 5d2a7d7).
+
+The datasets are what `fishjax synth` makes with the code that runs the recipe. The bundled files
+were trained on the renderer and camera of commit 5d2a7d7 and before; commit 442c37d changed both
+(robots drawn as the real ones measure, camera scale 0.85-1.06x instead of 0.97-1.03x), so with that
+code this recipe trains on other stills. `--code DIR` runs every step with the fishjax of another
+checkout, e.g. the one the bundled files were made with:
+
+    mkdir ../fishjax-5d2a7d7 && git archive 5d2a7d7 fishjax | tar -x -C ../fishjax-5d2a7d7
+    python experiments/tab/bundled.py --workdir W --code ../fishjax-5d2a7d7
 """
 
 from __future__ import annotations
@@ -53,7 +62,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))  # experiments/recipe.py
-from recipe import FISHJAX, PY, ROOT, Step, compare, copy, run  # noqa: E402
+from recipe import FISHJAX, PY, ROOT, Step, code_env, compare, copy, run  # noqa: E402
 
 BUNDLED = ROOT / "fishjax" / "weights" / "tab.msgpack"
 
@@ -194,11 +203,13 @@ def main(argv=None) -> int:
     p.add_argument("--until", default=None, metavar="STEP", help="stop after this step (a name --dry-run prints)")
     p.add_argument("--stage", default=None, choices=sorted(STAGES), help="train this one stage (its init must exist)")
     p.add_argument("--tiny", action="store_true", help="tiny datasets, backbone and runs: checks the recipe")
+    p.add_argument("--code", default=None, metavar="DIR", help="run the steps with the fishjax of this checkout "
+                   "(e.g. a git worktree of the commit the bundled files were made with)")
     a = p.parse_args(argv)
     workdir = a.workdir.absolute()
     if a.stage:
         return train_stage(a.stage, workdir, a.tiny)
-    rc = run(steps_for(workdir, a.tiny), a.dry_run, a.until)
+    rc = run(steps_for(workdir, a.tiny), a.dry_run, a.until, env=code_env(a.code))
     if not a.dry_run and a.until is None:
         compare({workdir / "tab.msgpack": BUNDLED})
     return rc

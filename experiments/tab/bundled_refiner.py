@@ -20,6 +20,9 @@ Time here: the training took 65 min (experiments/tab/results/logs/refiner.jsonl;
 evaluations, stopped once at step 1000 and resumed), the datasets ~4 min.
 Result (experiments/tab/README.md; results/eval_tab_refiner.json): the bundled TAB with it on the 300
 unseen stills of seed 7, AP 0.974, touching frames 0.947, apart 0.990 (without it 0.962 / 0.923 / 0.989).
+The stills come from the code that runs the recipe; the renderer and camera changed in commit 442c37d,
+after the bundled refiner was trained. `--code DIR` runs every step with another checkout's fishjax
+(experiments/tab/bundled.py's docstring says how to make one of commit 5d2a7d7).
 """
 
 from __future__ import annotations
@@ -31,7 +34,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 from bundled import dataset_steps  # noqa: E402  (experiments/tab/bundled.py)
-from recipe import PY, ROOT, Step, compare, copy, run  # noqa: E402
+from recipe import PY, ROOT, Step, code_env, compare, copy, run  # noqa: E402
 
 BUNDLED = ROOT / "fishjax" / "weights" / "refiner.msgpack"
 
@@ -55,9 +58,11 @@ def main(argv=None) -> int:
     p.add_argument("--dry-run", action="store_true", help="print the steps and their commands, run nothing")
     p.add_argument("--until", default=None, metavar="STEP", help="stop after this step (a name --dry-run prints)")
     p.add_argument("--tiny", action="store_true", help="tiny datasets and run: checks the recipe")
+    p.add_argument("--code", default=None, metavar="DIR", help="run the steps with the fishjax of this checkout "
+                   "(e.g. a git worktree of the commit the bundled files were made with)")
     a = p.parse_args(argv)
     workdir = a.workdir.absolute()
-    rc = run(steps_for(workdir, a.tiny), a.dry_run, a.until)
+    rc = run(steps_for(workdir, a.tiny), a.dry_run, a.until, env=code_env(a.code))
     if not a.dry_run and a.until is None:
         compare({workdir / "refiner.msgpack": BUNDLED})
     return rc
