@@ -202,11 +202,11 @@ def _first_images(files, n: int = 8) -> list:
     files are passed over as prediction skips them."""
     from pathlib import Path
 
-    from fishjax.data.coco import _decode
+    from fishjax.data import decode_image
 
     out = []
     for f in files:
-        img = _decode(Path(f))
+        img = decode_image(Path(f))
         if not isinstance(img, str) and img is not None and img.ndim == 3:
             out.append(img)
             if len(out) == n:

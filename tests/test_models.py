@@ -164,7 +164,7 @@ def test_estimator_skips_start_at_zero_so_grown_weights_compute_the_same(full, x
     with pytest.raises(ValueError, match="estimator_skips must be"):
         TABConfig(backbone="tiny", heatmap_stride=8, estimator_skips=(4,))
     # one spelling, whatever the order or form given, and it survives the weights file's JSON
-    from fishjax.tab.train import model_config_from_json, model_config_to_json
+    from fishjax.tab.weights import model_config_from_json, model_config_to_json
 
     assert TABConfig(estimator_skips=[8, 16, 8]).estimator_skips == (16, 8) == TABConfig(estimator_skips=(16, 8)).estimator_skips
     assert TABConfig(estimator_skips=4).estimator_skips == (4,)

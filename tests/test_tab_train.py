@@ -82,8 +82,8 @@ def _check_weights_files(data, work, tmp_path, capsys):
     from flax import serialization
 
     from fishjax.tab.bench import bench_tab
-    from fishjax.tab.predict import Predictor, load_weights
-    from fishjax.tab.train import export_checkpoint
+    from fishjax.tab.predict import Predictor
+    from fishjax.tab.weights import export_checkpoint, load_weights
 
     _, final = load_weights(work / "tab_weights.msgpack")
     _, exported = load_weights(export_checkpoint(work, tmp_path / "exported.msgpack"))

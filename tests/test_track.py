@@ -426,7 +426,7 @@ def tiny_tab(tmp_path_factory):
     from types import SimpleNamespace
 
     from fishjax.models.tab import TABConfig, make_tab
-    from fishjax.tab.train import export_weights
+    from fishjax.tab.weights import export_weights
 
     cfg = TABConfig(backbone="tiny", detector_features=(16, 16, 16), estimator_features=(16, 16, 16))
     v = jax.jit(make_tab(cfg).init)(jax.random.key(0), np.zeros((1, 288, 416, 3), np.float32))

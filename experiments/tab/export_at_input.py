@@ -32,8 +32,8 @@ def main() -> int:
     p.add_argument("--input-hw", type=int, nargs=2, required=True, metavar=("H", "W"))
     p.add_argument("--out", required=True)
     args = p.parse_args()
-    from fishjax.tab.predict import at_input_size, load_weights
-    from fishjax.tab.train import export_weights
+    from fishjax.tab.predict import at_input_size
+    from fishjax.tab.weights import export_weights, load_weights
 
     model_cfg, variables = load_weights(args.weights)
     scaled = at_input_size(model_cfg, args.input_hw)

@@ -25,7 +25,8 @@ def main() -> int:
 
     from fishjax.data import load_split
     from fishjax.eval import evaluate_pose
-    from fishjax.tab.predict import Predictor, load_weights
+    from fishjax.tab.predict import Predictor
+    from fishjax.tab.weights import load_weights
 
     coco = load_split(ROOT / "data" / "synth_eval", "testImages")
     touching = touching_images(coco)

@@ -182,7 +182,7 @@ def default_area(keypoints: np.ndarray) -> np.ndarray:
     return AREA_PER_LENGTH2 * length**2
 
 
-def _natural_key(text: str) -> tuple:
+def natural_key(text: str) -> tuple:
     """Sort key under which "f2.jpg" < "f10.jpg"."""
     return tuple(int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", text))
 
@@ -269,8 +269,9 @@ def _sniff_image(path: Path) -> str | None:
     return f"unreadable {kind}: not an image file (first bytes {head[:8]!r})"
 
 
-def _decode(path: Path) -> np.ndarray | str:
-    """BGR uint8 (H, W, 3) pixels of ``path``, or the reason they cannot be had."""
+def decode_image(path: Path) -> np.ndarray | str:
+    """BGR uint8 (H, W, 3) pixels of ``path``, or the reason (a str) they cannot be had: missing,
+    empty, not an image, or a truncated JPEG (which OpenCV would half-decode with only a warning)."""
     reason = _sniff_image(path)
     if reason is not None:
         return reason
@@ -363,7 +364,7 @@ def _parse_image(img: Any, index: int, image_dir: Path, json_dir: Path, check_im
         return f"{reason}: {path}" if reason == "missing image" else reason
     if None in size:
         # Some labelling tools omit the size; the pixels know it (costs a decode, only then).
-        pixels = _decode(path)
+        pixels = decode_image(path)
         if isinstance(pixels, str):
             return pixels
         size = [pixels.shape[1], pixels.shape[0]]
@@ -543,7 +544,7 @@ def read_image(sample: Sample) -> np.ndarray:
         "size WxH does not match the json's WxH").
     """
     record = f"image id={sample.image_id!r}"
-    img = _decode(Path(sample.path))
+    img = decode_image(Path(sample.path))
     if isinstance(img, str):
         raise DatasetError(sample.path, record, img)
     h, w = img.shape[:2]
@@ -609,6 +610,6 @@ def video_frames(coco_set: CocoSet | Iterable[Sample]) -> list[Sample]:
 
     def key(s: Sample) -> tuple:
         has_fi = s.frame_index is not None
-        return (s.video or "", 0 if has_fi else 1, s.frame_index if has_fi else 0, _natural_key(s.file_name))
+        return (s.video or "", 0 if has_fi else 1, s.frame_index if has_fi else 0, natural_key(s.file_name))
 
     return sorted(samples, key=key)

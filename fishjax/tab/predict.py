@@ -4,13 +4,14 @@
 
 from __future__ import annotations
 
-import json
 import math
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from fishjax.tab.weights import check_variables, load_weights
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp")
 
@@ -59,7 +60,7 @@ class Predictor:
     def from_file(cls, path=None, parse: ParseConfig = ParseConfig(), flip: bool = False,
                   robot_length: float | None = None, frame_wh: tuple[int, int] = (752, 480),
                   refine=False) -> "Predictor":
-        """Load weights written by `export_weights` (default: the bundled ones).  robot_length: the
+        """Load weights written by `fishjax.tab.weights.export_weights` (default: the bundled ones).  robot_length: the
         robots' head-body-tail length in px of frames of size frame_wh, when they look larger or
         smaller than the weights were trained on (`at_robot_length`).  refine: False, True (the
         bundled refiner) or a refiner file (`fishjax.tab.refine`)."""
@@ -152,10 +153,10 @@ class Predictor:
     def predict_folder(self, folder, batch_size: int = 4, progress: bool = True) -> list[dict]:
         """Results for the images of a folder (sorted by name); image_id = file stem.  Unreadable
         ones (truncated JPEGs too, which OpenCV would half-decode) are skipped as in predict_coco."""
-        from fishjax.data.coco import _decode
+        from fishjax.data import decode_image
 
         def read(p):
-            img = _decode(p)
+            img = decode_image(p)
             if isinstance(img, str):
                 raise OSError(img)
             return img
@@ -203,44 +204,10 @@ def native_keypoints(kp_net: np.ndarray, lb) -> np.ndarray:
     return kp
 
 
-def check_variables(model, model_cfg, variables) -> None:
-    """Raise ValueError naming the first parameter whose presence or shape differs from `model_cfg`'s."""
-    import jax
-    import jax.numpy as jnp
-
-    h, w = model_cfg.input_hw
-    expected = jax.eval_shape(model.init, jax.random.key(0), jnp.zeros((1, h, w, 3), jnp.float32))
-    problem = first_shape_mismatch(expected, dict(variables))
-    if problem:
-        raise ValueError(f"these weights do not fit the model config (backbone {model_cfg.backbone!r}): {problem}")
-
-
-def first_shape_mismatch(expected, got) -> str | None:
-    """The first leaf (by path) missing from, extra in, or of another shape in pytree `got` than in
-    `expected` (arrays or shape structs), said in words; None when they match."""
-    import jax
-
-    def shapes(tree):
-        return {jax.tree_util.keystr(k): tuple(np.shape(v)) for k, v in jax.tree_util.tree_flatten_with_path(tree)[0]}
-
-    want, have = shapes(expected), shapes(got)
-    for name in sorted(want.keys() | have.keys()):
-        if name not in have:
-            return f"{name} {want[name]} is missing"
-        if name not in want:
-            return f"{name} {have[name]} is not part of it"
-        if want[name] != have[name]:
-            return f"{name} has shape {have[name]}, the config needs {want[name]}"
-    return None
-
-
 def to_coco_results(image_id, robots: list[dict]) -> list[dict]:
     return [{"image_id": image_id, "category_id": 1,
              "keypoints": [round(float(v), 2) for v in r["keypoints"].reshape(-1)],
              "score": round(r["score"], 5), "bbox": [round(v, 2) for v in r["bbox"]]} for r in robots]
-
-
-BUNDLED = Path(__file__).resolve().parents[1] / "weights" / "tab.msgpack"
 
 
 def at_input_size(model_cfg, input_hw, native_wh: tuple[int, int] = (752, 480)):
@@ -354,31 +321,3 @@ def estimate_robot_length(images, path=None, frames: int = 8, max_rounds: int = 
             est = guess
             break
     return est, rounds
-
-
-def load_weights(path=None):
-    """(TABConfig, variables) from a file written by `fishjax.tab.train.export_weights` (None or
-    "bundled": the package's weights)."""
-    from flax import serialization
-
-    from fishjax.tab.train import model_config_from_json
-
-    path = Path(path) if path and path != "bundled" else BUNDLED
-    if path.is_dir():  # a training workdir: its final weights, else its newest checkpoint
-        if not (path / "tab_weights.msgpack").is_file() and (path / "checkpoints").is_dir():
-            import tempfile
-
-            from fishjax.tab.train import export_checkpoint
-
-            path = export_checkpoint(path, Path(tempfile.mkdtemp()) / "tab_weights.msgpack")
-        else:
-            path = path / "tab_weights.msgpack"
-    if not path.is_file():
-        raise FileNotFoundError(f"no TAB weights at {path}" + (" (no bundled weights yet: train with "
-                                "`fishjax train tab` and pass --checkpoint)" if path == BUNDLED else ""))
-    try:
-        payload = serialization.msgpack_restore(path.read_bytes())
-        model_cfg = model_config_from_json(json.loads(payload["config"]))
-    except (KeyError, TypeError, ValueError) as e:
-        raise ValueError(f"{path}: not a fishjax TAB weights file ({type(e).__name__}: {e})") from e
-    return model_cfg, {"params": payload["params"], "batch_stats": payload["batch_stats"]}

@@ -208,7 +208,7 @@ def load_refiner(path):
         params, meta = raw["params"], json.loads(raw.get("meta", "{}"))
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise ValueError(f"{path}: not a keypoint refiner file ({type(e).__name__}: {e})") from None
-    from fishjax.tab.predict import first_shape_mismatch
+    from fishjax.tab.weights import first_shape_mismatch
 
     want = jax.eval_shape(KeypointRefiner().init, jax.random.key(0),
                           refiner_input(jnp.zeros((1, PATCH, PATCH, 3), jnp.uint8)))["params"]

@@ -20,6 +20,7 @@ import numpy as np
 
 from fishjax.models.tab import TABConfig
 from fishjax.tab.loss import LossConfig
+from fishjax.tab.weights import check_variables, export_weights, load_weights, model_config_from_json, model_config_to_json
 
 
 @dataclass(frozen=True)
@@ -51,7 +52,7 @@ class TrainConfig:
     eval_images: int = 100
     fit_anchors: bool = True  # k-means the 9 anchors on the training boxes before step 0
     fit_robot_length: bool = True  # measure model.robot_length_px on the training keypoints before step 0
-    init_from: str | None = None  # start from these weights (export_weights file or "bundled"; anchors kept from it)
+    init_from: str | None = None  # start from these weights (tab.weights file or "bundled"; anchors kept from it)
     # with init_from: run at the input size where these labels' robots look as the weights' did, with the
     # parsing gates set to them (`tab.predict.at_robot_length`): a camera that shows the robots smaller
     match_robot_length: bool = False
@@ -145,7 +146,6 @@ def make_state_and_step(cfg: TrainConfig, model_cfg: TABConfig):
     teacher = None
     if cfg.distill_from:
         from fishjax.tab.flip import flip_averaged
-        from fishjax.tab.predict import load_weights
 
         teacher_cfg, teacher_vars = load_weights(cfg.distill_from)
         if teacher_cfg.heatmap_stride != model_cfg.heatmap_stride or not teacher_cfg.estimator:
@@ -304,8 +304,6 @@ def _resolve_model_config(cfg: TrainConfig, coco, workdir: Path) -> TABConfig:
     if path.exists():
         return model_config_from_json(json.loads(path.read_text()))
     if cfg.init_from:
-        from fishjax.tab.predict import load_weights
-
         file_cfg, _ = load_weights(cfg.init_from)
         model_cfg = file_cfg
         run_cfg = file_cfg if cfg.model is None else cfg.model
@@ -330,8 +328,6 @@ def _resolve_model_config(cfg: TrainConfig, coco, workdir: Path) -> TABConfig:
 
 def _load_initial_weights(state, model, model_cfg: TABConfig, path):
     """state with params and batch stats from an exported weights file (optimizer state fresh)."""
-    from fishjax.tab.predict import check_variables, load_weights
-
     file_cfg, variables = load_weights(path)
     if _grown(file_cfg, model_cfg):
         variables = _grow(variables, {"params": state.params, "batch_stats": state.batch_stats})
@@ -406,54 +402,6 @@ def _grow(loaded: dict, fresh: dict) -> dict:
         flat_loaded[key] = np.pad(np.asarray(leaf), ((pad, pad), (pad, pad), (0, 0), (0, 0)))
     flat.update(flat_loaded)
     return traverse_util.unflatten_dict(flat)
-
-
-def model_config_to_json(mc: TABConfig) -> dict:
-    d = dataclasses.asdict(mc)
-    d["dtype"] = np.dtype(mc.dtype).name
-    return d
-
-
-def model_config_from_json(d: dict) -> TABConfig:
-    import jax.numpy as jnp
-
-    d = dict(d)
-    d["dtype"] = jnp.dtype(d.get("dtype", "float32"))
-    for k in ("input_hw", "detector_features", "estimator_features", "estimator_skips"):
-        if k in d:
-            d[k] = tuple(d[k])
-    d["anchors"] = tuple(tuple(a) for a in d["anchors"])
-    return TABConfig(**d)
-
-
-def export_weights(state, model_cfg: TABConfig, path) -> Path:
-    """Inference weights (params + batch stats, no optimizer state) and the model config, one file."""
-    import jax
-    from flax import serialization
-
-    payload = {"config": json.dumps(model_config_to_json(model_cfg)),
-               "params": jax.device_get(state.params), "batch_stats": jax.device_get(state.batch_stats)}
-    path = Path(path)
-    path.write_bytes(serialization.msgpack_serialize(payload))
-    return path
-
-
-def export_checkpoint(workdir, out=None) -> Path:
-    """Inference weights from the newest checkpoint of a (running or killed) run in `workdir`.
-
-    Writes `out` (default workdir/tab_weights_<step>.msgpack) without touching the run.
-    """
-    import orbax.checkpoint as ocp
-
-    workdir = Path(workdir).absolute()
-    model_cfg = model_config_from_json(json.loads((workdir / "model_config.json").read_text()))
-    with ocp.CheckpointManager(workdir / "checkpoints", options=ocp.CheckpointManagerOptions(read_only=True)) as m:
-        step = m.latest_step()
-        if step is None:
-            raise FileNotFoundError(f"no checkpoint under {workdir / 'checkpoints'}")
-        raw = m.restore(step, args=ocp.args.StandardRestore())
-    state = dataclasses.make_dataclass("Exported", ["params", "batch_stats"])(raw["params"], raw["batch_stats"])
-    return export_weights(state, model_cfg, out or workdir / f"tab_weights_{step}.msgpack")
 
 
 def evaluate_checkpoint(model, state, cfg: TrainConfig, model_cfg: TABConfig) -> dict:

@@ -14,7 +14,6 @@ before the frame count in its header is reported as truncated.
 
 from __future__ import annotations
 
-import re
 import time
 import warnings
 from dataclasses import dataclass
@@ -22,6 +21,8 @@ from pathlib import Path
 from typing import Iterator
 
 import numpy as np
+
+from fishjax.data.coco import decode_image, natural_key
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp")
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".mpg", ".mpeg", ".wmv")
@@ -33,10 +34,6 @@ class Frame:
     file_name: str  # the frame's file name (json / folder), or "<video name>#<index>"
     image: np.ndarray  # (H, W, 3) uint8 BGR
     decode_s: float  # seconds spent reading and decoding it
-
-
-def _natural_key(text: str) -> tuple:
-    return tuple(int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", text))
 
 
 class FrameSource:
@@ -87,17 +84,16 @@ class FolderSource(FrameSource):
     def __init__(self, folder, **kw):
         super().__init__(str(folder), **kw)
         self.files = sorted((p for p in Path(folder).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES),
-                            key=lambda p: _natural_key(p.name))
+                            key=lambda p: natural_key(p.name))
         if not self.files:
             raise ValueError(f"{folder}: no images ({', '.join(IMAGE_SUFFIXES)}) in the folder")
         self.total = len(self.files)
 
     def _raw(self):
-        from fishjax.data.coco import _decode  # checks truncated JPEGs before decoding
 
         for i, p in enumerate(self.files):
             t0 = time.perf_counter()
-            img = _decode(p)
+            img = decode_image(p)  # checks truncated JPEGs before decoding
             yield i, p.name, img, time.perf_counter() - t0
 
 
