@@ -176,7 +176,7 @@ def test_train_runs_exactly_num_updates_and_a_rerun_on_the_finished_run_reports_
         return init, run
 
     monkeypatch.setattr(ppo, "make_runner", stub_make_runner)
-    monkeypatch.setattr(ppo, "_curve", lambda *a, **k: None)
+    monkeypatch.setattr(ppo, "plot_curve", lambda *a, **k: None)
     cfg = ppo.PPOConfig(num_updates=50, chunk_updates=20)
     out = ppo.train_and_evaluate(cfg, tmp_path, progress=False)
     assert out["updates"] == out["updates_run"] == 50 and out["reward"] == 49.0

@@ -201,7 +201,8 @@ def test_a_file_that_is_not_a_refiner_is_refused_by_name(tmp_path):
 def test_predict_refines_by_default_only_the_bundled_models_parts():
     """The bundled refiner was trained on our synthetic robots: `fishjax predict` and `bench tab` use
     it with the bundled TAB, and with a checkpoint of the user's only when asked."""
-    from fishjax.cli import build_parser, default_refine
+    from fishjax.cli import build_parser
+    from fishjax.cli_args import default_refine
 
     p = build_parser()
     cases = [(["predict", "d.json", "--out", "o.json"], True),

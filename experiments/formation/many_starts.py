@@ -51,9 +51,9 @@ def main():
     ap.add_argument("--safety", action="store_true")
     ap.add_argument("--detail", action="store_true", help="list the starts that touch")
     args = ap.parse_args()
-    from fishjax.formation.cli import _controllers
+    from fishjax.formation.cli import controllers
 
-    (act, ctrl), = _controllers([args.controller], args.weights, args.safety).values()
+    (act, ctrl), = controllers([args.controller], args.weights, args.safety).values()
     t0 = time.perf_counter()
     res = run(act, ctrl, args.starts, args.key, args.noise, detail=args.detail)
     print(json.dumps(dict(controller=args.controller, noise=args.noise, safety=args.safety, key=args.key, **res,

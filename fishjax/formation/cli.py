@@ -12,7 +12,7 @@ import json
 import sys
 from pathlib import Path
 
-from fishjax.cli import positive_float as _positive_float  # a settled part of 0 s would use the whole phase
+from fishjax.cli_args import positive_float
 
 BUNDLED = Path(__file__).resolve().parent.parent / "weights" / "formation_policy.msgpack"
 
@@ -36,17 +36,19 @@ def _train(args) -> int:
 
 def _export(args) -> int:
     from fishjax.config import load_config
-    from fishjax.formation.ppo import _curve, export_weights
+    from fishjax.formation.ppo import export_weights, plot_curve
     from fishjax.training.metrics import RunLog
 
     cfg = load_config(args.config, args.set)
     path, step = export_weights(cfg, args.workdir, args.out)
-    _curve(RunLog(args.workdir), Path(args.workdir) / "curve.png", cfg)
+    plot_curve(RunLog(args.workdir), Path(args.workdir) / "curve.png", cfg)
     print(f"update {step} of {args.workdir} -> {path}")
     return 0
 
 
-def _controllers(names, weights, safety: bool = False):
+def controllers(names, weights, safety: bool = False) -> dict:
+    """{name: (act, controller)} for "policy" (weights: a file or workdir, None: the bundled policy) and
+    "baseline", each wrapped in the safety layer if asked (`evaluate.controller_fn`)."""
     from fishjax.formation import evaluate as V
     from fishjax.formation.safety import SafetyParams
 
@@ -69,7 +71,7 @@ def _eval(args) -> int:
     if args.vision:
         return _eval_vision(args)
 
-    rows = evaluate(_controllers(args.controller, args.weights, args.safety), noises=args.noise,
+    rows = evaluate(controllers(args.controller, args.weights, args.safety), noises=args.noise,
                     n_starts=args.starts, seed=args.seed, chunk=min(args.chunk, args.starts))
     rows = [dict(r, safety=args.safety) for r in rows]
     if args.out:
@@ -84,7 +86,7 @@ def _eval_vision(args) -> int:
     from fishjax.formation.evaluate import format_rows
 
     rows = []
-    for name, (act, ctrl) in _controllers(args.controller, args.weights, args.safety).items():
+    for name, (act, ctrl) in controllers(args.controller, args.weights, args.safety).items():
         for noise in args.noise:
             vis, ref = vision.run(act, ctrl, list(range(args.seed, args.seed + args.starts)), noise=noise,
                                   first_s=args.first_s, next_s=args.next_s, settle_s=args.settle_s,
@@ -110,7 +112,7 @@ def _eval_vision(args) -> int:
 def _demo(args) -> int:
     from fishjax.formation.demo import write_demo
 
-    (act, ctrl), = _controllers([args.controller], args.weights, args.safety).values()
+    (act, ctrl), = controllers([args.controller], args.weights, args.safety).values()
     res = write_demo(args.out, act, ctrl, noise=args.noise, seed=args.seed, frame_step=args.frame_step,
                      title=args.controller)
     print(f"{res['frames']} frames ({res['seconds']:.0f} s) -> {res['video']}; errors over time -> {res['errors_png']}")
@@ -179,7 +181,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "slow on a CPU: use few --starts; a shorter schedule (--first-s, --next-s)")
     q.add_argument("--first-s", type=float, default=30.0, help="--vision: first phase length (s)")
     q.add_argument("--next-s", type=float, default=15.0, help="--vision: length of the phases after a switch (s)")
-    q.add_argument("--settle-s", type=_positive_float, default=5.0, help="--vision: settled part of each phase (s)")
+    # > 0: a settled part of 0 s would use the whole phase
+    q.add_argument("--settle-s", type=positive_float, default=5.0, help="--vision: settled part of each phase (s)")
     q.add_argument("--video", default=None, help="--vision: mp4 of the first start (frames, tracked poses)")
     q.set_defaults(func=_eval)
 

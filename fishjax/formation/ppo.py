@@ -343,11 +343,11 @@ def train_and_evaluate(config: PPOConfig, workdir, progress: bool = True) -> dic
         pb.update(n)
         pb.set_postfix(reward=f"{last['reward']:.3f}", rad_cm=f"{100 * last['radius_err_m']:.1f}",
                        gap=f"{last['gap_err_deg']:.1f}")
-        _curve(log, workdir / "curve.png", config)
+        plot_curve(log, workdir / "curve.png", config)
     pb.close()
     ckpt.close()
     save_weights(runner["params"], workdir / "weights.msgpack", config)
-    _curve(log, workdir / "curve.png", config)
+    plot_curve(log, workdir / "curve.png", config)
     return dict(last, updates=int(runner["update"]), env_steps=int(runner["update"]) * steps_per_update,
                 updates_run=int(runner["update"]) - start,
                 wall_s=time.perf_counter() - t_start, first_chunk_s=compile_s)
@@ -373,7 +373,7 @@ def export_weights(config: PPOConfig, workdir, out) -> tuple[Path, int]:
     return save_weights(runner["params"], out, config), step
 
 
-def _curve(log, out_png, config: PPOConfig):
+def plot_curve(log, out_png, config: PPOConfig):
     """Learning curve: reward, radius and gap error (rollout means) against environment steps."""
     import matplotlib
 

@@ -18,7 +18,7 @@ import json
 import sys
 import warnings
 
-from fishjax.cli import robot_length_arg, robot_length_for
+from fishjax.cli_args import robot_length_arg, robot_length_for
 
 
 def _warnings_to_stderr() -> None:

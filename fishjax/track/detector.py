@@ -280,7 +280,7 @@ class TABDetector:
 
         if self.bake:
             return jax.device_get(self._whole_baked(net[None]))
-        return jax.device_get(self.predictor._forward(self.predictor.variables, net[None]))
+        return self.predictor.forward(net[None])
 
     def _forward_group(self, net: np.ndarray, offsets: np.ndarray) -> dict:
         """Network image, (G, 2) int32 crop offsets -> reduced outputs of batch G (numpy)."""
