@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 
 from fishjax.formation import env as E
+from fishjax.formation import geometry, xla_cpu
+from fishjax.formation.actions import to_action
 
 
 def _on_circle(angles_deg, params, psi=0.0):
@@ -20,7 +22,7 @@ def _on_circle(angles_deg, params, psi=0.0):
 
 def test_circle_geometry_known_answer():
     p = E.make_params("none")
-    geo = jax.jit(E.circle_geometry)(_on_circle([10.0, 190.0, 100.0], p), p)  # one compile beats op-by-op
+    geo = jax.jit(geometry.circle_geometry)(_on_circle([10.0, 190.0, 100.0], p), p)  # one compile beats op-by-op
     # Swimming direction = increasing angle: robot 0 (10 deg) has robot 2 (100 deg) ahead, robot 1 behind.
     np.testing.assert_allclose(np.rad2deg(geo["gap_ahead"]), [90.0, 180.0, 90.0], atol=1e-3)
     np.testing.assert_allclose(np.rad2deg(geo["gap_behind"]), [180.0, 90.0, 90.0], atol=1e-3)
@@ -35,9 +37,9 @@ def test_assignment_picks_the_fitting_sequence_and_errors_vanish():
 
     @jax.jit
     def run(pose):
-        geo = E.circle_geometry(pose, p)
-        assign = E.best_assignment(geo, 1, jnp.int32(0), p.replace(assign_margin=0.0))
-        return geo, E.desired_gaps(geo, 1, assign, 3)
+        geo = geometry.circle_geometry(pose, p)
+        assign = geometry.best_assignment(geo, 1, jnp.int32(0), p.replace(assign_margin=0.0))
+        return geo, geometry.desired_gaps(geo, 1, assign, 3)
 
     geo, (des_a, des_b) = run(pose)
     np.testing.assert_allclose(des_a, geo["gap_ahead"], atol=1e-5)
@@ -207,15 +209,15 @@ def test_linear_actor_is_affine_in_the_observation_and_roundtrips(tmp_path):
 
 
 def _reference_step(key, state, action, params):
-    """The environment step as first written (on `world.step` and `E.contacts`), kept to check that the
+    """The environment step as first written (on `world.step` and `geometry.contacts`), kept to check that the
     faster physics (fishjax/formation/physics.py) changes no number."""
     from fishjax.sim import world
 
     key_w, key_obs = jax.random.split(key)
     action = jnp.clip(action, -1.0, 1.0)
     act_hist = jnp.concatenate([action[None], state.act_hist[:-1]], 0)
-    ws = world.step(key_w, state.world, E.to_action(act_hist[state.delay], state.gain, params), params.world)
-    contact = E.contacts(ws, params)
+    ws = world.step(key_w, state.world, to_action(act_hist[state.delay], state.gain, params), params.world)
+    contact = geometry.contacts(ws, params)
     pose = jnp.concatenate([ws.pos, ws.heading[:, None]], -1)
     pose_hist = jnp.concatenate([pose[None], state.pose_hist[:-1]], 0)
     z = jax.random.normal(key_obs, (params.n_robots, 4))
@@ -276,47 +278,47 @@ def test_step_batch_matches_step_auto_given_the_same_noise_and_resets_finished_w
 
 
 def test_hash_normal_moments():
-    z = np.asarray(jax.jit(lambda k: E.hash_normal(k, (200_000,)))(jax.random.key(0)))
+    z = np.asarray(jax.jit(lambda k: xla_cpu.hash_normal(k, (200_000,)))(jax.random.key(0)))
     assert abs(z.mean()) < 0.01 and abs(z.std() - 1.0) < 0.01 and abs((z ** 4).mean() - 3.0) < 0.05
     assert np.all(np.isfinite(z))
-    u = np.asarray(jax.jit(E.hash_uniform, static_argnums=1)(jax.random.key(2), (1 << 20,)))
+    u = np.asarray(jax.jit(xla_cpu.hash_uniform, static_argnums=1)(jax.random.key(2), (1 << 20,)))
     assert u.min() > 0.0 and u.max() < 1.0
-    z2 = np.asarray(jax.jit(lambda k: E.hash_normal(k, (200_000,)))(jax.random.key(1)))
+    z2 = np.asarray(jax.jit(lambda k: xla_cpu.hash_normal(k, (200_000,)))(jax.random.key(1)))
     assert abs(np.corrcoef(z, z2)[0, 1]) < 0.01
 
 
 def test_float32_atan2_is_jnp_arctan2_to_rounding():
-    """env.atan2 (a polynomial, for speed on XLA:CPU) against jnp.arctan2, signs, axes and zeros included."""
+    """xla_cpu.atan2 (a polynomial, for speed on XLA:CPU) against jnp.arctan2, signs, axes and zeros included."""
     rng = np.random.default_rng(0)
     ang, r = rng.uniform(-np.pi, np.pi, 100_000), np.exp(rng.uniform(-8, 2, 100_000))
     y, x = (r * np.sin(ang)).astype(np.float32), (r * np.cos(ang)).astype(np.float32)
     y = np.concatenate([y, np.float32([0, 0, 1, -1, 1, -1, 0, -0.0, 1e-30])])
     x = np.concatenate([x, np.float32([1, -1, 0, 0, 1, -1, 0, -1, -1])])
-    got = np.asarray(jax.jit(E.atan2)(y, x))
+    got = np.asarray(jax.jit(xla_cpu.atan2)(y, x))
     np.testing.assert_allclose(got, np.asarray(jax.jit(jnp.arctan2)(y, x)), rtol=0, atol=5e-7)
 
 
 def test_cheap_angle_reduction_is_exact_on_its_range():
-    """env.mod_2pi (a conditional add or subtract, for speed on XLA:CPU) equals the exact float32 reduction
-    (numpy's np.mod: fmod and a sign fix-up) bit for bit on [-2 pi, 4 pi), edges included; env.wrap on
+    """xla_cpu.mod_2pi (a conditional add or subtract, for speed on XLA:CPU) equals the exact float32 reduction
+    (numpy's np.mod: fmod and a sign fix-up) bit for bit on [-2 pi, 4 pi), edges included; xla_cpu.wrap on
     [-3 pi, 3 pi) lands in [-pi, pi) a whole number of 2 pi away, exactly, within an ulp of the old
-    jnp.mod(a + pi, 2 pi) - pi.  env.materialize hands back its argument."""
+    jnp.mod(a + pi, 2 pi) - pi.  xla_cpu.materialize hands back its argument."""
     rng = np.random.default_rng(1)
     two_pi = np.float32(2 * np.pi)
     x = rng.uniform(-2 * np.pi, 4 * np.pi, 1_000_000).astype(np.float32)
     x = np.concatenate([x, np.float32([0.0, -0.0, two_pi, -1e-8, 2 * two_pi - 1e-6]),
                         -two_pi[None], np.nextafter(np.float32([two_pi, -two_pi]), np.float32([0, 0]))])  # (XLA:CPU flushes denormals)
-    np.testing.assert_array_equal(np.asarray(jax.jit(E.mod_2pi)(x)), np.mod(x, two_pi))
+    np.testing.assert_array_equal(np.asarray(jax.jit(xla_cpu.mod_2pi)(x)), np.mod(x, two_pi))
     a = rng.uniform(-3 * np.pi, 3 * np.pi, 1_000_000).astype(np.float32)
     pi = np.float32(np.pi)
     a = np.concatenate([a, np.float32([pi, -pi, 3 * pi - 1e-6, -3 * pi, 0.0])])
-    w = np.asarray(jax.jit(E.wrap)(a))
+    w = np.asarray(jax.jit(xla_cpu.wrap)(a))
     assert np.all((w >= -pi) & (w < pi))
     k = (a.astype(np.float64) - w) / np.float64(two_pi)  # a - w is a whole number of float32 2 pi, exactly
     np.testing.assert_array_equal(k, np.round(k))
     np.testing.assert_allclose(w, np.mod(a + pi, two_pi) - pi, rtol=0, atol=5e-7)
     tree = (jnp.arange(6.0).reshape(2, 3), jnp.ones(4, jnp.int32))
-    out = jax.jit(E.materialize)(tree, jnp.zeros((), jnp.int32))
+    out = jax.jit(xla_cpu.materialize)(tree, jnp.zeros((), jnp.int32))
     for o, t in zip(out, tree):
         np.testing.assert_array_equal(o, t)
 
@@ -398,7 +400,7 @@ def test_reset_keeps_robots_apart_and_leaves_apart_starts_as_the_simulator_draws
         raw = jax.vmap(lambda k: world.reset(k, p.world, n_robots=3))(key_w)
         _, s = jax.vmap(E.reset, in_axes=(0, None))(keys, p)
         tries = jax.vmap(lambda k: E.separated_start(k, p)[1])(key_w)
-        clear = jax.vmap(E.clearance, in_axes=(0, None))
+        clear = jax.vmap(geometry.clearance, in_axes=(0, None))
         return clear(raw, p), clear(s.world, p), tries, raw.pos, s.world.pos
 
     c_raw, c_new, tries, pos_raw, pos_new = run(keys)

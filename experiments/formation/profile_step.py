@@ -14,7 +14,6 @@ import argparse
 import dataclasses
 import json
 import time
-import types
 
 import jax
 import jax.numpy as jnp
@@ -39,12 +38,12 @@ def make_variants(params, n_worlds):
         def restart_from_first(pending, fn, out, k):
             return jax.tree.map(lambda o: jnp.where(pending.reshape((-1,) + (1,) * (o.ndim - 1)), o[:1], o), out)
 
-        real = E.physics  # env's reference only: the contact projection keeps the real where_chunked
-        E.physics = types.SimpleNamespace(**{**vars(real), "where_chunked": restart_from_first})
+        real = E.where_chunked  # env's reference only: the contact projection keeps the real one
+        E.where_chunked = restart_from_first
         try:
             obs, s2, r, term, trunc, info = E.step_batch(k, s, a, params)
         finally:
-            E.physics = real
+            E.where_chunked = real
         return s2, r.sum() + trunc.sum() + obs.sum()
 
     def full_no_obs(k, s, a):  # what `formation bench` sums

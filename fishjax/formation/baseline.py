@@ -27,7 +27,10 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from fishjax.formation import env as E
+from fishjax.formation.actions import from_command
+from fishjax.formation.geometry import circle_geometry, desired_gaps, phase_index
+from fishjax.formation.types import FormationParams, FormationState
+from fishjax.formation.xla_cpu import where_sized
 
 
 @struct.dataclass
@@ -62,7 +65,7 @@ HEAD_AHEAD_M = 0.19  # the first collision disc's centre ahead of joint 1 (kinem
 TAIL_BEHIND_M = 0.16  # the last one's behind it (0.38 - 0.224)
 
 
-def _others(x):
+def others(x):
     """(R, ...) -> (R, R - 1, ...): row i holds robots i + 1, .., i + R - 1 (mod R), every other robot once
     (a pair matrix without its diagonal: a third less work than (R, R) for 3 robots)."""
     n = x.shape[0]
@@ -75,7 +78,7 @@ def _threat(pose, ch, sh, along, range_m, bp: BaselineParams):
     sideways offset in i's frame).  A threat needs the point ahead of i's joint 1, within avoid_width_m of
     its course and within range_m; it grows linearly as the point comes closer."""
     pt = pose[:, :2] + along * jnp.stack([ch, sh], -1)
-    d = _others(pt) - pose[:, None, :2]  # (i, s): the point of robot j = i + 1 + s relative to i
+    d = others(pt) - pose[:, None, :2]  # (i, s): the point of robot j = i + 1 + s relative to i
     fwd = ch[:, None] * d[..., 0] + sh[:, None] * d[..., 1]
     left = -sh[:, None] * d[..., 0] + ch[:, None] * d[..., 1]
     dist = jnp.sqrt(fwd ** 2 + left ** 2 + 1e-9)
@@ -95,20 +98,20 @@ def _threats(pose, ch, sh, bp: BaselineParams):
     return threat, jnp.clip(side, -1.0, 1.0)
 
 
-def _ground_velocity(obs_hist, dt_s):
-    """(R, 2) m/s in the pool frame: the chord of the observed positions obs_hist (_VHIST, R, 3)."""
+def chord_velocity(obs_hist, dt_s):
+    """(R, 2) m/s in the pool frame: the chord of the observed positions obs_hist (VHIST, R, 3)."""
     k = obs_hist.shape[0] - 1
     return (obs_hist[0, :, :2] - obs_hist[k, :, :2]) / (k * dt_s)
 
 
 def avoidance(pose, obs_hist, dt_s, bp: BaselineParams = BaselineParams(), heading_cs=None):
     """The worst threat (R,) of another robot to each robot and the summed side (R,) to turn away to,
-    from the observed poses (R, 3) and their history obs_hist (_VHIST, R, 3): the neighbours' joint 1s,
+    from the observed poses (R, 3) and their history obs_hist (VHIST, R, 3): the neighbours' joint 1s,
     heads and tails (`_threats`) now and where every robot will be in lookahead_s at its observed
     velocity over ground (a chord of its observed positions), so a robot crossing ahead is met before
     it is there.  heading_cs: (cos, sin) (R,), (R,) of the headings, if at hand."""
     ch, sh = (jnp.cos(pose[:, 2]), jnp.sin(pose[:, 2])) if heading_cs is None else heading_cs
-    vel = _ground_velocity(obs_hist, dt_s)
+    vel = chord_velocity(obs_hist, dt_s)
     threat, side = _threats(pose, ch, sh, bp)
     t_ahead, s_ahead = _threats(pose.at[:, :2].add(bp.lookahead_s * vel), ch, sh, bp)
     on = bp.lookahead_s > 0
@@ -126,7 +129,7 @@ def avoidance_reach_m(bp: BaselineParams = BaselineParams()):
 def avoidance_may_act(pose, obs_hist, dt_s, bp: BaselineParams = BaselineParams()):
     """() bool: two robots' joint 1s are within `avoidance_reach_m` now or at the lookahead.  Where False,
     `avoidance` is exactly 0 (every threat's distance is beyond its range)."""
-    vel = _ground_velocity(obs_hist, dt_s)
+    vel = chord_velocity(obs_hist, dt_s)
     reach2 = avoidance_reach_m(bp) ** 2
     near = jnp.zeros((), bool)
     for p in (pose[:, :2], pose[:, :2] + bp.lookahead_s * vel):
@@ -136,15 +139,13 @@ def avoidance_may_act(pose, obs_hist, dt_s, bp: BaselineParams = BaselineParams(
     return near
 
 
-def act_batch(state: E.FormationState, params: E.FormationParams, params_axis=None,
+def act_batch(state: FormationState, params: FormationParams, params_axis=None,
               bp: BaselineParams = BaselineParams(), geo=None, heading_cs=None):
     """`vmap(act)` over W worlds (state with a leading world axis; params shared or per world on
     params_axis 0), with `avoidance` computed only for the worlds where two robots are within its reach
     (`avoidance_may_act`), in chunks sized to how many there are; elsewhere it is 0.  Under the baseline's
     own actions ~30 % of the worlds need it (the 30-60-90 formation's 60-degree gap is a 0.6 m chord), and
     it is ~40 % of the baseline's work.  geo, heading_cs: `act`'s, batched, if at hand."""
-    from fishjax.formation import physics
-
     w, n = state.obs_pose.shape[:2]
     dt = jnp.broadcast_to(jnp.asarray(params.world.dt_s, jnp.float32), (w,))
     near = jax.vmap(avoidance_may_act, in_axes=(0, 0, 0, None))(state.obs_pose, state.obs_hist, dt, bp)
@@ -154,19 +155,19 @@ def act_batch(state: E.FormationState, params: E.FormationParams, params_axis=No
         return jax.vmap(avoidance, in_axes=(0, 0, 0, None, 0))(state.obs_pose[safe], state.obs_hist[safe], dt[safe], bp, cs)
 
     zero = jnp.zeros((w, n), state.obs_pose.dtype)
-    avoid = physics.where_sized(near, rows, (zero, zero), w, max(16, w // 32))
+    avoid = where_sized(near, rows, (zero, zero), w, max(16, w // 32))
     return jax.vmap(act, in_axes=(0, params_axis, None, 0, 0, 0))(state, params, bp, avoid, geo, heading_cs)
 
 
-def act(state: E.FormationState, params: E.FormationParams, bp: BaselineParams = BaselineParams(), avoid=None,
+def act(state: FormationState, params: FormationParams, bp: BaselineParams = BaselineParams(), avoid=None,
         geo=None, heading_cs=None):
     """Actions (R, 2) in [-1, 1] for every robot from the observed poses.  avoid: `avoidance`'s
-    (threat (R,), side (R,)) if already computed; geo: `E.circle_geometry` of the observed poses and
+    (threat (R,), side (R,)) if already computed; geo: `circle_geometry` of the observed poses and
     heading_cs the (cos, sin) of their headings, if at hand."""
     pose = state.obs_pose
-    geo = E.circle_geometry(pose, params) if geo is None else geo
-    formation = state.formation[E.phase_index(state)]
-    des_a, des_b = E.desired_gaps(geo, formation, state.assign, params.n_robots)
+    geo = circle_geometry(pose, params) if geo is None else geo
+    formation = state.formation[phase_index(state)]
+    des_a, des_b = desired_gaps(geo, formation, state.assign, params.n_robots)
     # Gaps lie in (0, 2 pi) and so do their errors' operands: not wrapped.  (Wrapped, a leader 345 deg
     # ahead of the robot behind it against a desired 120 read -135 deg and slowed down: the jams.)
     e_a = geo["gap_ahead"] - des_a
@@ -210,4 +211,4 @@ def act(state: E.FormationState, params: E.FormationParams, bp: BaselineParams =
         # carried along (course rate = heading rate * v_water cos(crab) / v_ground).
         u = u * vs / (v_w * jnp.maximum(crab, 0.5))
     u = jnp.clip(u + u_avoid, -bp.u_max_radps, bp.u_max_radps)
-    return E.from_command(v, u, params)
+    return from_command(v, u, params)

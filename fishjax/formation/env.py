@@ -36,244 +36,39 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import struct
 
-from fishjax.formation import physics
-from fishjax.sim import kinematics as kin
+from fishjax.formation import baseline, physics
+from fishjax.formation.actions import AMP_RAD, FREQ_HALF_HZ, FREQ_MID_HZ, to_action
+from fishjax.formation.geometry import (
+    best_assignment,
+    circle_geometry,
+    clearance,
+    desired_gaps,
+    gap_errors,
+    phase_index,
+    radial_unit,
+)
+from fishjax.formation.types import (
+    ACT_DIM,
+    FORMATIONS,
+    HIST,
+    N_PHASES,
+    OBS_DIM,
+    VHIST,
+    FormationParams,
+    FormationState,
+    gap_candidates,
+    make_params,
+)
+from fishjax.formation.xla_cpu import hash_normal, hash_uniform, materialize, once, where_chunked, wrap
 from fishjax.sim import world
 
-FORMATIONS = ("equilateral", "isosceles_right", "right_30_60")
-GAPS_DEG = np.array([[120.0, 120.0, 120.0], [180.0, 90.0, 90.0], [180.0, 120.0, 60.0]])
-N_PHASES = 3
-OBS_DIM = 20  # the last two: the analytic baseline's action (a residual policy adds to it)
-ACT_DIM = 2
-_HIST = 4  # ring buffers: actuation delay and observation latency up to 3 steps
-_VHIST = 10  # observed poses kept for the velocity-over-ground estimate (0.36 s chord)
+# The environment's interface: params and state, reset, step (one world), step_batch (many).
+__all__ = ["ACT_DIM", "FORMATIONS", "N_PHASES", "OBS_DIM", "FormationParams", "FormationState", "make_params",
+           "reset", "step", "step_auto", "step_batch", "step_noise", "step_from_noise", "batch_noise",
+           "observe", "reward", "errors", "measure", "apply_measurement", "ground_velocity", "separated_start"]
+
 _DRIFT_RATE = 0.02  # per step: the drift estimate averages over ~2 s (currents change over ~8 s)
-
-# Action scaling: a in [-1, 1]^2 -> tail-beat frequency and turning offset at a fixed amplitude.
-FREQ_MID_HZ, FREQ_HALF_HZ = 1.25, 1.25
-AMP_RAD = 0.5
-OFFSET_MAX_RAD = 0.6
-
-
-def _candidates(n):
-    """Gap sequences a formation may take, (F, 2n, n) radians: n cyclic shifts of the sequence and n of its mirror."""
-    out = []
-    for g in np.deg2rad(GAPS_DEG):
-        seqs = [np.roll(g, s) for s in range(n)] + [np.roll(g[::-1], s) for s in range(n)]
-        out.append(seqs)
-    return np.asarray(out, np.float32)
-
-
-@struct.dataclass
-class FormationParams:
-    """Task, noise and reward settings of one world (every float field may be batched for a vmap)."""
-
-    world: world.EnvParams = world.EnvParams()
-    n_robots: int = struct.field(pytree_node=False, default=3)
-    centre_m: tuple = (1.5, 1.0)
-    radius_m: float = 0.6
-    # Phase lengths (s): the first phase starts from a random placement, the others from a switch.
-    # Training draws lengths in [lo, hi] and random formations; evaluation (`eval_schedule`) uses the
-    # fixed order equilateral -> isosceles right -> 30-60-90 and the `*_hi` lengths.
-    first_phase_s: tuple = (20.0, 40.0)
-    next_phase_s: tuple = (12.0, 25.0)
-    eval_schedule: bool = struct.field(pytree_node=False, default=False)
-    # Actuation noise: delay drawn per episode in [delay_min, delay_max] steps; amplitude gain per robot.
-    delay_min: int = 0
-    delay_max: int = 0
-    speed_spread: float = 0.0  # gain uniform in [1 - s, 1 + s]
-    # Observation noise (what a vision tracker gives).
-    pos_noise_m: float = 0.0
-    heading_noise_rad: float = 0.0
-    latency_min: int = 0
-    latency_max: int = 0
-    drop_prob: float = 0.0
-    # Reward weights.
-    w_radius: float = 1.0
-    w_gap: float = 1.0
-    w_heading: float = 0.5
-    w_smooth: float = 0.05
-    w_collision: float = 2.0
-    w_wall: float = 1.0
-    w_lost: float = 20.0
-    lost_m: float = 1.0  # terminated when a robot is this far off the circle
-    wall_margin_m: float = 0.25
-    assign_margin: float = 0.05  # rad^2: hysteresis of the gap assignment
-    # Reset: the simulator's random poses may touch; a start is redrawn (up to reset_tries times) until
-    # every two robots' collision discs are at least this far apart (surface to surface).
-    min_clearance_m: float = 0.1
-    reset_tries: int = struct.field(pytree_node=False, default=16)
-
-
-def make_params(noise: str = "none", eval_schedule: bool = False, n_robots: int = 3, **kw) -> FormationParams:
-    """Params for noise "none" (a deterministic world) or "full" (the real platform's disturbances)."""
-    # Two contact iterations (the simulator's default is 6, for piles of robots): three robots on a
-    # circle touch in pairs at most, and the step costs 1.6-2x less.
-    if noise == "none":
-        w = world.EnvParams(current_sigma_mps=0.0, noise_speed_mps=0.0, noise_turn_radps=0.0, collide_iters=2)
-        p = FormationParams(world=w)
-    elif noise == "full":
-        w = world.EnvParams(current_sigma_mps=0.02, noise_speed_mps=0.02, noise_turn_radps=0.08, collide_iters=2)
-        p = FormationParams(world=w, delay_min=1, delay_max=3, speed_spread=0.1, pos_noise_m=0.008,
-                            heading_noise_rad=0.05, latency_min=1, latency_max=2, drop_prob=0.05)
-    else:
-        raise ValueError(f"noise {noise!r}: expected 'none' or 'full'")
-    return p.replace(eval_schedule=eval_schedule, n_robots=n_robots, **kw)
-
-
-@struct.dataclass
-class FormationState:
-    world: world.EnvState
-    t: jax.Array  # () int, steps since reset
-    formation: jax.Array  # (N_PHASES,) int, formation of each phase
-    phase_start: jax.Array  # (N_PHASES + 1,) int, first step of each phase; last = episode length
-    assign: jax.Array  # () int, chosen gap sequence (index into _candidates)
-    act_hist: jax.Array  # (_HIST, R, 2) last commanded actions, newest first
-    delay: jax.Array  # () int, actuation delay in steps
-    gain: jax.Array  # (R,) tail-beat amplitude gain (speed spread)
-    pose_hist: jax.Array  # (_HIST, R, 3) true (x, y, heading), newest first
-    latency: jax.Array  # () int, observation latency in steps
-    obs_pose: jax.Array  # (R, 3) last observed (x, y, heading)
-    obs_hist: jax.Array  # (_VHIST, R, 3) observed poses, newest first
-    vel_est: jax.Array  # (R, 2) m/s velocity over ground from observed positions, in the robot's frame (fwd, left)
-    model_speed: jax.Array  # (R,) m/s the robot's own model of its speed through water, from its commands
-    drift_est: jax.Array  # (R, 2) m/s pool frame: velocity over ground minus the modelled swimming velocity
-    contact: jax.Array  # (R,) bool, touching another robot after the last step
-
-
-# atan(t) = t + t z P(z), z = t^2, on |t| <= tan(pi / 8): P's coefficients fitted (least squares, relative
-# error 3e-9 in float64), so float32 rounding dominates (2.8e-7 rad at most against 2.5e-7 for XLA's atan2).
-_ATAN_C = (-0.3333333134651184, 0.19999636709690094, -0.14266309142112732, 0.10763716697692871, -0.06506788730621338)
-
-
-def atan2(y, x):
-    """jnp.arctan2 for float32 (within 2 ulps of pi of it), in vectorisable arithmetic: XLA:CPU's own atan2
-    costs ~30 ns an element here, ~6x this."""
-    ax, ay = jnp.abs(x), jnp.abs(y)
-    mx, mn = jnp.maximum(ax, ay), jnp.minimum(ax, ay)
-    a = mn / jnp.where(mx > 0, mx, 1.0)  # in [0, 1]
-    big = a > np.float32(np.tan(np.pi / 8))
-    t = jnp.where(big, (a - 1.0) / (a + 1.0), a)  # |t| <= tan(pi / 8)
-    z = t * t
-    p = _ATAN_C[-1]
-    for c in _ATAN_C[-2::-1]:
-        p = p * z + c
-    r = t + t * z * p
-    r = jnp.where(big, np.float32(np.pi / 4) + r, r)
-    r = jnp.where(ay > ax, np.float32(np.pi / 2) - r, r)
-    r = jnp.where(x < 0, np.float32(np.pi) - r, r)
-    return jnp.where(jnp.signbit(y), -r, r)
-
-
-_TWO_PI = np.float32(2 * np.pi)
-
-
-def mod_2pi(x):
-    """`jnp.mod(x, 2 pi)` for float32 x in [-2 pi, 4 pi), bit for bit (but -2 pi gives +0, not -0), by one
-    conditional add or subtract: XLA:CPU's float remainder is a scalar library call (~13 ns an element).
-    Exact where fmod is: x - 2 pi is exact on [2 pi, 4 pi] (Sterbenz), and x + 2 pi rounds as jnp.mod's."""
-    return jnp.where(x < 0, x + _TWO_PI, jnp.where(x >= _TWO_PI, x - _TWO_PI, x))
-
-
-def wrap(a):
-    """Angles a in [-3 pi, 3 pi) -> [-pi, pi): a - 2 pi k, exactly (Sterbenz), by one conditional add or
-    subtract (`jnp.mod(a + pi, 2 pi) - pi` rounds a + pi first: it differs by up to an ulp of 2 pi).  Every
-    caller's argument is a difference of two angles in [-pi, pi] (gaps in [0, 2 pi]), or of observed
-    headings (within the pose noise of [-pi, pi])."""
-    pi = np.float32(np.pi)
-    return jnp.where(a < -pi, a + _TWO_PI, jnp.where(a >= pi, a - _TWO_PI, a))
-
-
-def materialize(x, zero):
-    """x (a pytree of arrays) computed once, into buffers that its consumers read.
-
-    XLA:CPU fuses an elementwise producer into each fusion that consumes it, so a value read by a dozen
-    fusions (the observed heading's sine and cosine, the circle geometry, the hashed normals) is recomputed
-    a dozen times; `lax.optimization_barrier` does not stop that on CPU (it is expanded before fusion).
-    A while loop does: its result leaves the loop in a buffer.  zero: a () int32 0 the compiler cannot
-    fold (the loop runs once; any value <= 0 gives the same result)."""
-    return jax.lax.while_loop(lambda c: c[0] < 1, lambda c: (c[0] + 1, c[2], c[2]),
-                              (zero, jax.tree.map(jnp.zeros_like, x), x))[1]
-
-
-def _once(x, zero):
-    return x if zero is None else materialize(x, zero)
-
-
-def phase_index(state: FormationState):
-    """Index of the current phase () int."""
-    return jnp.clip(jnp.sum(state.t >= state.phase_start[1:N_PHASES]), 0, N_PHASES - 1)
-
-
-def to_action(a, gain, params: FormationParams):
-    """Policy actions (R, 2) in [-1, 1] -> simulator actions (R, 3) (freq Hz, amp rad, offset rad)."""
-    a = jnp.clip(a, -1.0, 1.0)
-    freq = FREQ_MID_HZ + FREQ_HALF_HZ * a[:, 0]
-    return jnp.stack([freq, AMP_RAD * gain, OFFSET_MAX_RAD * a[:, 1]], axis=-1)
-
-
-def from_command(speed_mps, turn_radps, params: FormationParams):
-    """Desired speed and turn rate per robot -> policy-space actions (R, 2) (inverse of `to_action`)."""
-    act = world.command_to_action(speed_mps, turn_radps, params.world, amp_rad=AMP_RAD)
-    return jnp.stack([(act[:, 0] - FREQ_MID_HZ) / FREQ_HALF_HZ, act[:, 2] / OFFSET_MAX_RAD], axis=-1)
-
-
-# ------------------------------------------------------------------------------------------------
-# Geometry on the circle
-# ------------------------------------------------------------------------------------------------
-def circle_geometry(pose, params: FormationParams):
-    """Polar coordinates and neighbours on the circle from poses (R, 3) = (x, y, heading).
-
-    Returns dict: rho (R,) m, theta (R,), psi (R,) heading minus the clockwise tangent, gap_ahead (R,)
-    and gap_behind (R,) rad (to the next robot in the swimming direction / the previous one),
-    rank (R,) int (order by polar angle from robot 0), d (R, 2) the offset from the centre.
-    """
-    d = pose[:, :2] - jnp.asarray(params.centre_m)
-    rho = jnp.sqrt(jnp.sum(d * d, -1) + 1e-12)
-    theta = atan2(d[:, 1], d[:, 0])
-    psi = wrap(pose[:, 2] - theta - jnp.pi / 2)
-    n = pose.shape[0]
-    # Every other robot once, as a cyclic shift s = 1 .. n-1 of the robot axis (robot i vs robot i + s):
-    # on XLA:CPU cheaper than the (R, R) matrix of every pair and its masked reductions.
-    two_pi = 2 * jnp.pi
-    ahead = [mod_2pi(jnp.roll(theta, -s) - theta) for s in range(1, n)]  # how far i + s is ahead of i
-    full = jnp.full_like(theta, two_pi)
-    gap_ahead = functools.reduce(jnp.minimum, ahead, full)
-    gap_behind = two_pi - functools.reduce(jnp.maximum, ahead, jnp.zeros_like(theta))
-    rel0 = mod_2pi(theta - theta[0])
-    rank = functools.reduce(jnp.add, [(jnp.roll(rel0, -s) < rel0).astype(jnp.int32) for s in range(1, n)],
-                            jnp.zeros(n, jnp.int32))
-    return dict(rho=rho, theta=theta, psi=psi, gap_ahead=gap_ahead, gap_behind=gap_behind, rank=rank, d=d)
-
-
-def _radial_unit(geo):
-    """(cos theta, sin theta) (R,), (R,) of the polar angle, without trigonometry (1, 0 at the centre, as atan2)."""
-    d = geo["d"]
-    r0 = jnp.sqrt(jnp.sum(d * d, -1))
-    inv = jnp.where(r0 > 0, 1.0 / jnp.where(r0 > 0, r0, 1.0), 0.0)
-    return jnp.where(r0 > 0, d[:, 0] * inv, 1.0), d[:, 1] * inv
-
-
-def desired_gaps(geo, formation, assign, n):
-    """Desired (ahead, behind) gaps (R,), (R,) of the chosen sequence `assign` of `formation`."""
-    seq = jnp.asarray(_candidates(n))[formation, assign]  # (n,) gap ahead of the robot of rank k
-    return seq[geo["rank"]], seq[jnp.where(geo["rank"] == 0, n - 1, geo["rank"] - 1)]
-
-
-def _gap_errors(geo, cand):
-    """(2n, n): robot i's gap-ahead error wrap(gap_ahead_i - cand[c, rank_i]) against each sequence c of cand (2n, n)."""
-    return wrap(geo["gap_ahead"][None, :] - cand[:, geo["rank"]])
-
-
-def best_assignment(geo, formation, assign, params: FormationParams):
-    """Keep `assign` unless another sequence of the formation fits the current gaps clearly better."""
-    n = params.n_robots
-    cand = jnp.asarray(_candidates(n))[formation]  # (2n, n)
-    cost = jnp.sum(_gap_errors(geo, cand) ** 2, axis=1)  # (2n,)
-    best = jnp.argmin(cost)
-    return jnp.where(cost[best] < cost[assign] - params.assign_margin, best, assign)
 
 
 def ground_velocity(obs_hist, params: FormationParams):
@@ -294,33 +89,8 @@ def _ground_velocity(obs_hist, params: FormationParams, zero=None):
     d = (obs_hist[0, :, :2] - obs_hist[k, :, :2]) / (k * params.world.dt_s)
     a, b = obs_hist[k // 2, :, 2], obs_hist[(k + 1) // 2, :, 2]
     h = a + 0.5 * wrap(b - a)
-    c, s = _once((jnp.cos(h), jnp.sin(h)), zero)
+    c, s = once((jnp.cos(h), jnp.sin(h)), zero)
     return jnp.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], -1), h, (c, s)
-
-
-def clearance(world_state, params: FormationParams):
-    """() m: the smallest surface-to-surface distance between two live robots' collision discs
-    (negative when they overlap; 1e3 with fewer than two live robots)."""
-    p, a, q = world.pose(world_state, params.world)
-    c = kin.midline_points(p, a, q, kin.COLLIDE_S)  # (R, K, 2)
-    r = jnp.asarray(kin.COLLIDE_R)
-    d = jnp.sqrt(jnp.sum((c[:, None, :, None] - c[None, :, None, :]) ** 2, -1) + 1e-12)  # (R, R, K, K)
-    gap = jnp.min(d - (r[:, None] + r[None, :]), axis=(2, 3))
-    n = c.shape[0]
-    pair = ~jnp.eye(n, dtype=bool) & world_state.alive[:, None] & world_state.alive[None, :]
-    return jnp.min(jnp.where(pair, gap, 1e3))
-
-
-def contacts(world_state, params: FormationParams):
-    """(R,) bool: the robot's collision discs touch another robot's (the simulator's contact model)."""
-    p, a, q = world.pose(world_state, params.world)
-    c = kin.midline_points(p, a, q, kin.COLLIDE_S)  # (R, K, 2)
-    r = jnp.asarray(kin.COLLIDE_R)
-    d = jnp.sqrt(jnp.sum((c[:, None, :, None] - c[None, :, None, :]) ** 2, -1) + 1e-12)  # (R, R, K, K)
-    touch = jnp.any(d < (r[:, None] + r[None, :]) + 1e-3, axis=(2, 3))
-    n = c.shape[0]
-    touch = touch & ~jnp.eye(n, dtype=bool) & world_state.alive[:, None] & world_state.alive[None, :]
-    return jnp.any(touch, axis=1)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -349,7 +119,7 @@ def observe(state: FormationState, params: FormationParams, with_baseline: bool 
     c, s = (jnp.cos(pose[:, 2]), jnp.sin(pose[:, 2])) if heading_cs is None else heading_cs
     nn_fwd, nn_left = c * dn[:, 0] + s * dn[:, 1], -s * dn[:, 0] + c * dn[:, 1]
     # sin psi = -cos(heading - theta), cos psi = sin(heading - theta) (psi = heading - theta - pi / 2).
-    ct, st = _radial_unit(geo)
+    ct, st = radial_unit(geo)
     sin_psi, cos_psi = -(c * ct + s * st), s * ct - c * st
     prev = state.act_hist[0]
     obs = jnp.stack([
@@ -367,8 +137,6 @@ def observe(state: FormationState, params: FormationParams, with_baseline: bool 
     ], axis=-1)
     if not with_baseline:
         return obs
-    from fishjax.formation import baseline  # the baseline reads this module: import at trace time
-
     with jax.named_scope("baseline"):
         act = baseline.act(state, params, geo=geo, heading_cs=(c, s))
     return jnp.concatenate([obs, act], axis=-1)
@@ -380,7 +148,7 @@ def errors(state: FormationState, params: FormationParams, geo=None):
     pose = jnp.concatenate([state.world.pos, state.world.heading[:, None]], -1)
     geo = circle_geometry(pose, params) if geo is None else geo
     formation = state.formation[phase_index(state)]
-    err = _gap_errors(geo, jnp.asarray(_candidates(params.n_robots))[formation])  # against the best-fitting sequence
+    err = gap_errors(geo, jnp.asarray(gap_candidates(params.n_robots))[formation])  # against the best-fitting sequence
     return geo["rho"] - params.radius_m, err[jnp.argmin(jnp.sum(err ** 2, 1))]
 
 
@@ -454,12 +222,12 @@ def reset(key, params: FormationParams):
     pose = jnp.concatenate([ws.pos, ws.heading[:, None]], -1)
     state = FormationState(
         world=ws, t=jnp.zeros((), jnp.int32), formation=formation, phase_start=starts,
-        assign=jnp.zeros((), jnp.int32), act_hist=jnp.zeros((_HIST, n, ACT_DIM)),
+        assign=jnp.zeros((), jnp.int32), act_hist=jnp.zeros((HIST, n, ACT_DIM)),
         delay=jax.random.randint(key_d, (), params.delay_min, params.delay_max + 1),
         gain=1.0 + params.speed_spread * jax.random.uniform(key_g, (n,), minval=-1.0, maxval=1.0),
-        pose_hist=jnp.tile(pose[None], (_HIST, 1, 1)),
+        pose_hist=jnp.tile(pose[None], (HIST, 1, 1)),
         latency=jax.random.randint(key_l, (), params.latency_min, params.latency_max + 1),
-        obs_pose=pose, obs_hist=jnp.tile(pose[None], (_VHIST, 1, 1)), vel_est=jnp.zeros((n, 2)),
+        obs_pose=pose, obs_hist=jnp.tile(pose[None], (VHIST, 1, 1)), vel_est=jnp.zeros((n, 2)),
         model_speed=jnp.zeros(n), drift_est=jnp.zeros((n, 2)),
         contact=jnp.zeros(n, bool),
     )
@@ -532,7 +300,7 @@ def _apply_measurement(prev, new, seen, dropped, action, params: FormationParams
     obs_pose, obs_hist, vel_est, model_speed, drift_est = measure(prev, seen, dropped, action, params, zero)
     new = new.replace(obs_pose=obs_pose, obs_hist=obs_hist, vel_est=vel_est, model_speed=model_speed,
                       drift_est=drift_est)
-    geo_obs = _once(circle_geometry(obs_pose, params), zero)
+    geo_obs = once(circle_geometry(obs_pose, params), zero)
     return new.replace(assign=best_assignment(geo_obs, new.formation[phase_index(new)], new.assign, params)), geo_obs
 
 
@@ -557,7 +325,7 @@ def _measure_and_reward(noise, state: FormationState, action, act_hist, ws, cont
         dropped = (noise["u_drop"] < params.drop_prob) & (params.drop_prob > 0)
         new = state.replace(world=ws, t=state.t + 1, act_hist=act_hist, pose_hist=pose_hist, contact=contact)
         new, geo_obs = _apply_measurement(state, new, seen, dropped, action, params, zero)
-        geo = _once(circle_geometry(pose, params), zero)  # of the true poses: reward and errors
+        geo = once(circle_geometry(pose, params), zero)  # of the true poses: reward and errors
 
     with jax.named_scope("reward"):
         r = reward(new, action, state.act_hist[0], contact, params, geo)
@@ -596,38 +364,12 @@ def step_auto(key, state: FormationState, action, params: FormationParams):
 # ------------------------------------------------------------------------------------------------
 # Many worlds at once
 # ------------------------------------------------------------------------------------------------
-def _lowbias32(x):
-    x = x ^ (x >> 16)
-    x = x * jnp.uint32(0x7FEB352D)
-    x = x ^ (x >> 15)
-    x = x * jnp.uint32(0x846CA68B)
-    return x ^ (x >> 16)
-
-
-def hash_uniform(key, shape):
-    """Uniforms in (0, 1) of `shape` from one key: a counter hashed twice (lowbias32) with the key's bits.
-
-    jax.random's threefry costs ~3.5x more per number on XLA:CPU, and a step needs ~30 numbers per world;
-    the key still comes from jax.random, so streams never repeat across steps.
-    """
-    seed = jax.random.bits(key, (2,), jnp.uint32)
-    c = jax.lax.iota(jnp.uint32, int(np.prod(shape))).reshape(shape)
-    bits = _lowbias32(_lowbias32(c * jnp.uint32(0x9E3779B9) ^ seed[0]) + seed[1])
-    # 23 bits: (k + 0.5) / 2^23 is exact in float32, so never 0 or 1 (24 bits rounded up to 1.0: an inf normal).
-    return ((bits >> 9).astype(jnp.float32) + 0.5) * (2.0 ** -23)
-
-
-def hash_normal(key, shape):
-    """Standard normals of `shape` from `hash_uniform` (inverse error function)."""
-    return np.float32(np.sqrt(2.0)) * jax.lax.erf_inv(2.0 * hash_uniform(key, shape) - 1.0)
-
-
 def batch_noise(key, n_worlds: int, n: int, zero=None):
     """The noise of `step_from_noise` for n_worlds worlds of n robots at once (as `step_noise` draws it).
     zero: see `materialize` (the numbers are then computed once, not in each of their consumers)."""
     dw, do = _noise_dims(n)
     key_z, key_u = jax.random.split(key)
-    z, u = _once((hash_normal(key_z, (n_worlds, dw + do)), hash_uniform(key_u, (n_worlds, n))), zero)
+    z, u = once((hash_normal(key_z, (n_worlds, dw + do)), hash_uniform(key_u, (n_worlds, n))), zero)
     return dict(z_world=z[:, :dw], z_obs=z[:, dw:].reshape(n_worlds, n, 3), u_drop=u)
 
 
@@ -659,8 +401,6 @@ def step_batch(key, state: FormationState, action, params: FormationParams, para
     new, geo_obs, r, terminated, truncated, info = jax.vmap(
         functools.partial(_measure_and_reward, zero=zero), in_axes=(0, 0, 0, 0, 0, 0, pa))(
         noise, state, action, act_hist, ws, contact, params)
-    from fishjax.formation import baseline  # the baseline reads this module: import at trace time
-
     h = new.obs_pose[..., 2]
     cs = materialize((jnp.cos(h), jnp.sin(h)), zero)  # read by a dozen fusions of the observation and baseline
     with jax.named_scope("observe"):
@@ -675,5 +415,5 @@ def step_batch(key, state: FormationState, action, params: FormationParams, para
         return state_r, obs_r
 
     with jax.named_scope("reset"):
-        state, obs = physics.where_chunked(terminated | truncated, fresh, (new, obs), min(reset_chunk, n_worlds))
+        state, obs = where_chunked(terminated | truncated, fresh, (new, obs), min(reset_chunk, n_worlds))
     return obs, state, r, terminated, truncated, info

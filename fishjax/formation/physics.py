@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from fishjax.formation.xla_cpu import where_chunked, where_sized
 from fishjax.sim import kinematics as kin
 from fishjax.sim import world
 
@@ -86,7 +87,7 @@ def step_batch(z, state: world.EnvState, action, params: world.EnvParams, params
     only a wall is within reach, the wall pushes alone run (`walls_batch`: no collision discs, no pairs),
     and the full projection only if two robots come within reach of each other on the way.
     contact_chunk 0: every world, ungated.  Returns (state, contact
-    (W, R) bool: discs touching after the step, as env.contacts)."""
+    (W, R) bool: discs touching after the step, as geometry.contacts)."""
     with jax.named_scope("integrate"):
         new, u = jax.vmap(world.integrate, in_axes=(0, 0, 0, params_axis))(z, state, action, params)
     pos0, n_worlds, n = new.pos, z.shape[0], new.pos.shape[1]
@@ -120,39 +121,6 @@ def step_batch(z, state: world.EnvState, action, params: world.EnvParams, params
             pos_w, again = run(wall & ~pair, rows(project_walls), (pos0, jnp.zeros(n_worlds, bool)))
             pos, contact = run(pair | again, rows(project), (pos_w, jnp.zeros((n_worlds, n), bool)))
     return jax.vmap(world.settle, in_axes=(0, 0, 0, 0, 0, params_axis))(state, new, pos0, u, pos, params), contact
-
-
-def where_chunked(pending, fn, out, k: int):
-    """`out` (a pytree of (W, ...) arrays) with the rows where pending (W,) is True replaced by fn's,
-    computed k rows at a time: fn(idx (k,), safe (k,)) -> rows (a pytree of (k, ...)); idx holds the
-    rows (W where none is left: those results are dropped), safe the same clamped to valid rows for
-    gathering.  A `while_loop` that runs ceil(sum(pending) / k) times (0 when nothing is pending)."""
-    n = pending.shape[0]
-
-    def body(carry):
-        pending, out = carry
-        idx = jnp.nonzero(pending, size=k, fill_value=n)[0]
-        rows = fn(idx, jnp.minimum(idx, n - 1))
-        out = jax.tree.map(lambda o, r: o.at[idx].set(r, mode="drop"), out, rows)
-        return pending.at[idx].set(False, mode="drop"), out
-
-    return jax.lax.while_loop(lambda c: jnp.any(c[0]), body, (pending, out))[1]
-
-
-def where_sized(pending, fn, out, k_max: int, k_min: int = 16):
-    """`where_chunked` with its chunk sized to the rows pending: the smallest of k_min, 2 k_min, 4 k_min,
-    .. (below k_max) and k_max that holds them all (k_max, looping, when none does).  A chunk's cost is
-    its size, not the rows it holds: with 92 of 2048 worlds pending, a chunk of 256 is 2.8x the work of
-    one of 128 (the compiled step holds fn once per size)."""
-    sizes = []
-    while k_min < k_max:
-        sizes.append(k_min)
-        k_min *= 2
-    sizes.append(k_max)
-    if len(sizes) == 1:
-        return where_chunked(pending, fn, out, k_max)
-    which = jnp.minimum(jnp.searchsorted(jnp.asarray(sizes[:-1]), jnp.sum(pending, dtype=jnp.int32)), len(sizes) - 1)
-    return jax.lax.switch(which, [lambda p, o, k=k: where_chunked(p, fn, o, k) for k in sizes], pending, out)
 
 
 def step(z, state: world.EnvState, action, params: world.EnvParams):

@@ -21,6 +21,8 @@ from flax import struct
 
 from fishjax.formation import baseline as B
 from fishjax.formation import env as E
+from fishjax.formation.actions import AMP_RAD, FREQ_HALF_HZ, FREQ_MID_HZ, OFFSET_MAX_RAD
+from fishjax.formation.xla_cpu import wrap
 
 
 @struct.dataclass
@@ -91,22 +93,22 @@ def predicted_distances(state: E.FormationState, params: E.FormationParams, cand
     wp = params.world
     pose = state.obs_pose
     dt_obs = wp.dt_s
-    vel = B._ground_velocity(state.obs_hist, dt_obs)  # (R, 2)
+    vel = B.chord_velocity(state.obs_hist, dt_obs)  # (R, 2)
     k = state.obs_hist.shape[0] - 1
-    turn0 = E.wrap(state.obs_hist[0, :, 2] - state.obs_hist[k, :, 2]) / (k * dt_obs)  # (R,)
+    turn0 = wrap(state.obs_hist[0, :, 2] - state.obs_hist[k, :, 2]) / (k * dt_obs)  # (R,)
     dt = sp.horizon_s / sp.n_steps
     a_speed = 1.0 - jnp.exp(-dt / wp.speed_tau_s)
     a_turn = 1.0 - jnp.exp(-dt / wp.turn_tau_s)
-    freq = E.FREQ_MID_HZ + E.FREQ_HALF_HZ * cand[..., 0]  # (R, C)
-    speed_star = jnp.minimum(wp.k_speed * freq * E.AMP_RAD, wp.max_speed_mps)
-    turn_star = wp.k_turn * (cand[..., 1] * E.OFFSET_MAX_RAD) * (freq + wp.turn_f0_hz)
+    freq = FREQ_MID_HZ + FREQ_HALF_HZ * cand[..., 0]  # (R, C)
+    speed_star = jnp.minimum(wp.k_speed * freq * AMP_RAD, wp.max_speed_mps)
+    turn_star = wp.k_turn * (cand[..., 1] * OFFSET_MAX_RAD) * (freq + wp.turn_f0_hz)
     n, c = cand.shape[:2]
     xy = jnp.broadcast_to(pose[:, None, :2], (n, c, 2))
     h = jnp.broadcast_to(pose[:, None, 2], (n, c))
     v = jnp.broadcast_to(state.model_speed[:, None], (n, c))
     u = jnp.broadcast_to(turn0[:, None], (n, c))
     drift = state.drift_est[:, None, :]
-    others = B._others(jnp.arange(n))  # (R, R-1) indices of the other robots
+    others = B.others(jnp.arange(n))  # (R, R-1) indices of the other robots
     dists = []
     oxy = pose[:, :2]
     for s in range(1, sp.n_steps + 1):

@@ -75,6 +75,7 @@ def run_start(act, ctrl, seed: int, params, tracker, video=None, title: str = ""
 
     from fishjax.formation import env as E
     from fishjax.formation import evaluate as V
+    from fishjax.formation.types import GAPS_DEG
     from fishjax.render import scene as sc
     from fishjax.render.camera import Camera
     from fishjax.render.geometry import geometry_m
@@ -148,7 +149,7 @@ def run_start(act, ctrl, seed: int, params, tracker, video=None, title: str = ""
                     cv2.putText(img, str(r), tuple(int(v) + 6 for v in b), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 255, 255), 1)
             p = int(info["phase"])
             lines = [f"vision in the loop: {title}  t={(t + 1) * params.world.dt_s:5.1f} s  loop {1.0 / max(t3 - t0, 1e-6):4.1f} Hz",
-                     f"{E.FORMATIONS[p]} gaps {'/'.join(str(int(x)) for x in E.GAPS_DEG[p])} deg",
+                     f"{E.FORMATIONS[p]} gaps {'/'.join(str(int(x)) for x in GAPS_DEG[p])} deg",
                      f"worst |radius err| {100 * np.abs(info['radius_err_m']).max():4.1f} cm  "
                      f"worst |gap err| {np.rad2deg(np.abs(info['gap_err_rad'])).max():5.1f} deg"]
             for i, line in enumerate(lines):
