@@ -111,9 +111,9 @@ def main():
             kern = jax.random.normal(key_w, (k, k, 1, c)) / k
             ref = grouped(x, kern, s)
             ct = jax.random.normal(key_g, ref.shape)
-            fwd = {n: jax.jit(lambda x, kern, f=f: f(x, kern, s)) for n, f in CANDIDATES.items()}
+            fwd = {n: jax.jit(lambda x, kern, f=f, s=s: f(x, kern, s)) for n, f in CANDIDATES.items()}
             # ct is an argument, not a closed-over constant XLA would try to fold
-            grad = {n: jax.jit(jax.grad(lambda x, kern, ct, f=f: jnp.sum(f(x, kern, s) * ct), argnums=(0, 1)))
+            grad = {n: jax.jit(jax.grad(lambda x, kern, ct, f=f, s=s: jnp.sum(f(x, kern, s) * ct), argnums=(0, 1)))
                     for n, f in CANDIDATES.items() if n not in FORWARD_ONLY}
             ref_grad = grad["grouped"](x, kern, ct)
             grad_err = {n: max(float(jnp.max(jnp.abs(a - b)) / jnp.max(jnp.abs(b)))

@@ -9,7 +9,14 @@ import argparse
 import sys
 import time
 
-from fishjax.cli_args import REFINE_HELP, default_refine, first_images, positive_float, robot_length_arg, robot_length_for
+from fishjax.cli_args import (
+    REFINE_HELP,
+    default_refine,
+    first_images,
+    positive_float,
+    robot_length_arg,
+    robot_length_for,
+)
 
 
 def _synth(args) -> int:

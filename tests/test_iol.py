@@ -8,10 +8,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from fishjax.config import override
 from fishjax.iol.kalman import KalmanPredictor
 from fishjax.iol.loss import bivariate_nll
 from fishjax.iol.predictor import IOLPredictor, Jitted, load_predictor, load_weights, save_weights
-from fishjax.config import override
 from fishjax.iol.train import IOLConfig, make_train, train_iol
 from fishjax.models.iol import IMAGE_WH, FusedLSTMCell, fuse_lstm_params, gaussian_px, make_model
 

@@ -86,7 +86,7 @@ def test_depthwise_and_patch_conv_are_drop_ins_for_nn_conv():
         shape = jax.tree.map(jnp.shape, jax.eval_shape(mine.init, jax.random.key(1), x))
         assert shape == jax.tree.map(jnp.shape, jax.eval_shape(ref.init, jax.random.key(1), x))
         assert shape == jax.tree.map(jnp.shape, v)
-        y, y_ref = jax.jit(lambda v, x: (mine.apply(v, x), ref.apply(v, x)))(v, x)
+        y, y_ref = jax.jit(lambda v, x, mine=mine, ref=ref: (mine.apply(v, x), ref.apply(v, x)))(v, x)
         np.testing.assert_allclose(y, y_ref, rtol=1e-5, atol=1e-5)
 
 
@@ -262,7 +262,7 @@ def test_backbone_variants_widen_and_deepen():
     channels, blocks = {}, {}
     for name in ("b0", "b4", "b0_lite"):
         feats, variables = jax.eval_shape(
-            lambda x: EfficientNet(VARIANTS[name]).init_with_output(jax.random.key(0), x, False), x)
+            lambda x, name=name: EfficientNet(VARIANTS[name]).init_with_output(jax.random.key(0), x, False), x)
         channels[name] = [f.shape[-1] for f in feats]
         blocks[name] = sum(k.startswith("MBConv") for k in variables["params"])
         assert [f.shape[1] for f in feats] == [8, 4, 2]

@@ -9,8 +9,17 @@ import numpy as np
 import pytest
 
 from fishjax.ops.grouping import (
-    HEAD_LENGTH_RANGE, MAX_LIMB_PX, ROBOT_LENGTH_PX, clip_head_length, fill_missing_parts, fit_robot_length,
-    group_robots, limb_length_bounds, limb_scores, match_pairs, points_in_boxes,
+    HEAD_LENGTH_RANGE,
+    MAX_LIMB_PX,
+    ROBOT_LENGTH_PX,
+    clip_head_length,
+    fill_missing_parts,
+    fit_robot_length,
+    group_robots,
+    limb_length_bounds,
+    limb_scores,
+    match_pairs,
+    points_in_boxes,
 )
 from fishjax.ops.heatmaps import find_peaks, keypoint_heatmaps, paf_targets
 

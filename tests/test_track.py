@@ -17,8 +17,7 @@ import pytest
 from fishjax.data.coco import Sample, load_coco
 from fishjax.iol.predictor import KalmanPredictor
 from fishjax.track.detector import Detections, LabelDetector, crop_offsets, dedupe
-from fishjax.track.tracker import (BIG, FusedIOL, Tracker, TrackerConfig, association_cost, hungarian,
-                                   place_unseen_parts)
+from fishjax.track.tracker import BIG, FusedIOL, Tracker, TrackerConfig, association_cost, hungarian, place_unseen_parts
 
 BUNDLED_TAB = Path(__file__).resolve().parents[1] / "fishjax" / "weights" / "tab.msgpack"
 CSV_HEADER = ["frame", "file_name", "track_id", "head_x", "head_y", "body_x", "body_y", "tail_x", "tail_y", "score"]
@@ -248,7 +247,7 @@ def test_robot_leaving_and_reentering_keeps_its_identity(robots):
     seen = {}
     for t, s in enumerate(coco.samples):
         res = tracker.step(img, t, s.file_name)
-        for tid, kp, sc in zip(res.track_ids, res.kps, res.scores):
+        for tid, _kp, sc in zip(res.track_ids, res.kps, res.scores):
             if sc > 0:  # observed (not coasted)
                 seen.setdefault(int(tid), []).append(t)
     assert sorted(seen) == [0, 1]  # no third identity for the robot that came back
@@ -422,8 +421,9 @@ def test_a_stopped_run_still_writes_its_tracks_and_summary(video, tmp_path):
 # ---------------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def tiny_tab(tmp_path_factory):
-    import jax
     from types import SimpleNamespace
+
+    import jax
 
     from fishjax.models.tab import TABConfig, make_tab
     from fishjax.tab.weights import export_weights

@@ -5,7 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fishjax.sim import behaviour, kinematics as kin, world
+from fishjax.sim import behaviour, world
+from fishjax.sim import kinematics as kin
 
 P = world.EnvParams()
 

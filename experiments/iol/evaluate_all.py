@@ -62,15 +62,22 @@ def weighted_mean(rows: list[dict]) -> dict:
 
 def main(argv=None):
     from fishjax.iol.data import tracks_from_coco
-    from fishjax.iol.evaluate import (KEYPOINTS, evaluate_iol, format_table, kstep_errors, make_predictors,
-                                      run_predictor, time_predictor)
+    from fishjax.iol.evaluate import (
+        KEYPOINTS,
+        evaluate_iol,
+        format_table,
+        kstep_errors,
+        make_predictors,
+        run_predictor,
+        time_predictor,
+    )
 
     p = argparse.ArgumentParser()
     p.add_argument("--seeds", type=int, nargs="+", default=[101, 102, 103])
     args = p.parse_args(argv)
     w = weights()
     names = tuple(w) + ("kalman",)
-    per_video, tables = {}, {}
+    per_video = {}
     for seed in args.seeds:
         res = evaluate_iol(video(seed), weights=w, models=names, streaming=True, timing=False)
         per_video[seed] = res

@@ -20,9 +20,10 @@ import json
 import os
 import time
 import warnings
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Iterator, Literal
+from typing import Literal
 
 import cv2
 import numpy as np

@@ -26,7 +26,7 @@ def _baseline_act(key, obs, state, params, ctrl):
     return B.act(state, params, ctrl)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _policy_act(network):
     # One function per network architecture, so jit reuses its compiled rollout.
     def act(key, obs, state, params, ctrl):
@@ -35,7 +35,7 @@ def _policy_act(network):
     return act
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _shielded(act):
     # ctrl = (the controller's own ctrl, SafetyParams).
     def shielded(key, obs, state, params, ctrl):

@@ -29,7 +29,6 @@ from fishjax.formation.xla_cpu import where_chunked, where_sized
 from fishjax.sim import kinematics as kin
 from fishjax.sim import world
 
-
 # How far any disc reaches from joint 1 whatever the joint angles: the chain from joint 1 to arc
 # length s is |s - HEAD_LEN_M| long, so a disc of radius r there lies within |s - HEAD_LEN_M| + r.
 REACH_COLLIDE_M = float(np.max(np.abs(kin.COLLIDE_S - kin.HEAD_LEN_M) + kin.COLLIDE_R))  # 0.211

@@ -16,8 +16,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import flax.linen as nn
 import jax
@@ -310,7 +310,8 @@ def train_and_evaluate(config: PPOConfig, workdir, progress: bool = True) -> dic
     steps and `updates_run`, the updates this call ran (0 on a finished run).
     """
     from fishjax.training.checkpoint import Checkpointer
-    from fishjax.training.metrics import RunLog, progress as bar
+    from fishjax.training.metrics import RunLog
+    from fishjax.training.metrics import progress as bar
 
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)

@@ -13,7 +13,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-
 # atan(t) = t + t z P(z), z = t^2, on |t| <= tan(pi / 8): P's coefficients fitted (least squares, relative
 # error 3e-9 in float64), so float32 rounding dominates (2.8e-7 rad at most against 2.5e-7 for XLA's atan2).
 _ATAN_C = (-0.3333333134651184, 0.19999636709690094, -0.14266309142112732, 0.10763716697692871, -0.06506788730621338)

@@ -158,7 +158,7 @@ def make_predictors(weights: dict | None = None, models=DEFAULT_MODELS, mode: st
             continue
         path = Path(paths.get(name, ""))
         if not path.is_file():
-            warnings.warn(f"eval iol: no weights for {name} at {path}; skipped")
+            warnings.warn(f"eval iol: no weights for {name} at {path}; skipped", stacklevel=2)
             continue
         out[name] = load_predictor(path, mode=mode)
     return out

@@ -21,8 +21,9 @@ import dataclasses
 import functools
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
@@ -211,7 +212,7 @@ def make_eval(model, chunk: int = 512):
         total = np.zeros(3)
         for i in range(0, n, chunk):
             sl = slice(i, min(i + chunk, n))
-            total += np.asarray(err_chunk(params, jax.tree.map(lambda a: a[sl], windows["x"]), windows["target"][sl]))
+            total += np.asarray(err_chunk(params, jax.tree.map(lambda a, sl=sl: a[sl], windows["x"]), windows["target"][sl]))
         return total / n
 
     return evaluate
@@ -279,7 +280,7 @@ def train_iol(config: IOLConfig, workdir, progress: bool = True, tracks=None, va
         n_acc += 1
         done = step + 1
         if done % cfg.log_every == 0 or done == cfg.steps:
-            m_host = jax.device_get(jax.tree.map(lambda a: a / n_acc, acc))
+            m_host = jax.device_get(jax.tree.map(lambda a, n=n_acc: a / n, acc))
             now = time.perf_counter()
             rec = dict(kind="train", step=done, loss=float(m_host["loss"]), grad_norm=float(m_host["grad_norm"]),
                        lr=cfg.lr * lr_scale(state["opt_state"]), s_per_step=round((now - t_last) / n_acc, 3),

@@ -22,8 +22,8 @@ IoU, decoding and the ignore mask work on numpy or jax arrays (whichever they ar
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from functools import partial
-from typing import Sequence
 
 import jax
 import jax.numpy as jnp

@@ -32,8 +32,8 @@ confirmed robot).
 
 from __future__ import annotations
 
-from functools import partial
-from typing import Literal, Sequence
+from collections.abc import Sequence
+from typing import Literal
 
 import numpy as np
 

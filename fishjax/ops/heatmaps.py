@@ -152,7 +152,9 @@ def _keypoint_offsets(xp, kps, mask, out_hw, stride, radius):
         zeros = xp.zeros(kps.shape[:-3] + (h, w, kps.shape[-2]), xp.float32)
         return xp.concatenate([zeros, zeros], -1), zeros
     near = xp.argmin(d2, axis=-4)[..., None, :, :, :]  # (..., 1, K, H, W) the nearest robot
-    take = lambda a: xp.take_along_axis(xp.broadcast_to(a, d2.shape), near, axis=-4)[..., 0, :, :, :]
+    def take(a):
+        return xp.take_along_axis(xp.broadcast_to(a, d2.shape), near, axis=-4)[..., 0, :, :, :]
+
     off_x, off_y, dist2 = take(dx), take(dy), take(d2)  # (..., K, H, W)
     weight = (dist2 <= radius**2).astype(xp.float32)
     off = xp.stack([off_x, off_y], -1) * weight[..., None]  # (..., K, H, W, 2)
@@ -200,7 +202,9 @@ def _paf_targets(xp, kps, mask, out_hw, stride, limb_width, limbs):
     u = d / xp.maximum(length, 1e-3)[..., None]  # (..., R, L, 2) unit
     xs = cell_to_px(xp.arange(w, dtype=xp.float32), stride)
     ys = cell_to_px(xp.arange(h, dtype=xp.float32), stride)
-    ex = lambda v: v[..., None, None]  # (..., R, L) -> (..., R, L, 1, 1)
+    def ex(v):  # (..., R, L) -> (..., R, L, 1, 1)
+        return v[..., None, None]
+
     rx = xs[None, :] - ex(a_xy[..., 0])  # (..., R, L, 1, W)
     ry = ys[:, None] - ex(a_xy[..., 1])  # (..., R, L, H, 1)
     along = rx * ex(u[..., 0]) + ry * ex(u[..., 1])  # (..., R, L, H, W) px along the limb
@@ -308,7 +312,9 @@ def _axis_offset(xp, values_at, pos, n: int, method: str):
     curv = v[2] - 2 * v[1] + v[0]  # second derivative; < 0 at a maximum
     safe = xp.where(curv < 0, curv, -1.0)
     t = xp.clip(m - slope / safe, -0.5, 0.5)
-    fit = lambda tt: slope * (tt - m) + curv / 2 * (tt - m) ** 2  # quadratic through v, up to v[1]
+    def fit(tt):  # quadratic through v, up to v[1]
+        return slope * (tt - m) + curv / 2 * (tt - m) ** 2
+
     ok = curv < 0
     return (xp.where(ok, t, 0.0).astype(xp.float32),
             xp.where(ok, fit(t) - fit(xp.zeros_like(t)), 0.0).astype(xp.float32))

@@ -109,7 +109,7 @@ def make_scripted_policy(bp: BehaviourParams = BehaviourParams()):
     return policy
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def scripted_simulator(n_slots: int, chunk_steps: int, observe):
     """Jitted, world-vmapped (init, advance) for scripted swimmers: what `fishjax synth` and the
     IOL training tracks both simulate.  Cached per arguments, so each compiles once.

@@ -59,7 +59,7 @@ class Predictor:
     @classmethod
     def from_file(cls, path=None, parse: ParseConfig = ParseConfig(), flip: bool = False,
                   robot_length: float | None = None, frame_wh: tuple[int, int] = (752, 480),
-                  refine=False) -> "Predictor":
+                  refine=False) -> Predictor:
         """Load weights written by `fishjax.tab.weights.export_weights` (default: the bundled ones).  robot_length: the
         robots' head-body-tail length in px of frames of size frame_wh, when they look larger or
         smaller than the weights were trained on (`at_robot_length`).  refine: False, True (the

@@ -243,7 +243,7 @@ class Refiner:
         self._fn = jax.jit(lambda x: soft_argmax(model.apply({"params": consts}, refiner_input(x))))
 
     @classmethod
-    def from_file(cls, path=None, robot_length: float | None = None, **kw) -> "Refiner":
+    def from_file(cls, path=None, robot_length: float | None = None, **kw) -> Refiner:
         """Load `save_refiner` output (default: the bundled refiner).  robot_length: the robots'
         head-body-tail length in the frames' px, if not that of the training stills."""
         params, meta = load_refiner(path or BUNDLED)

@@ -20,7 +20,13 @@ import numpy as np
 
 from fishjax.models.tab import TABConfig
 from fishjax.tab.loss import LossConfig
-from fishjax.tab.weights import check_variables, export_weights, load_weights, model_config_from_json, model_config_to_json
+from fishjax.tab.weights import (
+    check_variables,
+    export_weights,
+    load_weights,
+    model_config_from_json,
+    model_config_to_json,
+)
 
 
 @dataclass(frozen=True)
@@ -60,7 +66,7 @@ class TrainConfig:
     # teacher runs in inference mode on each training window and its mirror, `tab.flip`): loss.w_distill
     distill_from: str | None = None
 
-    def replace(self, **kw) -> "TrainConfig":
+    def replace(self, **kw) -> TrainConfig:
         return dataclasses.replace(self, **kw)
 
 

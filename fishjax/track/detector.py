@@ -46,23 +46,23 @@ class Detections:
     truncated: np.ndarray  # (D,) bool
 
     @staticmethod
-    def empty() -> "Detections":
+    def empty() -> Detections:
         return Detections(np.zeros((0, 3, 3)), np.zeros(0), np.zeros(0, bool))
 
     def __len__(self) -> int:
         return len(self.score)
 
-    def select(self, idx) -> "Detections":
+    def select(self, idx) -> Detections:
         return Detections(self.kps[idx], self.score[idx], self.truncated[idx])
 
-    def scaled(self, factor: float) -> "Detections":
+    def scaled(self, factor: float) -> Detections:
         """The same detections with their coordinates multiplied by `factor` (scores unchanged)."""
         kps = self.kps.copy()
         kps[..., :2] *= factor
         return Detections(kps, self.score, self.truncated)
 
     @staticmethod
-    def concat(parts: list["Detections"]) -> "Detections":
+    def concat(parts: list[Detections]) -> Detections:
         parts = [p for p in parts if len(p)]
         if not parts:
             return Detections.empty()

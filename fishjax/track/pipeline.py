@@ -75,8 +75,8 @@ def track_source(source, out_csv, tracker, render=None, progress: bool = True, m
     and writes the summary of the frames tracked, with "interrupted": true, then re-raises.
     `video` picks one video of a COCO json that holds several.
     """
-    from fishjax.training.metrics import progress as progress_bar
     from fishjax.track.sources import FrameSource, open_source
+    from fishjax.training.metrics import progress as progress_bar
 
     src = source if isinstance(source, FrameSource) else open_source(source, max_frames=max_frames, video=video)
     out_csv = Path(out_csv)
