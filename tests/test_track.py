@@ -158,6 +158,9 @@ class _Zoomed:
 
         return frame_scale(image_hw, (288, 448))
 
+    def prepare(self, image):
+        pass
+
     def _camera_frame(self, image):
         return np.zeros((480, 752, 3), np.uint8)
 

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -68,6 +69,30 @@ class Detections:
             return Detections.empty()
         return Detections(np.concatenate([p.kps for p in parts]), np.concatenate([p.score for p in parts]),
                           np.concatenate([p.truncated for p in parts]))
+
+
+class Detector(Protocol):
+    """What the tracker asks of a detector, once per frame, in this order: prepare, then whole or rois."""
+
+    slots: int  # ROI crops per `rois` call (at most this many centres)
+    times: dict[str, float]  # seconds per stage of the current frame; the tracker clears it each frame
+    file_name: str | None  # the frame's file name, set by the tracker before each frame (labels are found by it)
+
+    def frame_scale(self, image_hw: tuple[int, int]) -> float:
+        """Frame px per px of the tracker's figures (752x480-frame px) for frames of image_hw (h, w)."""
+        ...
+
+    def prepare(self, image: np.ndarray) -> None:
+        """Work on the frame that may start while the last frame's IOL step runs (may do nothing)."""
+        ...
+
+    def whole(self, image: np.ndarray) -> Detections:
+        """Every robot of the frame (H, W, 3), native px."""
+        ...
+
+    def rois(self, image: np.ndarray, centres_px: np.ndarray) -> Detections:
+        """Robots seen in crops around the (S, 2) body points centres_px (S <= slots), native px."""
+        ...
 
 
 def dedupe(det: Detections, radius_px: float, max_keep: int = 64) -> Detections:
@@ -161,6 +186,8 @@ class TABDetector:
         if crop > min(self.net_hw):
             raise ValueError(f"crop {crop} is larger than the network image {self.net_hw}")
         self.times: dict[str, float] = {}
+        self.file_name: str | None = None  # not read: TAB sees the pixels
+        self._prepared = None  # (image, network image, Letterbox) of the last `prepare`
         self.device_limbs = bool(device_limbs)  # PAF line integrals in the jitted call (track/grouping.py)
         model = predictor.model
         c = self.crop
@@ -321,7 +348,7 @@ class TABDetector:
         self._tick("prepare", t0)
 
     def _preprocess(self, image: np.ndarray):
-        p = getattr(self, "_prepared", None)
+        p = self._prepared
         if p is not None and p[0] is image:
             return p[1], p[2]
         return self.predictor.preprocess(image)
@@ -418,6 +445,13 @@ class LabelDetector:
 
     def compile(self, native_wh=(752, 480)) -> dict:
         return {}
+
+    def frame_scale(self, image_hw: tuple[int, int]) -> float:
+        """1: the labels are in the frame's own px, taken to be the camera's 752x480 view."""
+        return 1.0
+
+    def prepare(self, image) -> None:
+        """Nothing to prepare: the labels are looked up by file name."""
 
     def _robots(self, image) -> tuple[np.ndarray, np.ndarray]:
         s = self.by_name.get(self.file_name)

@@ -1,5 +1,10 @@
 """The tracking loop of the paper's Fig. 5: TAB detections, IOL predictions, identities.
 
+The tracker's memory is a `TrackerState` (numpy arrays per track slot); one frame is
+`track_step(state, detections, path, frame_wh, cfg) -> (state, StepUpdate)`, after `choose_path`
+and `roi_centres` said which detections to ask the detector (a `detector.Detector`) for.
+`Tracker` drives them: detector, state, and the next-frame predictor (IOL or Kalman).
+
 Per frame t (`Tracker.step`):
 
 1. Path.  The whole frame goes through TAB on the first frame, every `full_every` frames, when a
@@ -36,6 +41,7 @@ stage c in exactly-N mode; with N unknown a lost identity waits `max_lost` frame
 
 from __future__ import annotations
 
+import dataclasses
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -43,7 +49,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from fishjax.track.detector import Detections, dedupe
+from fishjax.track.detector import Detections, Detector, dedupe
 
 BIG = 1e9
 SWAP = np.array([2, 1, 0])  # head <-> tail
@@ -258,397 +264,454 @@ class FusedIOL:
         return self._reset(state, robots)
 
 
+@dataclass
+class TrackerState:
+    """What the tracker carries from one frame to the next, for C track slots (plain numpy).
+
+    Positions are in 752x480-frame px (module docstring).  `mean` and `cov` are the IOL prediction
+    for the coming frame; the predictor's own recurrent state stays with the predictor's caller."""
+
+    track_id: np.ndarray  # (C,) int identity in the slot, -1 = free
+    missed: np.ndarray  # (C,) int consecutive frames not seen
+    merged: np.ndarray  # (C,) int consecutive frames coasting inside another track's detection
+    last: np.ndarray  # (C, 3, 3) last seen keypoints [x, y, score]
+    mean: np.ndarray  # (C, 3, 2) prediction for the next frame, px
+    cov: np.ndarray  # (C, 3, 2, 2) its covariance, px^2 (1e8: no prediction yet)
+    hist: np.ndarray  # (C, F + 1, 2) last body points, a ring (F = back_frames)
+    hist_t: np.ndarray  # (C, F + 1) int their frame numbers
+    hist_n: np.ndarray  # (C,) int records so far
+    backwards: np.ndarray  # (C,) int consecutive checks the track moved backwards
+    part_gap: np.ndarray  # (C, 3) int matched frames since each part was seen
+    part_ref: np.ndarray  # (C, 3, 4) [dx, dy from body, other limb's angle, has angle]
+    stats: dict  # counters (`Tracker.summary`)
+    next_id: int = 0  # the identity a new track gets
+    frames: int = 0  # frames stepped
+    last_full: int = -10**9  # the last whole-frame pass
+    need_full: bool = True  # the next frame must go through TAB whole
+
+    @classmethod
+    def init(cls, capacity: int, cfg: TrackerConfig) -> TrackerState:
+        c, f = capacity, cfg.back_frames + 1
+        stats = {"frames": 0, "full_frames": 0, "roi_frames": 0, "flips_corrected": 0, "flips_rejected": 0,
+                 "track_flips": 0, "parts_dropped": 0, "parts_hidden": 0, "new_tracks": 0, "reacquired": 0,
+                 "lost_events": 0, "expired": 0, "merged_frames": 0, "merge_events": 0}
+        return cls(track_id=np.full(c, -1), missed=np.zeros(c, int), merged=np.zeros(c, int),
+                   last=np.zeros((c, 3, 3)), mean=np.zeros((c, 3, 2)), cov=np.tile(np.eye(2) * 1e8, (c, 3, 1, 1)),
+                   hist=np.zeros((c, f, 2)), hist_t=np.zeros((c, f), int), hist_n=np.zeros(c, int),
+                   backwards=np.zeros(c, int), part_gap=np.zeros((c, 3), int), part_ref=np.zeros((c, 3, 4)),
+                   stats=stats)
+
+    def copy(self) -> TrackerState:
+        """A state that shares no array (or counter) with this one."""
+        return dataclasses.replace(self, **{f.name: np.copy(getattr(self, f.name)) for f in dataclasses.fields(self)
+                                            if isinstance(getattr(self, f.name), np.ndarray)}, stats=dict(self.stats))
+
+    @property
+    def alive(self) -> np.ndarray:
+        """(C,) bool: slots holding an identity."""
+        return self.track_id >= 0
+
+    def ready(self) -> np.ndarray:
+        """(C,) bool: slots with a prediction to gate on."""
+        return self.cov[:, :, 0, 0].max(1) < 1e7
+
+
+@dataclass
+class StepUpdate:
+    """What `track_step` hands on: the frame's poses and the IOL step's input (C slots)."""
+
+    track_ids: list  # (M,) identities reported this frame (seen, or coasting), unsorted
+    kps: list  # (M,) of (3, 3) [x, y, score] 752x480-frame px (unseen parts score 0)
+    scores: list  # (M,) robot scores (0: coasting)
+    obs: np.ndarray  # (C, 3, 2) px: observations for IOL (the prediction where nothing was seen)
+    visible: np.ndarray  # (C, 3) bool: obs entries that are observations
+    new_slots: np.ndarray  # (C,) bool: slots whose IOL history restarts
+
+
+def choose_path(s: TrackerState, cfg: TrackerConfig, slots: int) -> str:
+    """"full" (the whole frame through TAB) or "roi" (one crop per track, `slots` of them)."""
+    seen = s.alive & (s.missed == 0)
+    if s.frames == 0 or s.need_full or not seen.any():
+        return "full"
+    if cfg.full_every and s.frames - s.last_full >= cfg.full_every:
+        return "full"
+    n_alive = int(s.alive.sum())
+    short = (cfg.robots and n_alive < cfg.robots) or (s.alive & (s.missed > 0)).any()
+    if short and s.frames - s.last_full >= cfg.retry_every:
+        return "full"
+    if seen.sum() > slots:
+        return "full"
+    return "roi"
+
+
+def roi_centres(s: TrackerState, cfg: TrackerConfig, slots: int) -> np.ndarray:
+    """(K, 2) px predicted body points to crop around, K <= slots: seen tracks first, then those
+    missing up to `bridge_frames`."""
+    order = [i for i in np.flatnonzero(s.alive) if s.missed[i] <= cfg.bridge_frames]
+    order.sort(key=lambda i: s.missed[i])  # seen tracks first
+    return s.mean[np.array(order[:slots], int), 1]
+
+
+def track_step(state: TrackerState, det: Detections, path: str, frame_wh: tuple[float, float],
+               cfg: TrackerConfig) -> tuple[TrackerState, StepUpdate]:
+    """One frame of steps 2-4 of the module docstring: detections (in 752x480-frame px) found by
+    `path` in a frame of frame_wh (w, h) such px -> (the next state, `StepUpdate`).  Neither
+    `state` nor `det` is modified.  The next state's mean / cov are still this frame's: the
+    caller runs IOL on the update's obs / visible / new_slots and puts its prediction there."""
+    s = state.copy()
+    det = Detections(det.kps.copy(), det.score, det.truncated)
+    if path == "full":
+        s.last_full = s.frames
+        s.stats["full_frames"] += 1
+    else:
+        s.stats["roi_frames"] += 1
+    s.stats["parts_hidden"] += sanitize(det, cfg.robot_px)
+    det = dedupe(det, cfg.dedupe_px)
+    matches, unexplained, merged_now = _associate(s, det, path, cfg)
+    merge_holders: dict[int, list[int]] = {}  # track holding a merged detection -> tracks inside it
+    for inside, holder in enumerate(merged_now):
+        if holder >= 0 and s.merged[inside] < cfg.merge_frames:
+            merge_holders.setdefault(int(holder), []).append(inside)
+    merged_now = merged_now >= 0
+
+    # observations for the IOL step
+    c = len(s.track_id)
+    obs = s.mean[:, :, :].copy()
+    vis = np.zeros((c, 3), bool)
+    new_slots = np.zeros(c, bool)
+    ids, kps_out, scores = [], [], []
+    for slot, d, swap, is_new, kept in matches:
+        kp = (det.kps[d][SWAP] if swap else det.kps[d]).copy()
+        if kept is not None:
+            kp[~kept, 2] = 0.0  # parts the match did not use
+        if slot in merge_holders and cfg.merge_gate_d2 > 0:
+            kp[~_fits_in_merge(s, slot, kp, merge_holders[slot], cfg), 2] = 0.0
+        s.stats["flips_corrected"] += int(swap)
+        v = kp[:, 2] > 0
+        fill, fed = _complete_parts(s, slot, kp, v, is_new, cfg)
+        full = np.where(v[:, None], kp[:, :2], fill)  # the track's whole pose this frame
+        if _moving_backwards(s, slot, full, bool(v[1]), is_new, cfg):
+            # the track itself is flipped: turn it round, restart its IOL history
+            kp, v, fill, fed = kp[SWAP], v[SWAP], fill[SWAP], fed[SWAP]
+            s.part_gap[slot] = s.part_gap[slot][SWAP]
+            s.part_ref[slot] = s.part_ref[slot][SWAP]
+            s.part_ref[slot, :, 3] = 0.0  # the reference angles belonged to the other limbs
+            is_new = True
+            s.stats["track_flips"] += 1
+        obs[slot, v] = kp[v, :2]
+        obs[slot, fed] = fill[fed]
+        vis[slot] = v | fed
+        s.last[slot, v] = kp[v]
+        s.last[slot, ~v, 2] = 0.0
+        s.missed[slot] = 0
+        new_slots[slot] = is_new
+        ids.append(int(s.track_id[slot]))
+        kp = kp.copy()
+        kp[~v, :2] = fill[~v]  # a part not found: predicted, or completed from the others
+        kp[~v, 2] = 0.0
+        kp[:, :2] = place_unseen_parts(kp[:, :2], v, s.part_ref[slot, :, :2], cfg.robot_px)
+        kps_out.append(kp)
+        scores.append(float(det.score[d]))
+    matched = np.zeros(c, bool)
+    matched[[m[0] for m in matches]] = True
+    # inside another track's detection: coasting, not missing (a merge that lasts too long is)
+    merged_now &= ~matched & (s.merged < cfg.merge_frames)
+    s.stats["merge_events"] += int((merged_now & (s.merged == 0)).sum())
+    s.stats["merged_frames"] += int(merged_now.sum())
+    s.merged = np.where(merged_now, s.merged + 1, 0)
+    # coasting: a robot hidden for a moment (under another, at a crop edge) is where IOL says
+    w, h = frame_wh
+    coast = s.alive & ~matched & (((s.missed < cfg.coast_frames) & s.ready()) | merged_now)
+    for slot in np.flatnonzero(coast):
+        bx, by = s.mean[slot, 1]
+        if 0 <= bx <= w - 1 and 0 <= by <= h - 1:
+            ids.append(int(s.track_id[slot]))
+            kps_out.append(np.concatenate([s.mean[slot], np.zeros((3, 1))], axis=1))
+            scores.append(0.0)
+    lost_now = s.alive & ~matched & ~merged_now
+    s.missed[lost_now] += 1
+    s.stats["lost_events"] += int((lost_now & (s.missed == 1)).sum())
+    if cfg.robots is None:  # an identity that stayed away too long is given up
+        gone = s.alive & (s.missed > cfg.max_lost)
+        if gone.any():
+            s.track_id[gone] = -1
+            s.stats["expired"] += int(gone.sum())
+    # next frame's path
+    s.need_full = bool((s.alive & (s.missed == 1)).any()) or unexplained
+    s.frames += 1
+    s.stats["frames"] += 1
+    return s, StepUpdate(ids, kps_out, scores, obs, vis, new_slots)
+
+
+def _associate(s: TrackerState, det: Detections, path: str, cfg: TrackerConfig):
+    """-> ([(slot, detection, swap, new, kept parts)], unexplained robot in a crop?, merged (C,) int:
+    for a seen track left unmatched inside a detection that another track took, that track's
+    slot, else -1)."""
+    det_xy, det_vis = det.kps[..., :2], det.kps[..., 2] > 0
+    free_det = np.ones(len(det), bool)
+    matches = []
+    merged = np.full(len(s.track_id), -1)  # (C,) slot of the track whose detection holds it, -1 = none
+    # a. tracks seen in the last frame (or coasting inside a merged detection)
+    seen = np.flatnonzero(s.alive & (s.missed == 0))
+    if len(seen) and len(det):
+        ref_dir, ref_ok = _direction(s.mean[seen], np.ones((len(seen), 3), bool))
+        ref_ok &= s.ready()[seen]
+        last_dir, last_ok = _direction(s.last[seen, :, :2], s.last[seen, :, 2] > 0)
+        ref_dir = np.where(ref_ok[:, None], ref_dir, last_dir)
+        ref_ok = ref_ok | last_ok
+        cost, swap, keep = association_cost(det_xy, det_vis, s.mean[seen], s.cov[seen],
+                                            s.ready()[seen], ref_dir, ref_ok, cfg,
+                                            trusted=s.part_gap[seen] == 0)
+        for d, j in hungarian(cost):
+            kept = keep[d, j]
+            dropped = det_vis[d][SWAP if swap[d, j] else slice(None)] & ~kept
+            s.stats["parts_dropped"] += int(dropped.sum())
+            if not kept[0] and not kept[2] and det_vis[d, 0] and det_vis[d, 2]:
+                s.stats["flips_rejected"] += int(dok_against(det_xy[d], ref_dir[j], ref_ok[j]))
+            matches.append((int(seen[j]), d, bool(swap[d, j]), False, kept))
+            free_det[d] = False
+    taken_a = {m[0]: m[1] for m in matches}
+    # b. tracks missing for a few frames (or coasting in a merge and not matched above):
+    # growing radius around the k-step prediction
+    lost = np.flatnonzero(s.alive & ((s.missed > 0) | (s.merged > 0)))
+    lost = np.array([s for s in lost if s not in taken_a], int)
+    cand = np.flatnonzero(free_det)
+    if len(lost) and len(cand):
+        rcost, swap = _reacquire_cost(s, det, cand, lost, cfg)
+        for a, j in hungarian(rcost):
+            d = int(cand[a])
+            matches.append((int(lost[j]), d, bool(swap[a, j]), False, None))
+            free_det[d] = False
+            s.stats["reacquired"] += int(s.missed[lost[j]] > 0)
+    # merged: a seen track still without a detection, close to a track that took one and to
+    # that detection's body, is inside it (two robots overlapping, seen as one).  Not gated on
+    # the detection: the one body TAB reports is the upper robot's, ~15-25 px off the other.
+    taken = {m[0] for m in matches}
+    for slot in seen:
+        if slot in taken:
+            continue
+        for other, d in taken_a.items():
+            near_track = np.linalg.norm(s.mean[slot, 1] - s.mean[other, 1]) < cfg.merge_px
+            near_det = np.linalg.norm(s.mean[slot, 1] - det_xy[d, 1]) < cfg.merge_px
+            if near_track and near_det and det_vis[d, 1]:
+                merged[slot] = other
+                break
+    # c. exactly N: the missing robot re-entered somewhere else
+    confident = free_det & (det.score >= cfg.new_score) & ~det.truncated & (det_vis.sum(1) == 3)
+    taken = {m[0] for m in matches}
+    lost = np.array([s for s in np.flatnonzero(s.alive & (s.missed > 0)) if s not in taken], int)
+    n_ids = int(s.alive.sum())
+    if cfg.robots and n_ids >= cfg.robots and len(lost) and confident.any() and path == "full":
+        cand = np.flatnonzero(confident)
+        dist = np.linalg.norm(det_xy[cand, 1][:, None] - s.last[lost, 1, :2][None], axis=-1)
+        for a, j in hungarian(dist):
+            d = int(cand[a])
+            matches.append((int(lost[j]), d, False, True, None))
+            free_det[d] = False
+            confident[d] = False
+            s.stats["reacquired"] += 1
+    # new identities
+    unexplained = False
+    for d in np.flatnonzero(confident):
+        if path != "full":
+            unexplained = True  # a robot nobody predicted: look at the whole next frame
+            continue
+        free_slots = np.flatnonzero(~s.alive)
+        if not len(free_slots) or (cfg.robots and s.alive.sum() >= cfg.robots):
+            break
+        slot = int(free_slots[0])
+        s.track_id[slot] = s.next_id
+        s.next_id += 1
+        s.missed[slot] = 0
+        matches.append((slot, int(d), False, True, None))
+        s.stats["new_tracks"] += 1
+    return matches, unexplained, merged
+
+
+def _fits_in_merge(s: TrackerState, slot: int, kp: np.ndarray, inside: list[int], cfg: TrackerConfig) -> np.ndarray:
+    """(3,) bool: parts of detection kp (3, 3) that track `slot`, which holds a merged
+    detection with the tracks `inside` coasting in it, may take (module docstring, merge)."""
+    cov = s.cov[slot] + cfg.floor_px ** 2 * np.eye(2)  # (3, 2, 2)
+    diff = kp[:, :2] - s.mean[slot]  # (3, 2)
+    d2 = np.einsum("ki,kij,kj->k", diff, np.linalg.inv(cov), diff)
+    own = np.linalg.norm(diff, axis=-1)  # (3,)
+    theirs = np.linalg.norm(kp[:, None, :2] - s.mean[inside].reshape(1, -1, 2), axis=-1).min(1)  # (3,)
+    end = np.array([True, False, True])  # the body point of a merged detection is never its own
+    return (kp[:, 2] > 0) & (d2 < cfg.merge_gate_d2) & (own < theirs) & end
+
+
+def _complete_parts(s: TrackerState, slot: int, kp: np.ndarray, v: np.ndarray, is_new: bool, cfg: TrackerConfig):
+    """Positions for the parts of a matched track that were not seen (v False).
+
+    For a gap of up to `complete_after` frames: IOL's prediction.  Longer: the part's last
+    seen offset from the body, turned with the other limb (the head is rigid; a robot bends
+    little over a few frames), placed on the seen body; those are also fed to IOL as
+    observations, so that a long-hidden head cannot drift off the body and turn the track's
+    heading round.  Returns (fill (3, 2) px, fed (3,) bool)."""
+    fill = s.mean[slot].copy()
+    fed = np.zeros(3, bool)
+    if is_new:
+        s.part_gap[slot] = 0
+        s.part_ref[slot] = 0.0
+    s.part_gap[slot] = np.where(v, 0, s.part_gap[slot] + 1)
+    if not v[1]:
+        return fill, fed
+    body = kp[1, :2]
+    for k, other in ((0, 2), (2, 0)):
+        limb_other = (body - kp[other, :2]) if k == 0 else (kp[other, :2] - body)
+        ang_now = float(np.arctan2(limb_other[1], limb_other[0]))
+        if v[k]:
+            if v[other]:
+                s.part_ref[slot, k] = [*(kp[k, :2] - body), ang_now, 1.0]
+            else:
+                s.part_ref[slot, k] = [*(kp[k, :2] - body), 0.0, 0.0]
+            continue
+        ref = s.part_ref[slot, k]
+        if s.part_gap[slot, k] <= cfg.complete_after or not np.any(ref[:2]):
+            continue
+        turn = ang_now - ref[2] if (v[other] and ref[3] > 0) else 0.0
+        c, s_ = np.cos(turn), np.sin(turn)
+        fill[k] = body + np.array([[c, -s_], [s_, c]]) @ ref[:2]
+        fed[k] = True
+    return fill, fed
+
+
+def _moving_backwards(s: TrackerState, slot: int, xy: np.ndarray, body_seen: bool, is_new: bool,
+                  cfg: TrackerConfig) -> bool:
+    """Record the body point of a matched track; True when the track moves tail first.
+
+    xy (3, 2): the track's pose this frame (seen parts, the others as completed): its
+    head->tail axis is what the track believes, whatever the detections said.  The body now
+    is compared with the body about `back_frames` frames ago (frames where the track was
+    missed are simply absent from the record, so misses do not restart it)."""
+    f = cfg.back_frames + 1
+    if is_new:
+        s.hist_n[slot] = 0
+        s.backwards[slot] = 0
+    if not body_seen:
+        return False
+    n = s.hist_n[slot]
+    s.hist[slot, n % f] = xy[1]
+    s.hist_t[slot, n % f] = s.frames
+    s.hist_n[slot] = n = n + 1
+    if n < 2:
+        return False
+    old = n % f if n >= f else 0  # the oldest record
+    if s.frames - s.hist_t[slot, old] < cfg.back_frames:
+        return False
+    disp = xy[1] - s.hist[slot, old]
+    axis = xy[0] - xy[2]
+    if np.linalg.norm(axis) < 1e-3:
+        return False
+    fwd = float(disp @ axis) / float(np.linalg.norm(axis))
+    back = fwd < -cfg.back_px and fwd < -0.8 * float(np.linalg.norm(disp))
+    s.backwards[slot] = s.backwards[slot] + 1 if back else 0
+    if s.backwards[slot] >= cfg.back_checks:
+        s.hist_n[slot] = 0
+        s.backwards[slot] = 0
+        return True
+    return False
+
+
+def _reacquire_cost(s: TrackerState, det: Detections, cand: np.ndarray, lost: np.ndarray, cfg: TrackerConfig):
+    xy, vis = det.kps[cand, :, :2], det.kps[cand, :, 2] > 0
+    gap = np.maximum(s.missed[lost], s.merged[lost])  # frames since the track was last seen
+    radius = np.minimum(cfg.reacquire_px + cfg.grow_px * (gap - 1), cfg.max_reacquire_px)
+    # the k-step prediction, or where it was last seen: a robot that swam out of view comes
+    # back near where it left, whatever the extrapolation says
+    to_pred = np.linalg.norm(xy[:, 1][:, None] - s.mean[lost, 1][None], axis=-1)  # (A, L)
+    to_last = np.linalg.norm(xy[:, 1][:, None] - s.last[lost, 1, :2][None], axis=-1)
+    dist = np.minimum(to_pred, to_last)
+    ddir, dok = _direction(xy, vis)
+    ldir, lok = _direction(s.last[lost, :, :2], s.last[lost, :, 2] > 0)
+    lok &= s.missed[lost] <= cfg.bridge_frames
+    swap = (ddir @ ldir.T < 0) & dok[:, None] & lok[None]
+    ok = (dist < radius[None]) & vis[:, 1][:, None]
+    return np.where(ok, dist / radius[None], BIG), swap
+
+
 class Tracker:
     """Tracks robots through frames: `step(image, index, file_name) -> FrameResult`.
 
-    detector: `detector.TABDetector` (or `LabelDetector`); iol: a predictor with the interface
-    of `fishjax.iol.predictor` wrapped in `FusedIOL` (or `Jitted`): IOL stream mode, or the
-    Kalman filter.
+    A driver around `track_step`: it holds the `TrackerState`, asks the detector for the frame's
+    detections along the path `choose_path` picks, and runs the next-frame predictor.
+    detector: a `detector.Detector` (`TABDetector`, `LabelDetector`); iol: a predictor with the
+    interface of `fishjax.iol.predictor` wrapped in `FusedIOL` (or `Jitted`): IOL stream mode, or
+    the Kalman filter.
     """
 
-    def __init__(self, detector, iol, cfg: TrackerConfig = TrackerConfig()):
+    def __init__(self, detector: Detector, iol, cfg: TrackerConfig = TrackerConfig()):
         self.detector, self.iol, self.cfg = detector, iol, cfg
         self.capacity = cfg.robots or cfg.max_tracks
-        slots = getattr(detector, "slots", self.capacity)
-        if slots < self.capacity and cfg.robots:
-            raise ValueError(f"detector has {slots} ROI slots for {cfg.robots} robots")
-        c = self.capacity
-        self.track_id = np.full(c, -1)  # (C,) identity in the slot, -1 = free
-        self.missed = np.zeros(c, int)  # (C,) consecutive frames not seen
-        self.merged = np.zeros(c, int)  # (C,) consecutive frames coasting inside another track's detection
-        self.last = np.zeros((c, 3, 3))  # (C, 3, 3) last seen keypoints, native px
-        self.mean = np.zeros((c, 3, 2))  # (C, 3, 2) prediction for the next frame, px
-        self.cov = np.tile(np.eye(2) * 1e8, (c, 3, 1, 1))  # (C, 3, 2, 2) px^2
-        self.state = iol.init(c)
+        if detector.slots < self.capacity and cfg.robots:
+            raise ValueError(f"detector has {detector.slots} ROI slots for {cfg.robots} robots")
+        self.track = TrackerState.init(self.capacity, cfg)
+        self.state = iol.init(self.capacity)  # the predictor's recurrent state
         self._pending = None  # (mean, cov) device arrays of a dispatched IOL step
-        self.hist = np.zeros((c, cfg.back_frames + 1, 2))  # (C, F + 1, 2) last body points, ring
-        self.hist_t = np.zeros((c, cfg.back_frames + 1), int)  # (C, F + 1) their frame numbers
-        self.hist_n = np.zeros(c, int)  # records so far
-        self.backwards = np.zeros(c, int)  # consecutive frames the track moved backwards
-        self.part_gap = np.zeros((c, 3), int)  # (C, 3) matched frames since each part was seen
-        self.part_ref = np.zeros((c, 3, 4))  # (C, 3, 4) [dx, dy from body, other limb's angle, has angle]
-        self.next_id = 0
-        self.frames = 0
-        self.last_full = -10**9
-        self.need_full = True
         self._scale_hw, self._scale = None, 1.0  # frame (h, w) and its frame_scale, set on the first frame
-        self.stats = {"frames": 0, "full_frames": 0, "roi_frames": 0, "flips_corrected": 0,
-                      "flips_rejected": 0, "track_flips": 0, "parts_dropped": 0, "parts_hidden": 0, "new_tracks": 0, "reacquired": 0, "lost_events": 0, "expired": 0,
-                      "merged_frames": 0, "merge_events": 0}
 
-    # -- helpers ----------------------------------------------------------------------------------
+    @property
+    def frames(self) -> int:
+        return self.track.frames
+
+    @property
+    def stats(self) -> dict:
+        return self.track.stats
+
     def sync(self) -> float:
         """Wait for the IOL prediction dispatched by the last step; returns the seconds waited."""
         if self._pending is None:
             return 0.0
         t0 = time.perf_counter()
         mean, cov = self._pending
-        self.mean, self.cov = np.asarray(mean, np.float64), np.asarray(cov, np.float64)
+        self.track.mean, self.track.cov = np.asarray(mean, np.float64), np.asarray(cov, np.float64)
         self._pending = None
         return time.perf_counter() - t0
 
-    @property
-    def alive(self) -> np.ndarray:
-        return self.track_id >= 0
-
-    def _ready(self) -> np.ndarray:
-        return self.cov[:, :, 0, 0].max(1) < 1e7
-
-    def _choose_path(self) -> str:
-        cfg = self.cfg
-        seen = self.alive & (self.missed == 0)
-        if self.frames == 0 or self.need_full or not seen.any():
-            return "full"
-        if cfg.full_every and self.frames - self.last_full >= cfg.full_every:
-            return "full"
-        n_alive = int(self.alive.sum())
-        short = (cfg.robots and n_alive < cfg.robots) or (self.alive & (self.missed > 0)).any()
-        if short and self.frames - self.last_full >= cfg.retry_every:
-            return "full"
-        if seen.sum() > getattr(self.detector, "slots", self.capacity):
-            return "full"
-        return "roi"
-
-    def _roi_centres(self) -> np.ndarray:
-        slots = getattr(self.detector, "slots", self.capacity)
-        order = [i for i in np.flatnonzero(self.alive) if self.missed[i] <= self.cfg.bridge_frames]
-        order.sort(key=lambda i: self.missed[i])  # seen tracks first
-        return self.mean[np.array(order[:slots], int), 1]
-
     def _frame_scale(self, image: np.ndarray) -> float:
-        """Frame px per 752x480-frame px for this image's size (1 for detectors without a scale)."""
+        """Frame px per 752x480-frame px for this image's size."""
         hw = tuple(image.shape[:2])
         if self._scale_hw != hw:
-            fn = getattr(self.detector, "frame_scale", None)
-            self._scale_hw, self._scale = hw, (1.0 if fn is None else float(fn(hw)))
+            self._scale_hw, self._scale = hw, float(self.detector.frame_scale(hw))
         return self._scale
 
-    # -- one frame --------------------------------------------------------------------------------
     def step(self, image: np.ndarray, index: int | None = None, file_name: str = "") -> FrameResult:
-        cfg = self.cfg
         index = self.frames if index is None else index
         self.detector.times = {}
-        if hasattr(self.detector, "prepare"):
-            self.detector.prepare(image)  # overlaps the IOL step dispatched by the last frame
+        self.detector.prepare(image)  # overlaps the IOL step dispatched by the last frame
         t_sync = self.sync()
-        if hasattr(self.detector, "file_name"):
-            self.detector.file_name = file_name
-        path = self._choose_path()
+        self.detector.file_name = file_name
+        path = choose_path(self.track, self.cfg, self.detector.slots)
         scale = self._frame_scale(image)
         if path == "full":
             det = self.detector.whole(image)
-            self.last_full = self.frames
-            self.stats["full_frames"] += 1
         else:
-            det = self.detector.rois(image, self._roi_centres() * scale)
-            self.stats["roi_frames"] += 1
+            det = self.detector.rois(image, roi_centres(self.track, self.cfg, self.detector.slots) * scale)
         if scale != 1.0:
             det = det.scaled(1.0 / scale)  # into the px the tracker's figures are for
         t0 = time.perf_counter()
-        self.stats["parts_hidden"] += sanitize(det, cfg.robot_px)
-        det = dedupe(det, cfg.dedupe_px)
-        matches, unexplained, merged_now = self._associate(det, path)
-        merge_holders: dict[int, list[int]] = {}  # track holding a merged detection -> tracks inside it
-        for inside, holder in enumerate(merged_now):
-            if holder >= 0 and self.merged[inside] < cfg.merge_frames:
-                merge_holders.setdefault(int(holder), []).append(inside)
-        merged_now = merged_now >= 0
+        frame_wh = (image.shape[1] / scale, image.shape[0] / scale)
+        self.track, up = track_step(self.track, det, path, frame_wh, self.cfg)
         t1 = time.perf_counter()
-
-        # observations for the IOL step
-        c = self.capacity
-        obs = self.mean[:, :, :].copy()
-        vis = np.zeros((c, 3), bool)
-        new_slots = np.zeros(c, bool)
-        ids, kps_out, scores = [], [], []
-        for slot, d, swap, is_new, kept in matches:
-            kp = (det.kps[d][SWAP] if swap else det.kps[d]).copy()
-            if kept is not None:
-                kp[~kept, 2] = 0.0  # parts the match did not use
-            if slot in merge_holders and cfg.merge_gate_d2 > 0:
-                kp[~self._fits_in_merge(slot, kp, merge_holders[slot]), 2] = 0.0
-            self.stats["flips_corrected"] += int(swap)
-            v = kp[:, 2] > 0
-            fill, fed = self._complete_parts(slot, kp, v, is_new)
-            full = np.where(v[:, None], kp[:, :2], fill)  # the track's whole pose this frame
-            if self._moving_backwards(slot, full, bool(v[1]), is_new):
-                # the track itself is flipped: turn it round, restart its IOL history
-                kp, v, fill, fed = kp[SWAP], v[SWAP], fill[SWAP], fed[SWAP]
-                self.part_gap[slot] = self.part_gap[slot][SWAP]
-                self.part_ref[slot] = self.part_ref[slot][SWAP]
-                self.part_ref[slot, :, 3] = 0.0  # the reference angles belonged to the other limbs
-                is_new = True
-                self.stats["track_flips"] += 1
-            obs[slot, v] = kp[v, :2]
-            obs[slot, fed] = fill[fed]
-            vis[slot] = v | fed
-            self.last[slot, v] = kp[v]
-            self.last[slot, ~v, 2] = 0.0
-            self.missed[slot] = 0
-            new_slots[slot] = is_new
-            ids.append(int(self.track_id[slot]))
-            kp = kp.copy()
-            kp[~v, :2] = fill[~v]  # a part not found: predicted, or completed from the others
-            kp[~v, 2] = 0.0
-            kp[:, :2] = place_unseen_parts(kp[:, :2], v, self.part_ref[slot, :, :2], cfg.robot_px)
-            kps_out.append(kp)
-            scores.append(float(det.score[d]))
-        matched = np.zeros(c, bool)
-        matched[[m[0] for m in matches]] = True
-        # inside another track's detection: coasting, not missing (a merge that lasts too long is)
-        merged_now &= ~matched & (self.merged < cfg.merge_frames)
-        self.stats["merge_events"] += int((merged_now & (self.merged == 0)).sum())
-        self.stats["merged_frames"] += int(merged_now.sum())
-        self.merged = np.where(merged_now, self.merged + 1, 0)
-        # coasting: a robot hidden for a moment (under another, at a crop edge) is where IOL says
-        h, w = image.shape[0] / scale, image.shape[1] / scale
-        coast = self.alive & ~matched & (((self.missed < cfg.coast_frames) & self._ready()) | merged_now)
-        for slot in np.flatnonzero(coast):
-            bx, by = self.mean[slot, 1]
-            if 0 <= bx <= w - 1 and 0 <= by <= h - 1:
-                ids.append(int(self.track_id[slot]))
-                kps_out.append(np.concatenate([self.mean[slot], np.zeros((3, 1))], axis=1))
-                scores.append(0.0)
-        lost_now = self.alive & ~matched & ~merged_now
-        self.missed[lost_now] += 1
-        self.stats["lost_events"] += int((lost_now & (self.missed == 1)).sum())
-        if cfg.robots is None:  # an identity that stayed away too long is given up
-            gone = self.alive & (self.missed > cfg.max_lost)
-            if gone.any():
-                self.track_id[gone] = -1
-                self.stats["expired"] += int(gone.sum())
-        t2 = time.perf_counter()
-        if new_slots.any():
-            self.state = self.iol.reset(self.state, new_slots)
+        if up.new_slots.any():
+            self.state = self.iol.reset(self.state, up.new_slots)
         # dispatched, not awaited: IOL runs while the caller reads and decodes the next frame
-        self.state, self._pending = self.iol.step(self.state, obs.astype(np.float32), vis)
-        t3 = time.perf_counter()
-
-        # next frame's path
-        self.need_full = bool((self.alive & (self.missed == 1)).any()) or unexplained
-        self.frames += 1
-        self.stats["frames"] += 1
+        self.state, self._pending = self.iol.step(self.state, up.obs.astype(np.float32), up.visible)
+        t2 = time.perf_counter()
         times = dict(self.detector.times)
-        times["assoc"] = (t1 - t0) + (t2 - t1)
-        times["iol"] = t_sync + (t3 - t2)  # waiting for the last prediction + dispatching the next
-        order = np.argsort(ids) if ids else np.zeros(0, int)
-        kps_frame = np.asarray(kps_out, np.float64).reshape(-1, 3, 3)[order]
+        times["assoc"] = t1 - t0
+        times["iol"] = t_sync + (t2 - t1)  # waiting for the last prediction + dispatching the next
+        order = np.argsort(up.track_ids) if up.track_ids else np.zeros(0, int)
+        kps_frame = np.asarray(up.kps, np.float64).reshape(-1, 3, 3)[order]
         kps_frame[..., :2] *= scale  # back to this frame's px
         return FrameResult(index=index, file_name=file_name, path=path,
-                           track_ids=np.asarray(ids, int)[order],
-                           kps=kps_frame,
-                           scores=np.asarray(scores)[order], times=times)
-
-    def _associate(self, det: Detections, path: str):
-        """-> ([(slot, detection, swap, new, kept parts)], unexplained robot in a crop?, merged (C,) int:
-        for a seen track left unmatched inside a detection that another track took, that track's
-        slot, else -1)."""
-        cfg = self.cfg
-        det_xy, det_vis = det.kps[..., :2], det.kps[..., 2] > 0
-        free_det = np.ones(len(det), bool)
-        matches = []
-        merged = np.full(self.capacity, -1)  # (C,) slot of the track whose detection holds it, -1 = none
-        # a. tracks seen in the last frame (or coasting inside a merged detection)
-        seen = np.flatnonzero(self.alive & (self.missed == 0))
-        if len(seen) and len(det):
-            ref_dir, ref_ok = _direction(self.mean[seen], np.ones((len(seen), 3), bool))
-            ref_ok &= self._ready()[seen]
-            last_dir, last_ok = _direction(self.last[seen, :, :2], self.last[seen, :, 2] > 0)
-            ref_dir = np.where(ref_ok[:, None], ref_dir, last_dir)
-            ref_ok = ref_ok | last_ok
-            cost, swap, keep = association_cost(det_xy, det_vis, self.mean[seen], self.cov[seen],
-                                                self._ready()[seen], ref_dir, ref_ok, cfg,
-                                                trusted=self.part_gap[seen] == 0)
-            for d, j in hungarian(cost):
-                kept = keep[d, j]
-                dropped = det_vis[d][SWAP if swap[d, j] else slice(None)] & ~kept
-                self.stats["parts_dropped"] += int(dropped.sum())
-                if not kept[0] and not kept[2] and det_vis[d, 0] and det_vis[d, 2]:
-                    self.stats["flips_rejected"] += int(dok_against(det_xy[d], ref_dir[j], ref_ok[j]))
-                matches.append((int(seen[j]), d, bool(swap[d, j]), False, kept))
-                free_det[d] = False
-        taken_a = {m[0]: m[1] for m in matches}
-        # b. tracks missing for a few frames (or coasting in a merge and not matched above):
-        # growing radius around the k-step prediction
-        lost = np.flatnonzero(self.alive & ((self.missed > 0) | (self.merged > 0)))
-        lost = np.array([s for s in lost if s not in taken_a], int)
-        cand = np.flatnonzero(free_det)
-        if len(lost) and len(cand):
-            rcost, swap = self._reacquire_cost(det, cand, lost)
-            for a, j in hungarian(rcost):
-                d = int(cand[a])
-                matches.append((int(lost[j]), d, bool(swap[a, j]), False, None))
-                free_det[d] = False
-                self.stats["reacquired"] += int(self.missed[lost[j]] > 0)
-        # merged: a seen track still without a detection, close to a track that took one and to
-        # that detection's body, is inside it (two robots overlapping, seen as one).  Not gated on
-        # the detection: the one body TAB reports is the upper robot's, ~15-25 px off the other.
-        taken = {m[0] for m in matches}
-        for slot in seen:
-            if slot in taken:
-                continue
-            for other, d in taken_a.items():
-                near_track = np.linalg.norm(self.mean[slot, 1] - self.mean[other, 1]) < cfg.merge_px
-                near_det = np.linalg.norm(self.mean[slot, 1] - det_xy[d, 1]) < cfg.merge_px
-                if near_track and near_det and det_vis[d, 1]:
-                    merged[slot] = other
-                    break
-        # c. exactly N: the missing robot re-entered somewhere else
-        confident = free_det & (det.score >= cfg.new_score) & ~det.truncated & (det_vis.sum(1) == 3)
-        taken = {m[0] for m in matches}
-        lost = np.array([s for s in np.flatnonzero(self.alive & (self.missed > 0)) if s not in taken], int)
-        n_ids = int(self.alive.sum())
-        if cfg.robots and n_ids >= cfg.robots and len(lost) and confident.any() and path == "full":
-            cand = np.flatnonzero(confident)
-            dist = np.linalg.norm(det_xy[cand, 1][:, None] - self.last[lost, 1, :2][None], axis=-1)
-            for a, j in hungarian(dist):
-                d = int(cand[a])
-                matches.append((int(lost[j]), d, False, True, None))
-                free_det[d] = False
-                confident[d] = False
-                self.stats["reacquired"] += 1
-        # new identities
-        unexplained = False
-        for d in np.flatnonzero(confident):
-            if path != "full":
-                unexplained = True  # a robot nobody predicted: look at the whole next frame
-                continue
-            free_slots = np.flatnonzero(~self.alive)
-            if not len(free_slots) or (cfg.robots and self.alive.sum() >= cfg.robots):
-                break
-            slot = int(free_slots[0])
-            self.track_id[slot] = self.next_id
-            self.next_id += 1
-            self.missed[slot] = 0
-            matches.append((slot, int(d), False, True, None))
-            self.stats["new_tracks"] += 1
-        return matches, unexplained, merged
-
-    def _fits_in_merge(self, slot: int, kp: np.ndarray, inside: list[int]) -> np.ndarray:
-        """(3,) bool: parts of detection kp (3, 3) that track `slot`, which holds a merged
-        detection with the tracks `inside` coasting in it, may take (module docstring, merge)."""
-        cfg = self.cfg
-        cov = self.cov[slot] + cfg.floor_px ** 2 * np.eye(2)  # (3, 2, 2)
-        diff = kp[:, :2] - self.mean[slot]  # (3, 2)
-        d2 = np.einsum("ki,kij,kj->k", diff, np.linalg.inv(cov), diff)
-        own = np.linalg.norm(diff, axis=-1)  # (3,)
-        theirs = np.linalg.norm(kp[:, None, :2] - self.mean[inside].reshape(1, -1, 2), axis=-1).min(1)  # (3,)
-        end = np.array([True, False, True])  # the body point of a merged detection is never its own
-        return (kp[:, 2] > 0) & (d2 < cfg.merge_gate_d2) & (own < theirs) & end
-
-    def _complete_parts(self, slot: int, kp: np.ndarray, v: np.ndarray, is_new: bool):
-        """Positions for the parts of a matched track that were not seen (v False).
-
-        For a gap of up to `complete_after` frames: IOL's prediction.  Longer: the part's last
-        seen offset from the body, turned with the other limb (the head is rigid; a robot bends
-        little over a few frames), placed on the seen body; those are also fed to IOL as
-        observations, so that a long-hidden head cannot drift off the body and turn the track's
-        heading round.  Returns (fill (3, 2) px, fed (3,) bool)."""
-        cfg = self.cfg
-        fill = self.mean[slot].copy()
-        fed = np.zeros(3, bool)
-        if is_new:
-            self.part_gap[slot] = 0
-            self.part_ref[slot] = 0.0
-        self.part_gap[slot] = np.where(v, 0, self.part_gap[slot] + 1)
-        if not v[1]:
-            return fill, fed
-        body = kp[1, :2]
-        for k, other in ((0, 2), (2, 0)):
-            limb_other = (body - kp[other, :2]) if k == 0 else (kp[other, :2] - body)
-            ang_now = float(np.arctan2(limb_other[1], limb_other[0]))
-            if v[k]:
-                if v[other]:
-                    self.part_ref[slot, k] = [*(kp[k, :2] - body), ang_now, 1.0]
-                else:
-                    self.part_ref[slot, k] = [*(kp[k, :2] - body), 0.0, 0.0]
-                continue
-            ref = self.part_ref[slot, k]
-            if self.part_gap[slot, k] <= cfg.complete_after or not np.any(ref[:2]):
-                continue
-            turn = ang_now - ref[2] if (v[other] and ref[3] > 0) else 0.0
-            c, s_ = np.cos(turn), np.sin(turn)
-            fill[k] = body + np.array([[c, -s_], [s_, c]]) @ ref[:2]
-            fed[k] = True
-        return fill, fed
-
-    def _moving_backwards(self, slot: int, xy: np.ndarray, body_seen: bool, is_new: bool) -> bool:
-        """Record the body point of a matched track; True when the track moves tail first.
-
-        xy (3, 2): the track's pose this frame (seen parts, the others as completed): its
-        head->tail axis is what the track believes, whatever the detections said.  The body now
-        is compared with the body about `back_frames` frames ago (frames where the track was
-        missed are simply absent from the record, so misses do not restart it)."""
-        cfg = self.cfg
-        f = cfg.back_frames + 1
-        if is_new:
-            self.hist_n[slot] = 0
-            self.backwards[slot] = 0
-        if not body_seen:
-            return False
-        n = self.hist_n[slot]
-        self.hist[slot, n % f] = xy[1]
-        self.hist_t[slot, n % f] = self.frames
-        self.hist_n[slot] = n = n + 1
-        if n < 2:
-            return False
-        old = n % f if n >= f else 0  # the oldest record
-        if self.frames - self.hist_t[slot, old] < cfg.back_frames:
-            return False
-        disp = xy[1] - self.hist[slot, old]
-        axis = xy[0] - xy[2]
-        if np.linalg.norm(axis) < 1e-3:
-            return False
-        fwd = float(disp @ axis) / float(np.linalg.norm(axis))
-        back = fwd < -cfg.back_px and fwd < -0.8 * float(np.linalg.norm(disp))
-        self.backwards[slot] = self.backwards[slot] + 1 if back else 0
-        if self.backwards[slot] >= cfg.back_checks:
-            self.hist_n[slot] = 0
-            self.backwards[slot] = 0
-            return True
-        return False
-
-    def _reacquire_cost(self, det: Detections, cand: np.ndarray, lost: np.ndarray):
-        cfg = self.cfg
-        xy, vis = det.kps[cand, :, :2], det.kps[cand, :, 2] > 0
-        gap = np.maximum(self.missed[lost], self.merged[lost])  # frames since the track was last seen
-        radius = np.minimum(cfg.reacquire_px + cfg.grow_px * (gap - 1), cfg.max_reacquire_px)
-        # the k-step prediction, or where it was last seen: a robot that swam out of view comes
-        # back near where it left, whatever the extrapolation says
-        to_pred = np.linalg.norm(xy[:, 1][:, None] - self.mean[lost, 1][None], axis=-1)  # (A, L)
-        to_last = np.linalg.norm(xy[:, 1][:, None] - self.last[lost, 1, :2][None], axis=-1)
-        dist = np.minimum(to_pred, to_last)
-        ddir, dok = _direction(xy, vis)
-        ldir, lok = _direction(self.last[lost, :, :2], self.last[lost, :, 2] > 0)
-        lok &= self.missed[lost] <= cfg.bridge_frames
-        swap = (ddir @ ldir.T < 0) & dok[:, None] & lok[None]
-        ok = (dist < radius[None]) & vis[:, 1][:, None]
-        return np.where(ok, dist / radius[None], BIG), swap
+                           track_ids=np.asarray(up.track_ids, int)[order], kps=kps_frame,
+                           scores=np.asarray(up.scores)[order], times=times)
 
     def summary(self) -> dict:
         s = dict(self.stats)
         s["roi_share"] = s["roi_frames"] / max(s["frames"], 1)
-        s["identities"] = self.next_id
+        s["identities"] = self.track.next_id
         return s
 
 
