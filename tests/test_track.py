@@ -125,6 +125,39 @@ def _track_labels(gt, detector, cfg, out, iol=None):
     return tracker, summary, evaluate_tracks(gt, out)
 
 
+def test_track_step_is_a_function_of_state_and_detections(video):
+    """track_step leaves its state and detections as they were, and the same inputs give the same
+    next state and update: the tracker's memory is all in TrackerState."""
+    import dataclasses
+
+    from fishjax.track.tracker import choose_path, track_step
+
+    coco = load_coco(video)
+    det = LabelDetector(coco, noise_px=1.0, flip_prob=0.15, miss_prob=0.05, seed=3)
+    tracker = Tracker(det, FusedIOL(KalmanPredictor()), TrackerConfig(robots=4))
+    img = np.zeros((480, 752, 3), np.uint8)
+    for i, s in enumerate(coco.samples[:12]):
+        tracker.step(img, i, s.file_name)
+    tracker.sync()
+    state, cfg = tracker.track, tracker.cfg
+    before = state.copy()
+    det.file_name = coco.samples[12].file_name
+    path = choose_path(state, cfg, det.slots)
+    dets = det.whole(img)
+    kps = dets.kps.copy()
+    (s1, u1), (s2, u2) = (track_step(state, dets, path, (752, 480), cfg) for _ in range(2))
+    for f in dataclasses.fields(state):
+        a, b = getattr(state, f.name), getattr(before, f.name)
+        assert np.array_equal(a, b) if isinstance(a, np.ndarray) else a == b, f.name
+        a1, a2 = getattr(s1, f.name), getattr(s2, f.name)
+        assert np.array_equal(a1, a2) if isinstance(a1, np.ndarray) else a1 == a2, f.name
+    np.testing.assert_array_equal(dets.kps, kps)
+    assert u1.track_ids == u2.track_ids and len(u1.track_ids) >= 3
+    np.testing.assert_array_equal(np.asarray(u1.kps), np.asarray(u2.kps))
+    np.testing.assert_array_equal(u1.obs, u2.obs)
+    assert s1.frames == state.frames + 1
+
+
 @pytest.mark.parametrize("robots", [4, None])
 def test_identities_through_noise_flips_and_misses(video, tmp_path, robots):
     det = LabelDetector(load_coco(video), noise_px=1.0, flip_prob=0.15, miss_prob=0.05, seed=3)
