@@ -227,9 +227,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="average the estimator maps over each image and its mirror (more precise where robots "
                         "touch, ~1.56x the time per frame)")
     p.add_argument("--refine", nargs="?", const=True, default=None, metavar="REFINER",
-                   help=REFINE_HELP + " (default with the bundled TAB; with --checkpoint, only when asked: the bundled "
-                                      "refiner was trained on our synthetic robots, experiments/tab/train_refiner.py "
-                                      "trains one on your labels)")
+                   help=REFINE_HELP + " (off unless asked: the bundled refiner was trained on robots drawn as "
+                                      "the prototype looks and pulls real robots' parts off; "
+                                      "experiments/tab/train_refiner.py trains one on your labels)")
     p.add_argument("--no-refine", dest="refine", action="store_const", const=False,
                    help="report the parts as TAB's maps place them, without the refiner")
     p.add_argument("--robot-length", type=robot_length_arg, default=None, metavar="PX|auto",
@@ -280,8 +280,8 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--reps", type=int, default=3, help="passes over the frames (default 3)")
     q.add_argument("--flip", action="store_true", help="time it with flip averaging (as `fishjax predict --flip`)")
     q.add_argument("--refine", nargs="?", const=True, default=None, metavar="REFINER",
-                   help="time it with the keypoint refiner, as `fishjax predict` runs it by default with the bundled "
-                        "TAB (the bundled refiner, or the file given)")
+                   help="time it with the keypoint refiner, as `fishjax predict --refine` runs it "
+                        "(the bundled refiner, or the file given)")
     q.add_argument("--no-refine", dest="refine", action="store_const", const=False,
                    help="time it without the refiner (as `fishjax predict --no-refine`)")
     q.add_argument("--robot-length", type=positive_float, default=None, metavar="PX",

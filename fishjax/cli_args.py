@@ -11,9 +11,11 @@ from fishjax.data.coco import decode_image
 
 
 def default_refine(args):
-    """--refine / --no-refine as given; unsaid, the bundled refiner with the bundled TAB only (it was
-    trained on our synthetic robots; a network trained on other labels gets no refiner it did not ask for)."""
-    return args.refine if args.refine is not None else args.checkpoint is None
+    """--refine / --no-refine as given; unsaid, no refiner.  The bundled refiner was trained on the
+    prototype-looking synthetic robots the bundled TAB no longer is: on the real samples it moves the
+    parts TAB places well back towards where those robots had them (AP 0.588 -> 0.323,
+    experiments/real/README.md), so it runs only when asked."""
+    return args.refine if args.refine is not None else False
 
 
 REFINE_HELP = ("move each part found to where the keypoint refiner sees it at native resolution "

@@ -130,6 +130,11 @@ def test_the_refiner_moves_only_found_parts_near_another_robot_and_not_too_far()
 BUNDLED_TAB = Path(__file__).resolve().parents[1] / "fishjax" / "weights" / "tab.msgpack"
 
 
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="the bundled refiner was trained on robots drawn as the prototype looks; the "
+                   "bundled TAB now sees robots drawn as the real ones measure, and the refiner moves their parts off "
+                   "(experiments/real/README.md); retrain it with experiments/tab/bundled_refiner.py on the current "
+                   "renderer and this passes again")
 @pytest.mark.skipif(not (BUNDLED_TAB.is_file() and BUNDLED.is_file()), reason="no bundled TAB / refiner weights")
 def test_the_bundled_refiner_brings_the_bundled_models_parts_closer_to_the_labels(tmp_path):
     """On unseen synthetic stills (seed 11) the refined parts are closer to their labels than TAB's
@@ -198,18 +203,18 @@ def test_a_file_that_is_not_a_refiner_is_refused_by_name(tmp_path):
     assert meta["robot_length_px"] > 0
 
 
-def test_predict_refines_by_default_only_the_bundled_models_parts():
-    """The bundled refiner was trained on our synthetic robots: `fishjax predict` and `bench tab` use
-    it with the bundled TAB, and with a checkpoint of the user's only when asked."""
+def test_predict_refines_only_when_asked():
+    """The bundled refiner was trained on robots drawn as the prototype looks, which the bundled TAB no
+    longer is: `fishjax predict` and `bench tab` use a refiner only when asked."""
     from fishjax.cli import build_parser
     from fishjax.cli_args import default_refine
 
     p = build_parser()
-    cases = [(["predict", "d.json", "--out", "o.json"], True),
+    cases = [(["predict", "d.json", "--out", "o.json"], False), (["predict", "d.json", "--out", "o.json", "--refine"], True),
              (["predict", "d.json", "--out", "o.json", "--checkpoint", "w"], False),
              (["predict", "d.json", "--out", "o.json", "--checkpoint", "w", "--refine"], True),
              (["predict", "d.json", "--out", "o.json", "--checkpoint", "w", "--refine", "mine.msgpack"], "mine.msgpack"),
              (["predict", "d.json", "--out", "o.json", "--no-refine"], False),
-             (["bench", "tab"], True), (["bench", "tab", "--checkpoint", "w"], False)]
+             (["bench", "tab"], False), (["bench", "tab", "--refine"], True), (["bench", "tab", "--checkpoint", "w"], False)]
     for argv, want in cases:
         assert default_refine(p.parse_args(argv)) == want, argv

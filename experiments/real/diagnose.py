@@ -110,7 +110,7 @@ def figure(pairs, out: Path, title: str) -> None:
     tiles = []
     for s, gts, preds in pairs:
         img = cv2.imread(str(s.path))
-        for i, (gt, pred) in enumerate(zip(gts, preds)):
+        for gt, pred in zip(gts, preds, strict=True):
             real = draw_points(crop(img, gt[1]), gt, pred, gt[1])
             synth = draw_points(synthetic_like(gt, seed=len(tiles)), gt, None, gt[1])  # same pose, centred
             tiles.append(np.concatenate([real, np.full((real.shape[0], 4, 3), 255, np.uint8), synth], axis=1))
