@@ -209,8 +209,9 @@ def test_linear_actor_is_affine_in_the_observation_and_roundtrips(tmp_path):
 
 
 def _reference_step(key, state, action, params):
-    """The environment step as first written (on `world.step` and `geometry.contacts`), kept to check that the
-    faster physics (fishjax/formation/physics.py) changes no number."""
+    """The environment step on the simulator's own `world.step` and `geometry.contacts`: the formation
+    environment steps with fishjax/formation/physics.py instead, ~5x faster in `formation bench` (its
+    docstring says how that was measured), and this checks that it changes no number beyond float rounding."""
     from fishjax.sim import world
 
     key_w, key_obs = jax.random.split(key)

@@ -14,6 +14,15 @@ Same equations and the same numbers (to float rounding; tests/test_formation.py 
   (`walls_batch`); the worlds to project are gathered in chunks sized to how many there are
   (`where_sized`: under the baseline's actions ~5 % of worlds, 3 % wall-only).
 
+Why two implementations: the environment's throughput is training's (PPO's rollouts are env steps),
+and `fishjax formation bench` (4096 worlds, full noise, the baseline's actions, one program per CPU
+device on 2 cores) ran at ~165k env steps/s with this step against ~32k with `world.step`'s own
+(integrate, `world._collide`, settle, contacts by `geometry.contacts`, vmapped over the same worlds
+and noise): 5x, medians of 3-4 alternated runs in one process (paired 3.6-6.7x, on a machine shared
+with a training run).  The simulator keeps its own step: moving it onto this projection would change
+its numbers at float rounding (within the 1e-5 m the equality test allows), and with them the
+synthetic datasets the bundled models were trained and scored on.
+
 `step(z, state, action, params)` takes the step's noise `z` (2 + 3 R,) standard normals, the draw
 `world.step` makes from its key (`jax.random.normal(key, (2 + 3 R,))`), so a caller may draw it
 however it likes (env.step_batch draws all worlds' noise at once).
