@@ -89,6 +89,7 @@ def test_cli_eval_baseline_reaches_the_noise_free_targets_after_a_switch(capsys)
         assert r["radius_rmse_m"] < 0.02 and r["gap_rmse_deg"] < 2.0 and r["converge_s"] < 15.0, r
 
 
+@pytest.mark.slow  # the bundled policy's scores
 def test_cli_eval_the_shipped_from_scratch_policy_holds_every_noise_free_formation(capsys):
     """fishjax/weights/formation_policy_linear.msgpack (PPO from random weights,
     experiments/formation/ppo_linear.py) on 2 random starts, noise-free: every formation within the
@@ -412,6 +413,7 @@ def test_reset_keeps_robots_apart_and_leaves_apart_starts_as_the_simulator_draws
     np.testing.assert_array_equal(np.asarray(pos_new)[first], np.asarray(pos_raw)[first])
 
 
+@pytest.mark.slow  # compiles the environment in subprocesses
 def test_bench_splits_the_worlds_between_cpu_devices():
     """`formation bench` exposes one CPU device per core (and keeps YNNPACK out of the reductions) and
     runs each device's share of the worlds; with --devices 1, one program (the same numbers' route)."""

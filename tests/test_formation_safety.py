@@ -4,6 +4,7 @@ removes a contact the baseline alone makes."""
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from fishjax.formation import env as E
 from fishjax.formation import evaluate as V
@@ -33,6 +34,7 @@ def _state_with(pose, vel, params):
     return s.replace(obs_pose=pose, obs_hist=hist, model_speed=speed, drift_est=jnp.zeros_like(s.drift_est))
 
 
+@pytest.mark.slow  # long rollouts
 def test_filter_keeps_commands_apart_and_turns_robots_off_a_head_on_course():
     p = E.make_params("none")
     straight = jnp.zeros((3, 2))  # 1.25 Hz, no turn
@@ -65,6 +67,7 @@ def test_when_every_candidate_touches_the_filter_still_acts_and_each_robot_passe
     assert np.all(short(out)[:2] < short(cmd)[:2])
 
 
+@pytest.mark.slow  # long rollouts
 def test_the_safety_layer_removes_a_contact_the_baseline_makes():
     """Start 491 of `split(key(1000), 1024)`, noise-free: the baseline alone touches at 2.6 s (two robots
     crossing on their way to the circle); shielded, no robot touches in the first 10 s."""

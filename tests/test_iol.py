@@ -167,6 +167,7 @@ TINY_RUN = IOLConfig(name="t", model="tiny", window=6, batch_size=8, steps=4, ch
                      log_every=2, val_windows=16)
 
 
+@pytest.mark.slow  # trains
 def test_train_step_lowers_loss():
     trainer = make_train(TINY_RUN)
     batch = trainer.sample(0, jnp.asarray(cv_tracks(8, 60)), jax.random.key(3))
@@ -179,6 +180,7 @@ def test_train_step_lowers_loss():
     assert losses[1] < losses[0] and losses[2] < losses[1]
 
 
+@pytest.mark.slow  # trains twice
 def test_resume_restores_step(tmp_path):
     tracks = cv_tracks(8, 60)
     train_iol(dataclasses.replace(TINY_RUN, steps=2), tmp_path, progress=False, tracks=tracks, val_tracks=tracks)

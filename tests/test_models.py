@@ -144,6 +144,7 @@ def test_heatmap_stride_option(x):
     assert out["heatmaps"].shape == (2, H // 8, W // 8, 3)
 
 
+@pytest.mark.slow  # full-size TAB
 def test_estimator_skips_start_at_zero_so_grown_weights_compute_the_same(full, x):
     from fishjax.tab.train import _grow
 
@@ -208,6 +209,7 @@ def test_rejects_bad_inputs_and_configs(full):
         TABConfig(anchors=((10, 10),) * 6)
 
 
+@pytest.mark.slow  # full-size TAB train step
 def test_jit_train_step_frozen_detector_and_stochastic_depth(full, x):
     """One jitted SGD step on a dummy loss in train mode: gradients are finite; the detector, frozen
     by an optax mask (TAB-f-D), stays put while the backbone moves; batch stats update; the

@@ -76,6 +76,7 @@ def test_soft_argmax_of_a_sharp_peak_is_the_cell_centre_offset():
     np.testing.assert_allclose(out[0, 1], [1.0, 1.0], atol=1e-4)
 
 
+@pytest.mark.slow  # trains
 def test_a_refiner_learns_to_find_a_spot_it_is_shown_off_centre():
     """Patches of a dim spot 0-5 px off centre on noise: a refiner trained for 150 steps must find
     it to well under the 2.5 px a do-nothing answer scores (measured: ~0.5 px)."""
@@ -130,6 +131,7 @@ def test_the_refiner_moves_only_found_parts_near_another_robot_and_not_too_far()
 BUNDLED_TAB = Path(__file__).resolve().parents[1] / "fishjax" / "weights" / "tab.msgpack"
 
 
+@pytest.mark.slow  # bundled weights
 @pytest.mark.skipif(not (BUNDLED_TAB.is_file() and BUNDLED.is_file()), reason="no bundled TAB / refiner weights")
 def test_the_bundled_refiner_brings_the_bundled_models_parts_closer_to_the_labels(tmp_path):
     """On unseen synthetic stills (seed 11) the refined parts are closer to their labels than TAB's

@@ -29,6 +29,7 @@ def _train(data, workdir, steps, extra=()):
                  f"steps={steps}", *TINY, *extra])
 
 
+@pytest.mark.slow  # trains, resumes and fine-tunes
 def test_train_resume_and_predict(data, tmp_path, capsys):
     work = tmp_path / "run"
     assert _train(data, work, 2) == 0

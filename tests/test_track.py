@@ -540,6 +540,7 @@ def test_bench_track_keys(video, tiny_tab):
 # ---------------------------------------------------------------------------------------------
 # detection quality (bundled weights)
 # ---------------------------------------------------------------------------------------------
+@pytest.mark.slow  # bundled weights
 @pytest.mark.skipif(not BUNDLED_TAB.is_file(), reason="no bundled TAB weights (fishjax/weights/tab.msgpack) yet")
 def test_roi_detections_agree_with_whole_frame(video):
     from fishjax.data.coco import read_image, video_frames
@@ -580,6 +581,7 @@ def test_detector_frame_scale_is_the_robots_length_over_the_reference():
     assert scale(told, (720, 1280)) == pytest.approx(120.0 / REFERENCE_ROBOT_PX, abs=1e-5)
 
 
+@pytest.mark.slow  # bundled weights
 @pytest.mark.skipif(not BUNDLED_TAB.is_file(), reason="no bundled TAB weights (fishjax/weights/tab.msgpack) yet")
 def test_bundled_tab_told_the_robot_length_finds_heads_of_smaller_robots(video):
     """Frames shrunk 0.7x about their centre (a higher camera): the bundled TAB as it is puts most heads
@@ -624,6 +626,7 @@ def test_bundled_tab_told_the_robot_length_finds_heads_of_smaller_robots(video):
     assert share_of_heads_found(told) >= 0.8
 
 
+@pytest.mark.slow  # bundled weights
 @pytest.mark.skipif(not BUNDLED_TAB.is_file(), reason="no bundled TAB weights (fishjax/weights/tab.msgpack) yet")
 def test_tracker_told_the_robot_length_tracks_smaller_robots(video, tmp_path):
     """The video shrunk 0.7x (experiments/tab/rescaled_set.py): told the robots' length, the tracker
@@ -653,6 +656,7 @@ def test_tracker_told_the_robot_length_tracks_smaller_robots(video, tmp_path):
     assert reports[None]["mota"] < 0.9
 
 
+@pytest.mark.slow  # bundled weights
 def test_roi_slot_groups_run_concurrently_give_one_batchs_detections(video, tiny_tab):
     """Crops split over two concurrent calls (3 + 2 slots; the second skipped when unused) find
     exactly what one 5-slot call finds, in the same order."""
@@ -696,6 +700,7 @@ def test_roi_geometry_maps_crops_back_to_frame_pixels(video, tiny_tab):
         assert np.all(err[seen] < 1.0)
 
 
+@pytest.mark.slow  # bundled weights
 def test_device_limb_scores_parse_like_group_robots(video, tiny_tab):
     """The ROI path's PAF line integrals computed in the jitted call (track/grouping.py) give the
     robots that host-side `group_robots` gives, on ideal maps and (when bundled) on TAB's own."""
