@@ -76,6 +76,7 @@ def test_soft_argmax_of_a_sharp_peak_is_the_cell_centre_offset():
     np.testing.assert_allclose(out[0, 1], [1.0, 1.0], atol=1e-4)
 
 
+@pytest.mark.slow  # trains
 def test_a_refiner_learns_to_find_a_spot_it_is_shown_off_centre():
     """Patches of a dim spot 0-5 px off centre on noise: a refiner trained for 150 steps must find
     it to well under the 2.5 px a do-nothing answer scores (measured: ~0.5 px)."""
