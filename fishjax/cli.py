@@ -200,7 +200,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "in the same workdir resumes from its last checkpoint.")
     tr = p.add_subparsers(dest="what", metavar="WHAT", required=True)
     q = tr.add_parser("tab", help="the TAB pose estimator", description="Train TAB (EfficientNet + YOLOv3 + OpenPose).")
-    q.add_argument("--config", required=True, help="experiment file, e.g. experiments/tab/b0_synth.py")
+    q.add_argument("--config", required=True, help="experiment file, e.g. experiments/tab/cpu_synth.py")
     q.add_argument("--workdir", required=True, help="checkpoints, log.jsonl, loss.png and weights go here")
     q.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
                    help="override config fields, e.g. steps=100 model.backbone=tiny data=data/synth")

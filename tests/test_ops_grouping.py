@@ -284,7 +284,7 @@ def test_another_robots_tail_past_the_body_tail_gate_is_not_taken():
     """Robot A's own tail peak is missing, and so is the body peak of robot B, whose tail lies 1.38x
     A's body->tail length from A's body, 20 degrees off A's axis (B stands across A's tail).  Too
     weakly supported for a confirmed limb, that tail was attached to A by limb completion under the
-    1.5x gate of before (as seen where two bodies overlap in the seed-101 video, session 8); under
+    1.5x gate of before (as seen where two bodies overlap in the seed-101 video); under
     the body->tail gate (1.15x) it is no candidate, and A's tail is left to `fill_missing_parts`."""
     a = robot((60, 100), 0.0)
     tail_b = a[1, :2] + 1.38 * L_BT * np.array([np.cos(np.deg2rad(20)), np.sin(np.deg2rad(20))])

@@ -142,7 +142,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
     q = sub.add_parser("train", help="train the PPO policy from a config file",
                        description="PPO in pure JAX; a rerun in the same workdir resumes from its checkpoint.")
-    q.add_argument("--config", required=True, help="experiment file, e.g. experiments/formation/ppo_mix.py")
+    q.add_argument("--config", required=True, help="experiment file, e.g. experiments/formation/ppo_linear.py")
     q.add_argument("--workdir", required=True, help="checkpoints, log.jsonl, curve.png and weights go here")
     q.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="override config fields, e.g. num_updates=10")
     q.add_argument("--json", action="store_true", help="print the last update's metrics as one JSON object")

@@ -45,7 +45,7 @@ class PPOConfig:
     gae_lambda: float = 0.95
     clip_eps: float = 0.2
     # Clip the value update to +-clip_eps of the rollout's value (PPO2's value clipping); False: the
-    # plain squared error.  Unclipped did worse on ppo_linear (experiments/formation/ppo_linear_vf.py).
+    # plain squared error.  Unclipped did worse on ppo_linear (formation README, "What was tried": 469b032).
     clip_value: bool = True
     ent_coef: float = 0.0
     vf_coef: float = 0.5

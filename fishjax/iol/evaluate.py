@@ -23,7 +23,7 @@ DEFAULT_MODELS = ("iol_t30", "iol_t10", "il", "ol", "kalman")
 
 
 def default_weights() -> dict:
-    """The bundled weights of each model (fishjax/weights; retrained by experiments/iol/run_all.sh)."""
+    """The bundled weights of each model (fishjax/weights; rebuilt by experiments/iol/bundled.py)."""
     from fishjax.iol.predictor import WEIGHTS_DIR
 
     return {name: WEIGHTS_DIR / f"{file}.msgpack"

@@ -65,7 +65,7 @@ LIMB_FRACTIONS = (0.55, 0.45)  # head->body, body->tail shares of the length (DE
 # shortens the chords (synthetic labels: body->tail 0.86-1.04x) and robots differ by a few % in
 # apparent size.  Head->body 1.5x (a parsed head is held to the rigid range anyway,
 # :func:`clip_head_length`); body->tail 1.15x: where two bodies overlap, the other robot's tail
-# 1.3-1.45x away on a field that supports it was taken for a robot's own (session 8; 1.15 vs
+# 1.3-1.45x away on a field that supports it was taken for a robot's own (1.15 vs
 # 1.5 on the bundled model: tracking tails' RMSE 4.73 -> 2.38 px on the seed-101 video, touching
 # AP50 on the seed-100 stills 0.938 -> 0.948, nothing lower on either test set).
 MAX_LIMB_FACTORS = (1.5, 1.15)

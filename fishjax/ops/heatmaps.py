@@ -168,7 +168,7 @@ def keypoint_offsets(kps, mask, out_hw: tuple[int, int], stride: float = 4, radi
 
     The heatmap's peak cell gives a keypoint to within a cell; the offset read there says where in
     (or beyond) the cell it is, learned from the image rather than fitted to the heatmap's shape,
-    which is what blurs where two robots' parts touch (experiments/tab/README.md, "Sub-cell offsets").
+    which is what blurs where two robots' parts touch (experiments/tab/README.md, "What was tried": stage 14o).
 
     Args:
       kps: (..., R, K, 3) [x, y, v] input px; points with v = 0 are skipped.
