@@ -18,8 +18,8 @@ import time
 import jax
 import jax.numpy as jnp
 
+from fishjax.formation import dynamics, physics
 from fishjax.formation import env as E
-from fishjax.formation import physics
 from fishjax.formation.bench import steady_start
 
 
@@ -56,21 +56,21 @@ def make_variants(params, n_worlds):
 
     def integrate_only(k, s, a):
         z = E.batch_noise(k, n_worlds, 3)["z_world"]
-        a2, hist, sim = jax.vmap(E._actuate, in_axes=(0, 0, None))(s, a, params)
+        a2, hist, sim = jax.vmap(dynamics.actuate, in_axes=(0, 0, None))(s, a, params)
         new, pos0, u, off_c, off_w = jax.vmap(physics.integrate, in_axes=(0, 0, 0, None))(z, s.world, sim, pw)
         return s.replace(world=new, act_hist=hist), off_c.sum() + off_w.sum()
 
     def physics_only(iters):
         def f(k, s, a):
             z = E.batch_noise(k, n_worlds, 3)["z_world"]
-            a2, hist, sim = jax.vmap(E._actuate, in_axes=(0, 0, None))(s, a, params)
+            a2, hist, sim = jax.vmap(dynamics.actuate, in_axes=(0, 0, None))(s, a, params)
             ws, contact = physics.step_batch(z, s.world, sim, pw.replace(collide_iters=iters))
             return s.replace(world=ws, act_hist=hist, contact=contact), contact.sum()
         return f
 
     def after_only(k, s, a):  # observation, measurement, reward, errors on the free-swimming step
         noise = E.batch_noise(k, n_worlds, 3)
-        a2, hist, sim = jax.vmap(E._actuate, in_axes=(0, 0, None))(s, a, params)
+        a2, hist, sim = jax.vmap(dynamics.actuate, in_axes=(0, 0, None))(s, a, params)
         new, u = jax.vmap(jax.tree_util.Partial(__import__("fishjax.sim.world", fromlist=["x"]).integrate),
                           in_axes=(0, 0, 0, None))(noise["z_world"], s.world, sim, pw)
         contact = jnp.zeros((n_worlds, 3), bool)
@@ -117,7 +117,7 @@ def make_variants(params, n_worlds):
     def after_wl(k, s, a):
         noise = last(E.batch_noise(k, n_worlds, 3))
         al = jnp.moveaxis(a, 0, -1)
-        a2, hist, sim = jax.vmap(E._actuate, in_axes=(-1, -1, None), out_axes=-1)(s, al, params)
+        a2, hist, sim = jax.vmap(dynamics.actuate, in_axes=(-1, -1, None), out_axes=-1)(s, al, params)
         new, u = jax.vmap(__import__("fishjax.sim.world", fromlist=["x"]).integrate,
                           in_axes=(-1, -1, -1, None), out_axes=-1)(noise["z_world"], s.world, sim, pw)
         contact = jnp.zeros((3, n_worlds), bool)
