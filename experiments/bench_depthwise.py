@@ -39,8 +39,9 @@ KERNELS_STRIDES = ((3, 1), (5, 1), (3, 2), (5, 2))
 
 
 def grouped(x, w, s):
-    return lax.conv_general_dilated(x, w, (s, s), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC"),
-                                    feature_group_count=x.shape[-1])
+    return lax.conv_general_dilated(
+        x, w, (s, s), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC"), feature_group_count=x.shape[-1]
+    )
 
 
 def _slices(x, k, s):
@@ -48,8 +49,11 @@ def _slices(x, k, s):
     ho, ph = same_padding(h, k, s)
     wo, pw = same_padding(w, k, s)
     xp = jnp.pad(x, ((0, 0), ph, pw, (0, 0)))
-    return [((i, j), lax.slice(xp, (0, i, j, 0), (b, i + (ho - 1) * s + 1, j + (wo - 1) * s + 1, c), (1, s, s, 1)))
-            for i in range(k) for j in range(k)]
+    return [
+        ((i, j), lax.slice(xp, (0, i, j, 0), (b, i + (ho - 1) * s + 1, j + (wo - 1) * s + 1, c), (1, s, s, 1)))
+        for i in range(k)
+        for j in range(k)
+    ]
 
 
 def shifted(x, w, s):
@@ -71,8 +75,9 @@ def phased(x, w, s):
     hp, wp = 2 * (ho + (k - 1) // 2), 2 * (wo + (k - 1) // 2)
     xp = jnp.pad(x, ((0, 0), (ph[0], hp - h - ph[0]), (pw[0], wp - wd - pw[0]), (0, 0)))
     xp = xp.reshape(b, hp // 2, 2, wp // 2, 2, c)
-    return sum(xp[:, i // 2:i // 2 + ho, i % 2, j // 2:j // 2 + wo, j % 2] * w[i, j, 0]
-               for i in range(k) for j in range(k))
+    return sum(
+        xp[:, i // 2 : i // 2 + ho, i % 2, j // 2 : j // 2 + wo, j % 2] * w[i, j, 0] for i in range(k) for j in range(k)
+    )
 
 
 CANDIDATES = {"grouped": grouped, "shifted": shifted, "phased": phased, "fishjax": depthwise_conv, "einsum": einsum}
@@ -113,11 +118,16 @@ def main():
             ct = jax.random.normal(key_g, ref.shape)
             fwd = {n: jax.jit(lambda x, kern, f=f, s=s: f(x, kern, s)) for n, f in CANDIDATES.items()}
             # ct is an argument, not a closed-over constant XLA would try to fold
-            grad = {n: jax.jit(jax.grad(lambda x, kern, ct, f=f, s=s: jnp.sum(f(x, kern, s) * ct), argnums=(0, 1)))
-                    for n, f in CANDIDATES.items() if n not in FORWARD_ONLY}
+            grad = {
+                n: jax.jit(jax.grad(lambda x, kern, ct, f=f, s=s: jnp.sum(f(x, kern, s) * ct), argnums=(0, 1)))
+                for n, f in CANDIDATES.items()
+                if n not in FORWARD_ONLY
+            }
             ref_grad = grad["grouped"](x, kern, ct)
-            grad_err = {n: max(float(jnp.max(jnp.abs(a - b)) / jnp.max(jnp.abs(b)))
-                               for a, b in zip(g(x, kern, ct), ref_grad)) for n, g in grad.items()}
+            grad_err = {
+                n: max(float(jnp.max(jnp.abs(a - b)) / jnp.max(jnp.abs(b))) for a, b in zip(g(x, kern, ct), ref_grad))
+                for n, g in grad.items()
+            }
             tb = time_rounds(grad, (x, kern, ct), args.reps)
             # einsum goes last: whatever runs after it pays for the page faults of the huge buffers
             # it frees (the same forward HLO timed 1.3-2x slower right after it)
@@ -125,29 +135,42 @@ def main():
             for group in ([n for n in fwd if n != "einsum"], ["einsum"]):
                 err.update({n: float(jnp.max(jnp.abs(fwd[n](x, kern) - ref))) for n in group})
                 tf.update(time_rounds({n: fwd[n] for n in group}, (x, kern), args.reps))
-            row = {"input": [args.batch, h, w, c], "kernel": k, "stride": s,
-                   "fwd_ms": {n: v[0] for n, v in tf.items()}, "fwd_min_ms": {n: v[1] for n, v in tf.items()},
-                   "fwd_bwd_ms": {n: v[0] for n, v in tb.items()},
-                   "fwd_bwd_min_ms": {n: v[1] for n, v in tb.items()},
-                   "max_abs_err_fwd": {n: round(e, 7) for n, e in err.items()},
-                   "max_rel_err_grad": {n: round(e, 7) for n, e in grad_err.items()}}
+            row = {
+                "input": [args.batch, h, w, c],
+                "kernel": k,
+                "stride": s,
+                "fwd_ms": {n: v[0] for n, v in tf.items()},
+                "fwd_min_ms": {n: v[1] for n, v in tf.items()},
+                "fwd_bwd_ms": {n: v[0] for n, v in tb.items()},
+                "fwd_bwd_min_ms": {n: v[1] for n, v in tb.items()},
+                "max_abs_err_fwd": {n: round(e, 7) for n, e in err.items()},
+                "max_rel_err_grad": {n: round(e, 7) for n, e in grad_err.items()},
+            }
             rows.append(row)
-            print(json.dumps({k_: row[k_] for k_ in ("input", "kernel", "stride", "fwd_ms", "fwd_bwd_ms")}),
-                  flush=True)
-    speedup = {phase: {n: round(float(np.median([r[phase]["grouped"] / r[phase][n] for r in rows])), 2)
-                       for n in rows[0][phase]}
-               for phase in ("fwd_ms", "fwd_bwd_ms")}
-    total = {phase: {n: round(sum(r[phase][n] for r in rows), 1) for n in rows[0][phase]}
-             for phase in ("fwd_ms", "fwd_bwd_ms")}
+            print(json.dumps({k_: row[k_] for k_ in ("input", "kernel", "stride", "fwd_ms", "fwd_bwd_ms")}), flush=True)
+    speedup = {
+        phase: {
+            n: round(float(np.median([r[phase]["grouped"] / r[phase][n] for r in rows])), 2) for n in rows[0][phase]
+        }
+        for phase in ("fwd_ms", "fwd_bwd_ms")
+    }
+    total = {
+        phase: {n: round(sum(r[phase][n] for r in rows), 1) for n in rows[0][phase]}
+        for phase in ("fwd_ms", "fwd_bwd_ms")
+    }
     result = {
         "command": f"python experiments/bench_depthwise.py --reps {args.reps} --batch {args.batch}",
         "median_speedup_vs_grouped": speedup,
         "sum_over_shapes_ms": total,
         "rows": rows,
-        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "jax": jax.__version__,
-                    "backend": jax.default_backend(),
-                    # the machine is shared: other jobs running during the bench show up here
-                    "load_avg_1min_start_end": [round(load_start, 2), round(os.getloadavg()[0], 2)]},
+        "machine": {
+            "cpus": os.cpu_count(),
+            "python": platform.python_version(),
+            "jax": jax.__version__,
+            "backend": jax.default_backend(),
+            # the machine is shared: other jobs running during the bench show up here
+            "load_avg_1min_start_end": [round(load_start, 2), round(os.getloadavg()[0], 2)],
+        },
     }
     out = Path(__file__).parent / "results" / "bench_depthwise.json"
     out.parent.mkdir(exist_ok=True)

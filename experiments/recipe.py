@@ -136,8 +136,13 @@ def run(steps: list[Step], dry_run: bool, until: str | None = None, jobs: int = 
                     s.log.parent.mkdir(parents=True, exist_ok=True)
                     out = open(s.log, "a")
                     print(f"       output: {s.log}", flush=True)
-                running[s.name] = (s, subprocess.Popen(s.cmd, cwd=(env or {}).get("FISHJAX_RECIPE_CWD", ROOT),
-                                                          stdout=out, stderr=out, env=env), time.time())
+                running[s.name] = (
+                    s,
+                    subprocess.Popen(
+                        s.cmd, cwd=(env or {}).get("FISHJAX_RECIPE_CWD", ROOT), stdout=out, stderr=out, env=env
+                    ),
+                    time.time(),
+                )
         if not running:
             if todo and not any(all(a in finished for a in s.after) for s in todo):
                 raise SystemExit(f"steps whose inputs are missing: {[s.name for s in todo]}")
@@ -150,8 +155,10 @@ def run(steps: list[Step], dry_run: bool, until: str | None = None, jobs: int = 
             if proc.returncode != 0 or not s.done():
                 for _, other, _ in running.values():
                     other.wait()
-                raise SystemExit(f"step {s.name} failed (exit {proc.returncode}); run the same command "
-                                 f"again to go on from where it stopped")
+                raise SystemExit(
+                    f"step {s.name} failed (exit {proc.returncode}); run the same command "
+                    f"again to go on from where it stopped"
+                )
             print(f"[ok  ] {s.name} in {(time.time() - t0) / 60:.1f} min", flush=True)
             finished.add(name)
     return 0

@@ -25,8 +25,12 @@ from pathlib import Path
 def run_synth(out: Path, seed: int, cache: str) -> float:
     env = dict(os.environ, FISHJAX_CACHE=cache)
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "fishjax.cli", "synth", "--out", str(out), "--seed", str(seed), "--quiet"],
-                   check=True, env=env, stdout=subprocess.DEVNULL)
+    subprocess.run(
+        [sys.executable, "-m", "fishjax.cli", "synth", "--out", str(out), "--seed", str(seed), "--quiet"],
+        check=True,
+        env=env,
+        stdout=subprocess.DEVNULL,
+    )
     return time.perf_counter() - t0
 
 
@@ -42,19 +46,31 @@ def main():
         tmp = Path(tmp)
         cold = run_synth(tmp / "cold", args.seed, str(tmp / "xla"))
         warm = run_synth(tmp / "warm", args.seed, str(tmp / "xla"))
-        checks = {n: check_split(load_split(tmp / "warm", n))
-                  for n in ("trainImages", "testImages", "trainVideos", "testVideos")}
-        same = all((tmp / "cold" / f / f"{n}.json").read_bytes() == (tmp / "warm" / f / f"{n}.json").read_bytes()
-                   for f, n in (("training", "trainImages"), ("testing", "testImages"),
-                                ("training", "trainVideos"), ("testing", "testVideos")))
+        checks = {
+            n: check_split(load_split(tmp / "warm", n))
+            for n in ("trainImages", "testImages", "trainVideos", "testVideos")
+        }
+        same = all(
+            (tmp / "cold" / f / f"{n}.json").read_bytes() == (tmp / "warm" / f / f"{n}.json").read_bytes()
+            for f, n in (
+                ("training", "trainImages"),
+                ("testing", "testImages"),
+                ("training", "trainVideos"),
+                ("testing", "testVideos"),
+            )
+        )
     result = {
         "command": f"fishjax synth --out DIR --seed {args.seed}",
         "frames": n_frames,
-        "cold_cache_s": round(cold, 2), "cold_frames_per_s": round(n_frames / cold, 1),
-        "warm_cache_s": round(warm, 2), "warm_frames_per_s": round(n_frames / warm, 1),
+        "cold_cache_s": round(cold, 2),
+        "cold_frames_per_s": round(n_frames / cold, 1),
+        "warm_cache_s": round(warm, 2),
+        "warm_frames_per_s": round(n_frames / warm, 1),
         "identical_labels_across_runs": same,
-        "checks": {n: {k: (v if not isinstance(v, float) else round(v, 4)) for k, v in c.items() if k != "sizes"}
-                   for n, c in checks.items()},
+        "checks": {
+            n: {k: (v if not isinstance(v, float) else round(v, 4)) for k, v in c.items() if k != "sizes"}
+            for n, c in checks.items()
+        },
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
     }
     out = Path(__file__).parent / "results" / "synth_throughput.json"

@@ -18,8 +18,10 @@ def default_refine(args):
     return args.refine if args.refine is not None else False
 
 
-REFINE_HELP = ("move each part found to where the keypoint refiner sees it at native resolution "
-               "(fishjax.tab.refine): the bundled refiner, or the file given")
+REFINE_HELP = (
+    "move each part found to where the keypoint refiner sees it at native resolution "
+    "(fishjax.tab.refine): the bundled refiner, or the file given"
+)
 
 
 def positive_float(text: str) -> float:
@@ -49,10 +51,16 @@ def robot_length_for(arg, images, checkpoint=None) -> tuple[float | None, tuple[
     from fishjax.tab.predict import estimate_robot_length
 
     length, rounds = estimate_robot_length(images, checkpoint)
-    steps = "; ".join(("as trained" if r["run_at"] is None else f"at {r['run_at']:.1f}")
-                      + f": {r['robots']} robots, {r['estimate']:.1f}" for r in rounds)
-    print(f"robot length: {length:.1f} px in {frame_wh[0]}x{frame_wh[1]} frames, measured on {len(images[:8])} "
-          f"of them ({steps})", file=sys.stderr)
+    steps = "; ".join(
+        ("as trained" if r["run_at"] is None else f"at {r['run_at']:.1f}")
+        + f": {r['robots']} robots, {r['estimate']:.1f}"
+        for r in rounds
+    )
+    print(
+        f"robot length: {length:.1f} px in {frame_wh[0]}x{frame_wh[1]} frames, measured on {len(images[:8])} "
+        f"of them ({steps})",
+        file=sys.stderr,
+    )
     return length, frame_wh
 
 

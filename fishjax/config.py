@@ -33,8 +33,10 @@ def load_config(path, overrides=()):
 def override(cfg, keys: list[str], value):
     """A copy of a (nested) frozen dataclass with the field at `keys` set to `value`."""
     if not dataclasses.is_dataclass(cfg):
-        raise ValueError(f"cannot set {'.'.join(keys)}: the config holds {cfg!r} there, not fields "
-                         "(model=None takes the init_from weights' model: override those in a config file)")
+        raise ValueError(
+            f"cannot set {'.'.join(keys)}: the config holds {cfg!r} there, not fields "
+            "(model=None takes the init_from weights' model: override those in a config file)"
+        )
     names = {f.name for f in dataclasses.fields(cfg)}
     if keys[0] not in names:
         raise ValueError(f"{type(cfg).__name__} has no field {keys[0]!r}; fields: {sorted(names)}")

@@ -10,8 +10,13 @@ import pytest
 from fishjax.data import CocoSet, DatasetError, Sample, default_area, find_split, load_coco, read_image, video_frames
 
 W, H = 752, 480
-CATEGORY = {"id": 1, "name": "fish", "supercategory": "fish", "keypoints": ["head", "body", "tail"],
-            "skeleton": [[1, 2], [2, 3]]}
+CATEGORY = {
+    "id": 1,
+    "name": "fish",
+    "supercategory": "fish",
+    "keypoints": ["head", "body", "tail"],
+    "skeleton": [[1, 2], [2, 3]],
+}
 
 
 def write_jpeg(path, seed=0):
@@ -36,8 +41,18 @@ def real_like(root, n_images=3):
             kps = [x0, y0, 2, x0 + 30, y0 + 40, 2, x0 + 30, y0 + 90, 2]
             if r == 1 and i == 0:
                 kps[8] = 0  # hidden tail that still carries coordinates
-            anns.append({"id": len(anns) + 1, "image_id": iid, "category_id": 1, "keypoints": kps,
-                         "num_keypoints": 3, "bbox": [x0 - 5, y0 - 5, 45, 105], "iscrowd": 0, "segmentation": []})
+            anns.append(
+                {
+                    "id": len(anns) + 1,
+                    "image_id": iid,
+                    "category_id": 1,
+                    "keypoints": kps,
+                    "num_keypoints": 3,
+                    "bbox": [x0 - 5, y0 - 5, 45, 105],
+                    "iscrowd": 0,
+                    "segmentation": [],
+                }
+            )
     data = {"images": images, "annotations": anns, "categories": [CATEGORY]}
     path = split / "trainImages.json"
     path.write_text(json.dumps(data))
@@ -55,8 +70,17 @@ def synthetic(root, n_frames=4):
         images.append({"id": iid, "file_name": name, "width": W, "height": H, "frame_index": f, "video": "clipA"})
         for t in range(3):
             x0 = 50.0 + 150 * t + 2 * f
-            anns.append({"id": 10 * iid + t, "image_id": iid, "category_id": 1, "track_id": t, "area": 950.0 + t,
-                         "keypoints": [x0, 200, 2, x0 + 55, 200, 2, x0 + 98, 200, 2], "bbox": [x0 - 4, 190, 106, 20]})
+            anns.append(
+                {
+                    "id": 10 * iid + t,
+                    "image_id": iid,
+                    "category_id": 1,
+                    "track_id": t,
+                    "area": 950.0 + t,
+                    "keypoints": [x0, 200, 2, x0 + 55, 200, 2, x0 + 98, 200, 2],
+                    "bbox": [x0 - 4, 190, 106, 20],
+                }
+            )
     data = {"images": images, "annotations": anns, "categories": [CATEGORY]}
     path = split / "testVideos.json"
     path.write_text(json.dumps(data))
@@ -87,8 +111,9 @@ def test_real_like_loads_and_matches_pycocotools(tmp_path):
     assert sorted(coco.getImgIds()) == [x.image_id for x in cs.samples]
     for smp in cs.samples:
         anns = coco.loadAnns(coco.getAnnIds(imgIds=[smp.image_id]))
-        np.testing.assert_array_equal(np.array([a["keypoints"] for a in anns], np.float32).reshape(-1, 3, 3),
-                                      smp.keypoints)
+        np.testing.assert_array_equal(
+            np.array([a["keypoints"] for a in anns], np.float32).reshape(-1, 3, 3), smp.keypoints
+        )
         np.testing.assert_array_equal(np.array([a["bbox"] for a in anns], np.float32), smp.boxes)
     img = read_image(s)
     assert img.dtype == np.uint8 and img.shape == (H, W, 3)
@@ -105,16 +130,32 @@ def test_synthetic_fields_and_video_order(tmp_path):
 
 
 def test_video_frames_falls_back_to_natural_file_order(tmp_path):
-    s = [Sample(image_id=i, file_name=n, path=tmp_path / n, width=W, height=H, keypoints=np.zeros((0, 3, 3)),
-                boxes=np.zeros((0, 4)), areas=np.zeros(0), track_ids=np.zeros(0, np.int64))
-         for i, n in enumerate(["f10.jpg", "f2.jpg", "f1.jpg"])]
+    s = [
+        Sample(
+            image_id=i,
+            file_name=n,
+            path=tmp_path / n,
+            width=W,
+            height=H,
+            keypoints=np.zeros((0, 3, 3)),
+            boxes=np.zeros((0, 4)),
+            areas=np.zeros(0),
+            track_ids=np.zeros(0, np.int64),
+        )
+        for i, n in enumerate(["f10.jpg", "f2.jpg", "f1.jpg"])
+    ]
     assert [x.file_name for x in video_frames(s)] == ["f1.jpg", "f2.jpg", "f10.jpg"]
 
 
 def test_default_area_formula():
-    kps = np.array([[[0, 0, 2], [30, 40, 2], [30, 90, 2]],  # L = 50 + 50
-                    [[0, 0, 2], [0, 55, 2], [0, 0, 0]],  # only head-body: L = 55 / 0.55
-                    [[0, 0, 0], [0, 0, 0], [0, 0, 0]]], np.float32)
+    kps = np.array(
+        [
+            [[0, 0, 2], [30, 40, 2], [30, 90, 2]],  # L = 50 + 50
+            [[0, 0, 2], [0, 55, 2], [0, 0, 0]],  # only head-body: L = 55 / 0.55
+            [[0, 0, 0], [0, 0, 0], [0, 0, 0]],
+        ],
+        np.float32,
+    )
     np.testing.assert_allclose(default_area(kps), [1000.0, 1000.0, 0.0], rtol=1e-9)
 
 
@@ -211,8 +252,11 @@ def test_skip_counts_several_problems(tmp_path):
 
 @pytest.mark.parametrize(
     "content,reason",
-    [("{not json", "invalid JSON"), ('{"images": [], "annotations": []}', "missing top-level keys ['categories']"),
-     ("[1, 2]", "top level is a list")],
+    [
+        ("{not json", "invalid JSON"),
+        ('{"images": [], "annotations": []}', "missing top-level keys ['categories']"),
+        ("[1, 2]", "top level is a list"),
+    ],
 )
 def test_bad_file_raises_in_both_modes(tmp_path, content, reason):
     path = tmp_path / "testVideos.json"

@@ -16,8 +16,13 @@ from fishjax.data import DatasetError, load_coco
 from fishjax.eval import evaluate_pose, format_report, match_image, oks
 from fishjax.eval import pose as pose_mod
 
-CATEGORY = {"id": 1, "name": "fish", "supercategory": "fish", "keypoints": ["head", "body", "tail"],
-            "skeleton": [[1, 2], [2, 3]]}
+CATEGORY = {
+    "id": 1,
+    "name": "fish",
+    "supercategory": "fish",
+    "keypoints": ["head", "body", "tail"],
+    "skeleton": [[1, 2], [2, 3]],
+}
 THRESHOLDS = np.linspace(0.5, 0.95, 10)
 SIGMA = 0.063
 
@@ -38,8 +43,15 @@ def write_gt(tmp_path, images, *, area=1000.0, name="gt"):
         imgs.append({"id": iid, "file_name": fn, "width": 752, "height": 480})
         for kps in robots:
             x = kps[0::3]
-            a = {"id": len(anns) + 1, "image_id": iid, "category_id": 1, "keypoints": list(kps),
-                 "num_keypoints": 3, "bbox": [min(x) - 4, kps[1] - 10, max(x) - min(x) + 8, 20], "iscrowd": 0}
+            a = {
+                "id": len(anns) + 1,
+                "image_id": iid,
+                "category_id": 1,
+                "keypoints": list(kps),
+                "num_keypoints": 3,
+                "bbox": [min(x) - 4, kps[1] - 10, max(x) - min(x) + 8, 20],
+                "iscrowd": 0,
+            }
             if area is not None:
                 a["area"] = area
             anns.append(a)
@@ -298,10 +310,19 @@ def test_quiet_unless_verbose(tmp_path, capsys):
 def test_labels_only_gt_needs_no_image_files(tmp_path):
     import json as _json
 
-    gt = {"images": [{"id": "00089", "file_name": "00089.jpg", "width": 752, "height": 480}],
-          "annotations": [{"id": 1, "image_id": "00089", "category_id": 1, "bbox": [90, 90, 80, 30],
-                           "keypoints": [100, 100, 2, 155, 100, 2, 200, 100, 2]}],
-          "categories": [{"id": 1, "name": "fish", "keypoints": ["head", "body", "tail"], "skeleton": [[1, 2], [2, 3]]}]}
+    gt = {
+        "images": [{"id": "00089", "file_name": "00089.jpg", "width": 752, "height": 480}],
+        "annotations": [
+            {
+                "id": 1,
+                "image_id": "00089",
+                "category_id": 1,
+                "bbox": [90, 90, 80, 30],
+                "keypoints": [100, 100, 2, 155, 100, 2, 200, 100, 2],
+            }
+        ],
+        "categories": [{"id": 1, "name": "fish", "keypoints": ["head", "body", "tail"], "skeleton": [[1, 2], [2, 3]]}],
+    }
     path = tmp_path / "labels.json"
     path.write_text(_json.dumps(gt))  # and no labels/ image folder at all
     pred = [{"image_id": "00089", "category_id": 1, "score": 0.9, "keypoints": [100, 100, 1, 155, 100, 1, 200, 100, 1]}]

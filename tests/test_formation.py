@@ -99,8 +99,9 @@ def test_cli_eval_the_shipped_from_scratch_policy_holds_every_noise_free_formati
     import fishjax
 
     weights = Path(fishjax.__file__).parent / "weights" / "formation_policy_linear.msgpack"
-    rows = _cli_eval_rows(capsys, "--starts", "2", "--controller", "policy", "--weights", str(weights),
-                          "--noise", "none")
+    rows = _cli_eval_rows(
+        capsys, "--starts", "2", "--controller", "policy", "--weights", str(weights), "--noise", "none"
+    )
     assert [r["formation"] for r in rows] == list(E.FORMATIONS)
     for r, limit_s in zip(rows, (30.0, 15.0, 15.0)):
         assert r["radius_rmse_m_max"] < 0.02 and r["gap_rmse_deg_max"] < 2.0, r
@@ -131,8 +132,12 @@ def test_phase_metrics_rejects_a_settled_part_shorter_than_one_step():
     from fishjax.formation.evaluate import phase_metrics
 
     p = E.make_params("none", eval_schedule=True)
-    out = dict(radius_err_m=np.zeros((1, 9, 3)), gap_err_rad=np.zeros((1, 9, 3)), contact=np.zeros((1, 9, 3), bool),
-               phase=np.repeat(np.arange(3), 3)[None])
+    out = dict(
+        radius_err_m=np.zeros((1, 9, 3)),
+        gap_err_rad=np.zeros((1, 9, 3)),
+        contact=np.zeros((1, 9, 3), bool),
+        phase=np.repeat(np.arange(3), 3)[None],
+    )
     for settle_s in (0.0, -1.0, 0.01):  # idx[-0:] would be the whole phase
         with pytest.raises(ValueError, match="settle_s"):
             phase_metrics(out, p, settle_s=settle_s)
@@ -147,8 +152,9 @@ def test_phase_metrics_rejects_a_settled_part_shorter_than_one_step():
 def test_ppo_tiny_run_and_weights_roundtrip(tmp_path):
     from fishjax.formation import ppo
 
-    cfg = ppo.PPOConfig(num_envs=2, num_steps=8, num_updates=2, num_minibatches=2, update_epochs=1, hidden=(8,),
-                        residual_scale=0.5)
+    cfg = ppo.PPOConfig(
+        num_envs=2, num_steps=8, num_updates=2, num_minibatches=2, update_epochs=1, hidden=(8,), residual_scale=0.5
+    )
     runner, metrics = ppo.make_train(cfg)(jax.random.key(0))
     assert metrics["loss"].shape == (2,) and np.all(np.isfinite(np.asarray(metrics["loss"])))
     assert int(runner["update"]) == 2
@@ -176,6 +182,7 @@ def test_train_runs_exactly_num_updates_and_a_rerun_on_the_finished_run_reports_
         def run(r, n):
             m = {k: jnp.arange(n, dtype=jnp.float32) + r["update"] for k in ("reward", "radius_err_m", "gap_err_deg")}
             return dict(r, update=r["update"] + n), m
+
         return init, run
 
     monkeypatch.setattr(ppo, "make_runner", stub_make_runner)
@@ -224,7 +231,8 @@ def _reference_step(key, state, action, params):
     pose_hist = jnp.concatenate([pose[None], state.pose_hist[:-1]], 0)
     z = jax.random.normal(key_obs, (params.n_robots, 4))
     seen = pose_hist[state.latency] + jnp.concatenate(
-        [params.pos_noise_m * z[:, :2], params.heading_noise_rad * z[:, 2:3]], -1)
+        [params.pos_noise_m * z[:, :2], params.heading_noise_rad * z[:, 2:3]], -1
+    )
     dropped = jax.random.uniform(jax.random.fold_in(key_obs, 1), (params.n_robots,)) < params.drop_prob
     dropped = dropped & (params.drop_prob > 0)
     obs_pose = jnp.where(dropped[:, None], state.obs_pose, seen)
@@ -281,7 +289,7 @@ def test_step_batch_matches_step_auto_given_the_same_noise_and_resets_finished_w
 
 def test_hash_normal_moments():
     z = np.asarray(jax.jit(lambda k: xla_cpu.hash_normal(k, (200_000,)))(jax.random.key(0)))
-    assert abs(z.mean()) < 0.01 and abs(z.std() - 1.0) < 0.01 and abs((z ** 4).mean() - 3.0) < 0.05
+    assert abs(z.mean()) < 0.01 and abs(z.std() - 1.0) < 0.01 and abs((z**4).mean() - 3.0) < 0.05
     assert np.all(np.isfinite(z))
     u = np.asarray(jax.jit(xla_cpu.hash_uniform, static_argnums=1)(jax.random.key(2), (1 << 20,)))
     assert u.min() > 0.0 and u.max() < 1.0
@@ -308,8 +316,14 @@ def test_cheap_angle_reduction_is_exact_on_its_range():
     rng = np.random.default_rng(1)
     two_pi = np.float32(2 * np.pi)
     x = rng.uniform(-2 * np.pi, 4 * np.pi, 1_000_000).astype(np.float32)
-    x = np.concatenate([x, np.float32([0.0, -0.0, two_pi, -1e-8, 2 * two_pi - 1e-6]),
-                        -two_pi[None], np.nextafter(np.float32([two_pi, -two_pi]), np.float32([0, 0]))])  # (XLA:CPU flushes denormals)
+    x = np.concatenate(
+        [
+            x,
+            np.float32([0.0, -0.0, two_pi, -1e-8, 2 * two_pi - 1e-6]),
+            -two_pi[None],
+            np.nextafter(np.float32([two_pi, -two_pi]), np.float32([0, 0])),
+        ]
+    )  # (XLA:CPU flushes denormals)
     np.testing.assert_array_equal(np.asarray(jax.jit(xla_cpu.mod_2pi)(x)), np.mod(x, two_pi))
     a = rng.uniform(-3 * np.pi, 3 * np.pi, 1_000_000).astype(np.float32)
     pi = np.float32(np.pi)
@@ -339,16 +353,20 @@ def test_gated_contact_projection_equals_the_full_one_on_a_mixed_batch():
     spread = jnp.linspace(0.05, 0.5, n_worlds)[:, None, None]  # crowded .. far apart (some at the walls)
     pos = jnp.asarray(p.centre_m) + spread * jax.random.normal(k_pos, (n_worlds, 3, 2))
     s = s.replace(world=s.world.replace(pos=pos, speed=jnp.full((n_worlds, 3), 0.25)))
-    a = jax.random.uniform(k_act, (n_worlds, 3, 3), minval=jnp.array([0.0, 0.0, -0.8]), maxval=jnp.array([3.0, 0.8, 0.8]))
+    a = jax.random.uniform(
+        k_act, (n_worlds, 3, 3), minval=jnp.array([0.0, 0.0, -0.8]), maxval=jnp.array([3.0, 0.8, 0.8])
+    )
     z = jax.random.normal(jax.random.key(6), (n_worlds, 11))
     pw = jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x), (n_worlds,) + jnp.shape(x)), p.world)
 
     @jax.jit
     def run(z, ws, a):
         full = physics.step_batch(z, ws, a, p.world, contact_chunk=0)
-        gated = [physics.step_batch(z, ws, a, p.world, contact_chunk=4),  # several chunks of 4
-                 physics.step_batch(z, ws, a, pw, params_axis=0, contact_chunk=4),
-                 physics.step_batch(z, ws, a, p.world)]  # chunks sized to the worlds pending (where_sized)
+        gated = [
+            physics.step_batch(z, ws, a, p.world, contact_chunk=4),  # several chunks of 4
+            physics.step_batch(z, ws, a, pw, params_axis=0, contact_chunk=4),
+            physics.step_batch(z, ws, a, p.world),
+        ]  # chunks sized to the worlds pending (where_sized)
         new, _ = jax.vmap(physics.world.integrate, in_axes=(0, 0, 0, None))(z, ws, a, p.world)
         pool = jnp.array([p.world.pool_w_m, p.world.pool_h_m])
         return full, gated, physics.may_touch(new.pos, ws.alive, pool)
@@ -424,9 +442,31 @@ def test_bench_splits_the_worlds_between_cpu_devices():
 
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     for devices in (2, 1):
-        out = subprocess.run([sys.executable, "-m", "fishjax.cli", "formation", "bench", "--no-ppo", "--json",
-                              "--worlds", "8", "--steps", "2", "--repeats", "1", "--warmup", "2",
-                              "--devices", str(devices)], capture_output=True, text=True, env=env, timeout=300)
+        out = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "fishjax.cli",
+                "formation",
+                "bench",
+                "--no-ppo",
+                "--json",
+                "--worlds",
+                "8",
+                "--steps",
+                "2",
+                "--repeats",
+                "1",
+                "--warmup",
+                "2",
+                "--devices",
+                str(devices),
+            ],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=300,
+        )
         assert out.returncode == 0, out.stderr[-2000:]
         res = json.loads(out.stdout.strip().splitlines()[-1])
         assert res["env_devices"] == devices and res["env_actions"] == "baseline"

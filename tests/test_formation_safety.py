@@ -20,7 +20,9 @@ def test_segment_distance_equals_a_dense_sampling_and_is_zero_for_crossing_segme
     dense = np.sqrt(((pa[:, None] - pb[None]) ** 2).sum(-1)).min((0, 1))
     assert np.all(got <= dense + 1e-5)  # never more than the true distance
     np.testing.assert_allclose(got, dense, atol=4e-3)  # the sampling's own error bound
-    cross = S.segment_distance(jnp.array([-1.0, 0.0]), jnp.array([1.0, 0.0]), jnp.array([0.0, -1.0]), jnp.array([0.0, 1.0]))
+    cross = S.segment_distance(
+        jnp.array([-1.0, 0.0]), jnp.array([1.0, 0.0]), jnp.array([0.0, -1.0]), jnp.array([0.0, 1.0])
+    )
     assert float(cross) == 0.0
 
 
@@ -63,7 +65,10 @@ def test_when_every_candidate_touches_the_filter_still_acts_and_each_robot_passe
     out = np.asarray(S.filter_actions(st, p, cmd, sp))
     assert out[0, 1] < -0.4 and out[1, 1] > 0.4  # 0 turns right (south), 1 left (west): behind each other
     np.testing.assert_array_equal(out[2], 0.0)  # far off: its command stands
-    short = lambda a: np.asarray(S.shortfall(S.predicted_distances(st, p, S.candidates(jnp.asarray(a), sp), sp)[:, 0], sp))  # noqa: E731
+
+    def short(a):
+        return np.asarray(S.shortfall(S.predicted_distances(st, p, S.candidates(jnp.asarray(a), sp), sp)[:, 0], sp))
+
     assert np.all(short(out)[:2] < short(cmd)[:2])
 
 

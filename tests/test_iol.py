@@ -163,8 +163,17 @@ def test_iol_predictor_interface(tiny_models, tmp_path):
 
 
 # One config for the two training tests, so that they share one compilation of the train step.
-TINY_RUN = IOLConfig(name="t", model="tiny", window=6, batch_size=8, steps=4, checkpoint_every=2, eval_every=2,
-                     log_every=2, val_windows=16)
+TINY_RUN = IOLConfig(
+    name="t",
+    model="tiny",
+    window=6,
+    batch_size=8,
+    steps=4,
+    checkpoint_every=2,
+    eval_every=2,
+    log_every=2,
+    val_windows=16,
+)
 
 
 @pytest.mark.slow  # trains

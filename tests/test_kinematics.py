@@ -18,8 +18,9 @@ def _random_poses(n=64, seed=0):
 
 def test_straight_pose_keypoints_known():
     kp = np.asarray(kin.keypoints(jnp.array([1.0, 1.0]), jnp.array(0.0), jnp.zeros(3)))
-    np.testing.assert_allclose(kp, [[1.0 + kin.HEAD_LEN_M, 1.0], [1.0, 1.0], [1.0 - (kin.S_TAIL_M - kin.HEAD_LEN_M), 1.0]],
-                               atol=1e-6)
+    np.testing.assert_allclose(
+        kp, [[1.0 + kin.HEAD_LEN_M, 1.0], [1.0, 1.0], [1.0 - (kin.S_TAIL_M - kin.HEAD_LEN_M), 1.0]], atol=1e-6
+    )
     # Body keypoint at 55 % of the head->tail keypoint length, as in the real labels.
     assert kin.HEAD_LEN_M / kin.S_TAIL_M == pytest.approx(0.55, abs=0.005)
 
@@ -27,8 +28,11 @@ def test_straight_pose_keypoints_known():
 def test_link_lengths_constant_under_any_joint_angles():
     chain = np.asarray(kin.joint_positions(*_random_poses()))  # (n, 5, 2)
     lengths = np.linalg.norm(np.diff(chain, axis=1), axis=-1)
-    np.testing.assert_allclose(lengths, np.broadcast_to(
-        [kin.HEAD_LEN_M, kin.LINK1_LEN_M, kin.LINK2_LEN_M, kin.FIN_LEN_M], lengths.shape), atol=1e-5)
+    np.testing.assert_allclose(
+        lengths,
+        np.broadcast_to([kin.HEAD_LEN_M, kin.LINK1_LEN_M, kin.LINK2_LEN_M, kin.FIN_LEN_M], lengths.shape),
+        atol=1e-5,
+    )
     assert sum([kin.HEAD_LEN_M, kin.LINK1_LEN_M, kin.LINK2_LEN_M, kin.FIN_LEN_M]) == pytest.approx(kin.ROBOT_LENGTH_M)
 
 

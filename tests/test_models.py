@@ -49,12 +49,15 @@ def shapes(tab, x):
 
 
 def grouped_conv(x, kernel, stride):
-    return lax.conv_general_dilated(x, kernel, (stride, stride), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC"),
-                                    feature_group_count=x.shape[-1])
+    return lax.conv_general_dilated(
+        x, kernel, (stride, stride), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC"), feature_group_count=x.shape[-1]
+    )
 
 
-@pytest.mark.parametrize("hw, k, stride", [
-    ((9, 13), 3, 1), ((8, 12), 5, 1), ((8, 12), 3, 2), ((9, 13), 5, 2), ((9, 13), 3, 2), ((7, 6), 5, 2)])
+@pytest.mark.parametrize(
+    "hw, k, stride",
+    [((9, 13), 3, 1), ((8, 12), 5, 1), ((8, 12), 3, 2), ((9, 13), 5, 2), ((9, 13), 3, 2), ((7, 6), 5, 2)],
+)
 def test_depthwise_equals_grouped_conv(hw, k, stride):
     """Values and gradients (input and kernel) on odd and even sizes, both strides and kernels."""
     x = normal(0, (2, *hw, 6))
@@ -167,7 +170,11 @@ def test_estimator_skips_start_at_zero_so_grown_weights_compute_the_same(full, x
     # one spelling, whatever the order or form given, and it survives the weights file's JSON
     from fishjax.tab.weights import model_config_from_json, model_config_to_json
 
-    assert TABConfig(estimator_skips=[8, 16, 8]).estimator_skips == (16, 8) == TABConfig(estimator_skips=(16, 8)).estimator_skips
+    assert (
+        TABConfig(estimator_skips=[8, 16, 8]).estimator_skips
+        == (16, 8)
+        == TABConfig(estimator_skips=(16, 8)).estimator_skips
+    )
     assert TABConfig(estimator_skips=4).estimator_skips == (4,)
     cfg = TABConfig(estimator_skips=(16, 8, 4))
     assert model_config_from_json(model_config_to_json(cfg)) == cfg
@@ -216,8 +223,9 @@ def test_jit_train_step_frozen_detector_and_stochastic_depth(full, x):
     stochastic-depth key changes the loss and the same key gives the same loss."""
     tab, variables = full
     params, stats = variables["params"], variables["batch_stats"]
-    tx = optax.multi_transform({"backbone": optax.sgd(0.1), "estimator": optax.sgd(0.1),
-                                "detector": optax.set_to_zero()}, param_groups(params))
+    tx = optax.multi_transform(
+        {"backbone": optax.sgd(0.1), "estimator": optax.sgd(0.1), "detector": optax.set_to_zero()}, param_groups(params)
+    )
     opt_state = tx.init(params)
 
     @jax.jit
@@ -264,7 +272,8 @@ def test_backbone_variants_widen_and_deepen():
     channels, blocks = {}, {}
     for name in ("b0", "b4", "b0_lite"):
         feats, variables = jax.eval_shape(
-            lambda x, name=name: EfficientNet(VARIANTS[name]).init_with_output(jax.random.key(0), x, False), x)
+            lambda x, name=name: EfficientNet(VARIANTS[name]).init_with_output(jax.random.key(0), x, False), x
+        )
         channels[name] = [f.shape[-1] for f in feats]
         blocks[name] = sum(k.startswith("MBConv") for k in variables["params"])
         assert [f.shape[1] for f in feats] == [8, 4, 2]
@@ -301,7 +310,9 @@ def test_an_offset_head_grows_from_weights_without_it_and_starts_at_zero(full, x
     # a fresh init is zero too, and a trained kernel does reach the offsets
     init = grown_tab.init(jax.random.key(2), x)
     assert not np.any(grown_tab.apply(init, x)[0]["offsets"])
-    grown["params"]["estimator"]["offsets"]["kernel"] = normal(4, fresh["params"]["estimator"]["offsets"]["kernel"].shape)
+    grown["params"]["estimator"]["offsets"]["kernel"] = normal(
+        4, fresh["params"]["estimator"]["offsets"]["kernel"].shape
+    )
     assert np.abs(grown_tab.apply(grown, x)[0]["offsets"]).max() > 1e-3
     # growing adds the head; a run without it is another model, not a shrink
     base, offs = TABConfig(backbone="tiny"), TABConfig(backbone="tiny", keypoint_offsets=True)
@@ -379,10 +390,16 @@ def test_a_cascade_stage_grows_from_weights_without_it_and_starts_at_their_maps(
     grown["params"]["estimator"]["cascade_out"]["kernel"] = normal(7, est["cascade_out"]["kernel"].shape)
     corrected = grown_tab.apply(grown, x)[0]["heatmaps"]
     assert np.abs(corrected - before["heatmaps"]).max() > 1e-3
-    grown["params"]["estimator"]["heatmaps"]["bias"] = np.asarray(grown["params"]["estimator"]["heatmaps"]["bias"]) + 1.0
+    grown["params"]["estimator"]["heatmaps"]["bias"] = (
+        np.asarray(grown["params"]["estimator"]["heatmaps"]["bias"]) + 1.0
+    )
     assert not np.allclose(grown_tab.apply(grown, x)[0]["heatmaps"] - corrected, 1.0, atol=1e-3)
     base, casc = TABConfig(backbone="tiny"), TABConfig(backbone="tiny", estimator_cascade=2)
-    assert _grown(base, casc) and not _grown(casc, base) and not _grown(casc, TABConfig(backbone="tiny", estimator_cascade=3))
+    assert (
+        _grown(base, casc)
+        and not _grown(casc, base)
+        and not _grown(casc, TABConfig(backbone="tiny", estimator_cascade=3))
+    )
     with pytest.raises(ValueError, match="estimator_cascade must be"):
         TABConfig(estimator_cascade=-1)
     with pytest.raises(ValueError, match="does not combine"):

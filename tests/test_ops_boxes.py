@@ -37,8 +37,9 @@ def test_iou_known_boxes():
 
 
 def test_shape_iou():
-    np.testing.assert_allclose(shape_iou(np.array([[30.0, 15]]), np.array([[30, 15], [15, 30], [60, 30]])),
-                               [[1, 225 / 675, 0.25]])
+    np.testing.assert_allclose(
+        shape_iou(np.array([[30.0, 15]]), np.array([[30, 15], [15, 30], [60, 30]])), [[1, 225 / 675, 0.25]]
+    )
 
 
 def test_yolo_targets_known_box():
@@ -47,11 +48,12 @@ def test_yolo_targets_known_box():
     t = yolo_targets(box, np.array([True]), ANCHORS)
     assert [x.shape for x in t] == [(36, 52, 3, 6), (18, 26, 3, 6), (9, 13, 3, 6)]
     assert t[0][..., 4].sum() == 0 and t[2][..., 4].sum() == 0 and t[1][..., 4].sum() == 1
-    np.testing.assert_allclose(t[1][3, 7, 0], [(115.5 / 16) - 7, (50 / 16) - 3, 0, 0, 1,
-                                               2 - 450 / (416 * 288)], rtol=1e-6)
+    np.testing.assert_allclose(
+        t[1][3, 7, 0], [(115.5 / 16) - 7, (50 / 16) - 3, 0, 0, 1, 2 - 450 / (416 * 288)], rtol=1e-6
+    )
     # 60 x 24 -> anchor (60, 30) (shape IoU 0.8), the first of stride 32, at the corner cell.
     t = yolo_targets(np.array([[0.0, 0.0, 60.0, 24.0]]), np.array([True]), ANCHORS)
-    (i, j, a), = np.argwhere(t[2][..., 4] == 1)
+    ((i, j, a),) = np.argwhere(t[2][..., 4] == 1)
     assert (i, j, a) == (0, 0, 0)
     np.testing.assert_allclose(t[2][0, 0, 0, 2:4], [0.0, np.log(24 / 30)], rtol=1e-6)
 
@@ -91,8 +93,9 @@ def test_decode_inverts_targets():
     got = dec[dec[:, 4] > 0.5]
     assert len(got) == 6
     want = xywh_to_xyxy(boxes)
-    np.testing.assert_allclose(got[np.lexsort(got[:, :2].T[::-1])][:, :4],
-                               want[np.lexsort(want[:, :2].T[::-1])], atol=1e-3)
+    np.testing.assert_allclose(
+        got[np.lexsort(got[:, :2].T[::-1])][:, :4], want[np.lexsort(want[:, :2].T[::-1])], atol=1e-3
+    )
     # The jax version under jit gives the same numbers, with a batch dimension.
     fn = jax.jit(lambda r: decode_yolo(r, ANCHORS, STRIDES))
     got_j = np.asarray(fn([jnp.asarray(r)[None] for r in raws]))
@@ -142,7 +145,9 @@ def test_nms_fixed_random_and_top_k():
     boxes = np.concatenate([xy, xy + rng.uniform(5, 30, (60, 2))], 1)
     scores = rng.uniform(0, 1, 60)
     idx, valid = nms_fixed(boxes, scores, 0.4, 60)
-    np.testing.assert_array_equal(np.asarray(idx)[np.asarray(valid)], nms(boxes.astype(np.float32), scores.astype(np.float32), 0.4))
+    np.testing.assert_array_equal(
+        np.asarray(idx)[np.asarray(valid)], nms(boxes.astype(np.float32), scores.astype(np.float32), 0.4)
+    )
     top = np.argsort(-scores)[:20]
     idx, valid = nms_fixed(boxes, scores, 0.4, 10, pre_nms_top_k=20)
     want = top[nms(boxes[top], scores[top], 0.4, max_out=10)]

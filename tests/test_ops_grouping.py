@@ -188,8 +188,10 @@ def test_spurious_peaks_are_ignored():
     r = robot((100.0, 100.0), 30.0)
     n = np.array([-np.sin(np.deg2rad(30)), np.cos(np.deg2rad(30))])  # normal to the robot
     extra = {
-        0: [[*(r[1, :2] + 12 * n), 0.9],  # a strong head beside the body, no PAF towards it
-            [*((r[0, :2] + r[1, :2]) / 2), 0.3]],  # a weak head on the real head->body limb
+        0: [
+            [*(r[1, :2] + 12 * n), 0.9],  # a strong head beside the body, no PAF towards it
+            [*((r[0, :2] + r[1, :2]) / 2), 0.3],
+        ],  # a weak head on the real head->body limb
         1: [[*(r[2, :2] - 12 * n), 0.8]],  # a body with nothing attached
         2: [[*(r[1, :2] - 14 * n), 0.9]],  # a tail off the limb
     }

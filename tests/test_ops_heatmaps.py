@@ -186,8 +186,9 @@ def test_refinement_comparison_log_parabola_wins():
 
 
 def test_top_k_peaks_matches_find_peaks():
-    kps = np.array([[[13.2, 10.9, 2], [30.0, 12.0, 2], [50.3, 40.6, 2]],
-                    [[41.7, 30.1, 2], [0.4, 44.8, 2], [0, 0, 0]]], np.float32)
+    kps = np.array(
+        [[[13.2, 10.9, 2], [30.0, 12.0, 2], [50.3, 40.6, 2]], [[41.7, 30.1, 2], [0.4, 44.8, 2], [0, 0, 0]]], np.float32
+    )
     hm = keypoint_heatmaps(kps, np.array([True, True]), (12, 16), S, 4.0)
     got = np.asarray(jax.jit(top_k_peaks, static_argnums=(1,))(hm[None], 4))
     assert got.shape == (1, 3, 4, 3)
@@ -202,8 +203,9 @@ def test_top_k_peaks_matches_find_peaks():
 
 def test_offset_targets_point_from_each_cell_to_its_nearest_keypoint():
     # two heads 1.5 cells apart (touching), a body, a hidden tail; a second image with no robot
-    kps = np.array([[[13.2, 10.9, 2], [30.0, 12.0, 2], [0, 0, 0]],
-                    [[19.1, 12.3, 2], [50.0, 40.0, 2], [0, 0, 0]]], np.float32)
+    kps = np.array(
+        [[[13.2, 10.9, 2], [30.0, 12.0, 2], [0, 0, 0]], [[19.1, 12.3, 2], [50.0, 40.0, 2], [0, 0, 0]]], np.float32
+    )
     mask = np.array([True, True])
     off, w = keypoint_offsets(kps, mask, (12, 16), S, radius=1.5)
     assert off.shape == (12, 16, 6) and w.shape == (12, 16, 3)
@@ -243,8 +245,9 @@ def test_peaks_read_at_their_offsets_are_exact_where_the_fit_is_not():
     # As a correction to the fit: zero corrections give the fit, the fit's own error the labels.
     fit = fit_offsets(blurred)
     assert fit.shape == off.shape
-    np.testing.assert_allclose(find_peaks(blurred[..., 0], 0.1, offsets=np.zeros_like(off[..., :2]), residual=True),
-                               fitted, atol=1e-6)
+    np.testing.assert_allclose(
+        find_peaks(blurred[..., 0], 0.1, offsets=np.zeros_like(off[..., :2]), residual=True), fitted, atol=1e-6
+    )
     corrected = find_peaks(blurred[..., 0], 0.1, offsets=(off - fit)[..., 0:2], residual=True)
     assert err(corrected) < 1e-4
     topk = jax.jit(top_k_peaks, static_argnums=(1,), static_argnames=("residual",))

@@ -40,8 +40,15 @@ def dot_set(root, n_images=6, robots_per_image=1, seed=0):
             hx, hy = int(rng.integers(20, W - 120)), int(rng.integers(20, H - 20))
             if robots_per_image == 1:
                 cv2.circle(img, (hx, hy), 2, (255, 255, 255), -1)
-            anns.append({"id": len(anns) + 1, "image_id": f"{i:05d}", "category_id": 1,
-                         "keypoints": [hx, hy, 2, hx + 55, hy, 2, hx + 98, hy, 2], "bbox": [hx - 3, hy - 10, 104, 20]})
+            anns.append(
+                {
+                    "id": len(anns) + 1,
+                    "image_id": f"{i:05d}",
+                    "category_id": 1,
+                    "keypoints": [hx, hy, 2, hx + 55, hy, 2, hx + 98, hy, 2],
+                    "bbox": [hx - 3, hy - 10, 104, 20],
+                }
+            )
         cv2.imwrite(str(d / f"{i:05d}.jpg"), img, [cv2.IMWRITE_JPEG_QUALITY, 95])
     path = root / "trainImages.json"
     path.write_text(json.dumps({"images": images, "annotations": anns, "categories": [CATEGORY]}))
@@ -160,8 +167,9 @@ def test_make_batches_keeps_first_max_robots_and_warns_once(tmp_path):
     with pytest.warns(UserWarning, match="max_robots=3") as rec:
         b = next(make_batches(cs, 2, seed=0, epoch=0, max_robots=3, augment=False))
     assert len(rec) == 1 and b["mask"].all()
-    np.testing.assert_allclose(b["keypoints"][0, :, 0, 0], (cs.samples[0].keypoints[:3, 0, 0] + 0.5) * S - 0.5,
-                               atol=1e-4)
+    np.testing.assert_allclose(
+        b["keypoints"][0, :, 0, 0], (cs.samples[0].keypoints[:3, 0, 0] + 0.5) * S - 0.5, atol=1e-4
+    )
 
 
 def test_keypoints_follow_the_image_under_augmentation(tmp_path):

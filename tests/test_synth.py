@@ -12,8 +12,19 @@ from fishjax.cli import main
 from fishjax.data import load_split, read_image
 from fishjax.data.check import check_split
 
-ARGS = ["--seed", "4242", "--train-images", "6", "--test-images", "3", "--train-frames", "12",
-        "--test-frames", "8", "--quiet"]
+ARGS = [
+    "--seed",
+    "4242",
+    "--train-images",
+    "6",
+    "--test-images",
+    "3",
+    "--train-frames",
+    "12",
+    "--test-frames",
+    "8",
+    "--quiet",
+]
 SPLITS = {"trainImages": "training", "testImages": "testing", "trainVideos": "training", "testVideos": "testing"}
 
 
@@ -71,8 +82,27 @@ def test_same_seed_same_files_byte_for_byte(dataset, tmp_path):
 
 
 def test_other_seed_other_data_and_zero_skips_a_split(dataset, tmp_path):
-    assert main(["synth", "--out", str(tmp_path), "--seed", "1", "--train-images", "0", "--test-images", "2",
-                 "--train-frames", "0", "--test-frames", "0", "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "synth",
+                "--out",
+                str(tmp_path),
+                "--seed",
+                "1",
+                "--train-images",
+                "0",
+                "--test-images",
+                "2",
+                "--train-frames",
+                "0",
+                "--test-frames",
+                "0",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     assert not (tmp_path / "training").exists()
     a = read_image(load_split(tmp_path, "testImages").samples[0])
     b = read_image(load_split(dataset, "testImages").samples[0])
@@ -87,8 +117,9 @@ def test_bad_arguments_give_a_clear_error(tmp_path, capsys):
 def test_console_script_help():
     out = subprocess.run([sys.executable, "-m", "fishjax.cli", "--help"], capture_output=True, text=True, check=True)
     assert "synth" in out.stdout
-    out = subprocess.run([sys.executable, "-m", "fishjax.cli", "synth", "--help"], capture_output=True, text=True,
-                         check=True)
+    out = subprocess.run(
+        [sys.executable, "-m", "fishjax.cli", "synth", "--help"], capture_output=True, text=True, check=True
+    )
     assert "--train-images" in out.stdout and "--robots" in out.stdout
 
 
@@ -110,9 +141,16 @@ def test_eval_pose_command_scores_ground_truth_as_perfect(dataset, tmp_path, cap
     import json
 
     coco = load_split(dataset, "testImages")
-    preds = [{"image_id": s.image_id, "category_id": 1, "score": 1.0,
-              "keypoints": np.concatenate([k[:, :2], np.ones((3, 1))], 1).reshape(-1).tolist()}
-             for s in coco.samples for k in s.keypoints]
+    preds = [
+        {
+            "image_id": s.image_id,
+            "category_id": 1,
+            "score": 1.0,
+            "keypoints": np.concatenate([k[:, :2], np.ones((3, 1))], 1).reshape(-1).tolist(),
+        }
+        for s in coco.samples
+        for k in s.keypoints
+    ]
     (tmp_path / "p.json").write_text(json.dumps(preds))
     assert main(["eval", "pose", "--gt", str(coco.json_path), "--pred", str(tmp_path / "p.json"), "--json"]) == 0
     report = json.loads(capsys.readouterr().out)

@@ -21,14 +21,23 @@ def test_a_network_that_sees_the_mirror_right_averages_back_to_the_frames_own_ma
     from fishjax.tab.flip import flip_averaged
 
     h, w = 288, 416
-    kps = np.array([[[60.0, 80.0, 2], [85.0, 92.0, 2], [108.0, 110.0, 2]],
-                    [[300.0, 200.0, 2], [275.0, 190.0, 2], [251.0, 199.0, 2]]])
+    kps = np.array(
+        [
+            [[60.0, 80.0, 2], [85.0, 92.0, 2], [108.0, 110.0, 2]],
+            [[300.0, 200.0, 2], [275.0, 190.0, 2], [251.0, 199.0, 2]],
+        ]
+    )
     mirrored = kps.copy()
     mirrored[..., 0] = (w - 1) - kps[..., 0]  # the mirror image of pixel x is pixel w-1-x
     mask, hw = np.ones(2, bool), (h // 4, w // 4)
-    maps = lambda k: {"heatmaps": keypoint_heatmaps(k, mask, hw, 4, 4.0),  # noqa: E731
-                      "pafs": paf_targets(k, mask, hw, 4, 4.0),
-                      "offsets": keypoint_offsets(k, mask, hw, 4)[0]}
+
+    def maps(k):
+        return {
+            "heatmaps": keypoint_heatmaps(k, mask, hw, 4, 4.0),
+            "pafs": paf_targets(k, mask, hw, 4, 4.0),
+            "offsets": keypoint_offsets(k, mask, hw, 4)[0],
+        }
+
     rng = np.random.default_rng(0)
     err = {k: rng.normal(0, 0.1, v.shape).astype(np.float32) for k, v in maps(kps).items()}
     frame = rng.uniform(size=(1, h, w, 3)).astype(np.float32)
@@ -45,7 +54,9 @@ def test_a_network_that_sees_the_mirror_right_averages_back_to_the_frames_own_ma
     want = maps(kps)
     for k in want:
         assert np.abs(np.asarray(out[k][0]) - want[k]).max() < 1e-5, k
-    assert np.abs(want["pafs"][..., 0]).max() > 0.5 and np.abs(want["offsets"][..., 0]).max() > 0.5  # x parts to get wrong
+    assert (
+        np.abs(want["pafs"][..., 0]).max() > 0.5 and np.abs(want["offsets"][..., 0]).max() > 0.5
+    )  # x parts to get wrong
     assert out["yolo"][0].shape == (1, 1) and float(out["yolo"][0][0, 0]) == 0.0
 
 

@@ -100,8 +100,15 @@ def test_a_refiner_learns_to_find_a_spot_it_is_shown_off_centre():
     from fishjax.models.refiner import KeypointRefiner
     from fishjax.tab.refine import refiner_loss
 
-    l1 = float(refiner_loss(params, KeypointRefiner(), jnp.asarray(test["patches"]), jnp.asarray(test["kind"]),
-                            jnp.asarray(test["target"])))
+    l1 = float(
+        refiner_loss(
+            params,
+            KeypointRefiner(),
+            jnp.asarray(test["patches"]),
+            jnp.asarray(test["kind"]),
+            jnp.asarray(test["target"]),
+        )
+    )
     do_nothing = float(np.abs(test["target"]).sum(-1).mean())
     assert do_nothing > 2.0
     assert l1 < 1.0, l1
@@ -132,10 +139,13 @@ BUNDLED_TAB = Path(__file__).resolve().parents[1] / "fishjax" / "weights" / "tab
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="the bundled refiner was trained on robots drawn as the prototype looks; the "
-                   "bundled TAB now sees robots drawn as the real ones measure, and the refiner moves their parts off "
-                   "(experiments/real/README.md); retrain it with experiments/tab/bundled_refiner.py on the current "
-                   "renderer and this passes again")
+@pytest.mark.xfail(
+    strict=True,
+    reason="the bundled refiner was trained on robots drawn as the prototype looks; the "
+    "bundled TAB now sees robots drawn as the real ones measure, and the refiner moves their parts off "
+    "(experiments/real/README.md); retrain it with experiments/tab/bundled_refiner.py on the current "
+    "renderer and this passes again",
+)
 @pytest.mark.skipif(not (BUNDLED_TAB.is_file() and BUNDLED.is_file()), reason="no bundled TAB / refiner weights")
 def test_the_bundled_refiner_brings_the_bundled_models_parts_closer_to_the_labels(tmp_path):
     """On unseen synthetic stills (seed 11) the refined parts are closer to their labels than TAB's
@@ -147,8 +157,12 @@ def test_the_bundled_refiner_brings_the_bundled_models_parts_closer_to_the_label
     from fishjax.tab.predict import Predictor
 
     enable_compilation_cache()
-    write_dataset(tmp_path, 11, SynthConfig(train_images=0, test_images=8, train_frames=0, test_frames=0, workers=1),
-                  progress=False)
+    write_dataset(
+        tmp_path,
+        11,
+        SynthConfig(train_images=0, test_images=8, train_frames=0, test_frames=0, workers=1),
+        progress=False,
+    )
     coco = load_split(tmp_path, "testImages")
     plain, refined = Predictor.from_file(), Predictor.from_file(refine=True)
     errs = {"plain": [], "refined": []}
@@ -176,8 +190,11 @@ def test_a_stopped_refiner_run_resumes_to_the_same_weights(tmp_path):
     from fishjax.tab.refine import RefinerTrainConfig, train_refiner
 
     rng = np.random.default_rng(1)
-    data = {"patches": rng.integers(0, 255, (64, 32, 32, 3), np.uint8), "kind": rng.integers(0, 3, 64).astype(np.int32),
-            "target": rng.normal(0, 2, (64, 2)).astype(np.float32)}
+    data = {
+        "patches": rng.integers(0, 255, (64, 32, 32, 3), np.uint8),
+        "kind": rng.integers(0, 3, 64).astype(np.int32),
+        "target": rng.normal(0, 2, (64, 2)).astype(np.float32),
+    }
     cfg = RefinerTrainConfig(steps=16, batch=8, warmup=2)
     flat = lambda p: np.concatenate([np.ravel(x) for x in jax.tree.leaves(p)])  # noqa: E731
     whole = flat(train_refiner(data, cfg, progress=False))
@@ -211,11 +228,16 @@ def test_predict_refines_only_when_asked():
     from fishjax.cli_args import default_refine
 
     p = build_parser()
-    cases = [(["predict", "d.json", "--out", "o.json"], False), (["predict", "d.json", "--out", "o.json", "--refine"], True),
-             (["predict", "d.json", "--out", "o.json", "--checkpoint", "w"], False),
-             (["predict", "d.json", "--out", "o.json", "--checkpoint", "w", "--refine"], True),
-             (["predict", "d.json", "--out", "o.json", "--checkpoint", "w", "--refine", "mine.msgpack"], "mine.msgpack"),
-             (["predict", "d.json", "--out", "o.json", "--no-refine"], False),
-             (["bench", "tab"], False), (["bench", "tab", "--refine"], True), (["bench", "tab", "--checkpoint", "w"], False)]
+    cases = [
+        (["predict", "d.json", "--out", "o.json"], False),
+        (["predict", "d.json", "--out", "o.json", "--refine"], True),
+        (["predict", "d.json", "--out", "o.json", "--checkpoint", "w"], False),
+        (["predict", "d.json", "--out", "o.json", "--checkpoint", "w", "--refine"], True),
+        (["predict", "d.json", "--out", "o.json", "--checkpoint", "w", "--refine", "mine.msgpack"], "mine.msgpack"),
+        (["predict", "d.json", "--out", "o.json", "--no-refine"], False),
+        (["bench", "tab"], False),
+        (["bench", "tab", "--refine"], True),
+        (["bench", "tab", "--checkpoint", "w"], False),
+    ]
     for argv, want in cases:
         assert default_refine(p.parse_args(argv)) == want, argv

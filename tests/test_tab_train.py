@@ -10,23 +10,64 @@ import pytest
 
 from fishjax.cli import main
 
-TINY = ["model.backbone='tiny'", "model.detector_features=(16, 16, 16)", "model.estimator_features=(16, 16, 16)",
-        "model.detector_blocks=1", "batch_size=2", "log_every=1", "checkpoint_every=2", "eval_every=0",
-        "warmup_steps=1"]
+TINY = [
+    "model.backbone='tiny'",
+    "model.detector_features=(16, 16, 16)",
+    "model.estimator_features=(16, 16, 16)",
+    "model.detector_blocks=1",
+    "batch_size=2",
+    "log_every=1",
+    "checkpoint_every=2",
+    "eval_every=0",
+    "warmup_steps=1",
+]
 CONFIG = "experiments/tab/tiny_smoke.py"
 
 
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
     root = tmp_path_factory.mktemp("tabdata")
-    assert main(["synth", "--out", str(root), "--seed", "3", "--train-images", "8", "--test-images", "4",
-                 "--train-frames", "0", "--test-frames", "0", "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "synth",
+                "--out",
+                str(root),
+                "--seed",
+                "3",
+                "--train-images",
+                "8",
+                "--test-images",
+                "4",
+                "--train-frames",
+                "0",
+                "--test-frames",
+                "0",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     return root
 
 
 def _train(data, workdir, steps, extra=()):
-    return main(["train", "tab", "--config", CONFIG, "--workdir", str(workdir), "--quiet", "--set", f"data='{data}'",
-                 f"steps={steps}", *TINY, *extra])
+    return main(
+        [
+            "train",
+            "tab",
+            "--config",
+            CONFIG,
+            "--workdir",
+            str(workdir),
+            "--quiet",
+            "--set",
+            f"data='{data}'",
+            f"steps={steps}",
+            *TINY,
+            *extra,
+        ]
+    )
 
 
 @pytest.mark.slow  # trains, resumes and fine-tunes
@@ -40,8 +81,12 @@ def test_train_resume_and_predict(data, tmp_path, capsys):
     from fishjax.data import load_split
     from fishjax.data.pipeline import letterbox_params
 
-    heads = [np.linalg.norm(k[0, :2] - k[1, :2]) * letterbox_params((s.width, s.height), (416, 288)).scale
-             for s in load_split(data, "trainImages").samples for k in s.keypoints if (k[:2, 2] > 0).all()]
+    heads = [
+        np.linalg.norm(k[0, :2] - k[1, :2]) * letterbox_params((s.width, s.height), (416, 288)).scale
+        for s in load_split(data, "trainImages").samples
+        for k in s.keypoints
+        if (k[:2, 2] > 0).all()
+    ]
     fitted = json.loads((work / "model_config.json").read_text())["robot_length_px"]
     assert fitted == pytest.approx(np.median(heads) / 0.55, abs=0.01) and 45 < fitted < 60
     assert (work / "loss.png").is_file() and (work / "tab_weights.msgpack").is_file()
@@ -52,15 +97,55 @@ def test_train_resume_and_predict(data, tmp_path, capsys):
     assert [r["step"] for r in log if r["kind"] == "train"] == [1, 2, 3]
     # predict with the run's weights writes COCO results (possibly empty for an untrained net).
     out = tmp_path / "preds.json"
-    assert main(["predict", str(data / "testing" / "testImages.json"), "--out", str(out), "--checkpoint", str(work),
-                 "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "predict",
+                str(data / "testing" / "testImages.json"),
+                "--out",
+                str(out),
+                "--checkpoint",
+                str(work),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     assert isinstance(json.loads(out.read_text()), list)
-    assert main(["predict", str(data / "testing" / "testImages"), "--out", str(out), "--checkpoint", str(work),
-                 "--robot-length", "80", "--quiet"]) == 0  # a folder, robots told smaller than labelled
+    assert (
+        main(
+            [
+                "predict",
+                str(data / "testing" / "testImages"),
+                "--out",
+                str(out),
+                "--checkpoint",
+                str(work),
+                "--robot-length",
+                "80",
+                "--quiet",
+            ]
+        )
+        == 0
+    )  # a folder, robots told smaller than labelled
     assert isinstance(json.loads(out.read_text()), list)
     capsys.readouterr()  # an untrained network finds no robot to measure: a clear error, not a guess
-    assert main(["predict", str(data / "testing" / "testImages"), "--out", str(out), "--checkpoint", str(work),
-                 "--robot-length", "auto", "--quiet"]) != 0
+    assert (
+        main(
+            [
+                "predict",
+                str(data / "testing" / "testImages"),
+                "--out",
+                str(out),
+                "--checkpoint",
+                str(work),
+                "--robot-length",
+                "auto",
+                "--quiet",
+            ]
+        )
+        != 0
+    )
     assert "cannot measure it; pass --robot-length PX" in capsys.readouterr().err
     _check_weights_files(data, work, tmp_path, capsys)
 
@@ -127,8 +212,11 @@ def _check_weights_files(data, work, tmp_path, capsys):
     for k, h in heads.items():
         np.testing.assert_array_equal(h[1:2, 1:2], final["params"]["estimator"][k]["kernel"])
         assert np.sum(h != 0) == np.sum(final["params"]["estimator"][k]["kernel"] != 0)
-    jax.tree.map(np.testing.assert_array_equal, wide["params"]["estimator"],
-                 {k: v for k, v in final["params"]["estimator"].items() if k not in heads})
+    jax.tree.map(
+        np.testing.assert_array_equal,
+        wide["params"]["estimator"],
+        {k: v for k, v in final["params"]["estimator"].items() if k not in heads},
+    )
 
     # ... and an offset head, which starts at zero.
     assert _train(data, tmp_path / "ft5", 0, [f"init_from='{src}'", "model.keypoint_offsets=True"]) == 0
@@ -148,8 +236,15 @@ def _check_weights_files(data, work, tmp_path, capsys):
     small["robot_length_px"] = 0.7 * config["robot_length_px"]
     payload["config"] = json.dumps(small)
     (tmp_path / "small.msgpack").write_bytes(serialization.msgpack_serialize(payload))
-    assert _train(data, tmp_path / "ft6", 0, ["model=None", f"init_from='{tmp_path / 'small.msgpack'}'",
-                                              "match_robot_length=True"]) == 0
+    assert (
+        _train(
+            data,
+            tmp_path / "ft6",
+            0,
+            ["model=None", f"init_from='{tmp_path / 'small.msgpack'}'", "match_robot_length=True"],
+        )
+        == 0
+    )
     matched = json.loads((tmp_path / "ft6" / "model_config.json").read_text())
     assert matched["input_hw"] == [192, 288]  # 0.7 x 416 = 291 -> 288; the frame's height at that scale
     zoom = 288 / 416  # the letterbox of 752x480 into 288x192 is width-limited
@@ -198,10 +293,16 @@ batch = parallel.shard_batch(next(_Batches(coco, cfg, cfg.model).from_step(0)), 
 _, m = step(state, batch)
 print(json.dumps({{"devices": len(jax.devices()), "loss": float(m["loss"])}}))
 """
-    procs = {n: subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                 env=dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={n}",
-                                          FISHJAX_CACHE="off"))
-             for n in (1, 2)}  # side by side: each is one compile, mostly on one core
+    procs = {
+        n: subprocess.Popen(
+            [sys.executable, "-c", script],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={n}", FISHJAX_CACHE="off"),
+        )
+        for n in (1, 2)
+    }  # side by side: each is one compile, mostly on one core
     losses = {}
     try:
         for n, proc in procs.items():
@@ -236,8 +337,10 @@ def test_parsing_follows_the_models_robot_length():
         tail = body + k * 0.45 * 53 * np.array([np.cos(b), np.sin(b)])
         truth.append(np.array([[*head, 2], [*body, 2], [*tail, 2]], float))
     kps, mask = np.stack(truth), np.ones(2, bool)
-    outputs = {"heatmaps": keypoint_heatmaps(kps, mask, (72, 104), 4, 4.0)[None],
-               "pafs": paf_targets(kps, mask, (72, 104), 4, 4.0)[None]}
+    outputs = {
+        "heatmaps": keypoint_heatmaps(kps, mask, (72, 104), 4, 4.0)[None],
+        "pafs": paf_targets(kps, mask, (72, 104), 4, 4.0)[None],
+    }
     cfg = TABConfig(backbone="tiny", detector=False, estimator_features=(16, 16, 16), robot_length_px=k * 53.0)
     variables = jax.jit(make_tab(cfg).init)(jax.random.key(0), np.zeros((1, 288, 416, 3), np.float32))
     lb = letterbox_params((752, 480))
@@ -299,14 +402,20 @@ def test_a_model_run_at_another_input_size_parses_robots_in_native_px():
         at_input_size(cfg, (288, 440))
 
     lb = letterbox_params((752, 480), (448, 288))
-    native = [np.array([[100.0, 150.0], [153.0, 162.0], [195.0, 185.0]]),
-              np.array([[600.0, 300.0], [548.0, 318.0], [505.0, 300.0]])]  # head, body, tail; ~97 px robots
+    native = [
+        np.array([[100.0, 150.0], [153.0, 162.0], [195.0, 185.0]]),
+        np.array([[600.0, 300.0], [548.0, 318.0], [505.0, 300.0]]),
+    ]  # head, body, tail; ~97 px robots
     kps = np.stack([np.concatenate([lb.to_net(p), np.full((3, 1), 2.0)], 1) for p in native])
     mask = np.ones(2, bool)
-    outputs = {"heatmaps": keypoint_heatmaps(kps, mask, (72, 112), 4, 4.0)[None],
-               "pafs": paf_targets(kps, mask, (72, 112), 4, 4.0)[None]}
+    outputs = {
+        "heatmaps": keypoint_heatmaps(kps, mask, (72, 112), 4, 4.0)[None],
+        "pafs": paf_targets(kps, mask, (72, 112), 4, 4.0)[None],
+    }
     variables = jax.jit(make_tab(big).init)(jax.random.key(0), np.zeros((1, 288, 448, 3), np.float32))
-    got = sorted((r["keypoints"][:, :2] for r in Predictor(big, variables).parse(outputs, 0, lb)), key=lambda p: p[0, 0])
+    got = sorted(
+        (r["keypoints"][:, :2] for r in Predictor(big, variables).parse(outputs, 0, lb)), key=lambda p: p[0, 0]
+    )
     assert len(got) == 2 and all(np.abs(g - w).max() < 1.0 for g, w in zip(got, native))
 
 
@@ -314,7 +423,10 @@ def test_distill_loss_is_the_weighted_error_to_the_teachers_maps():
     from fishjax.tab.loss import LossConfig, distill_loss
 
     rng = np.random.default_rng(0)
-    t = {"heatmaps": rng.uniform(0, 1, (2, 4, 5, 3)).astype(np.float32), "pafs": rng.normal(size=(2, 4, 5, 4)).astype(np.float32)}
+    t = {
+        "heatmaps": rng.uniform(0, 1, (2, 4, 5, 3)).astype(np.float32),
+        "pafs": rng.normal(size=(2, 4, 5, 4)).astype(np.float32),
+    }
     cfg = LossConfig(w_heatmap=5.0, w_heatmap_peak=4.0, w_paf=1.0, w_distill=0.5)
     loss, parts = distill_loss(t["heatmaps"], t["pafs"], t, cfg)
     assert float(loss) == 0.0
@@ -386,4 +498,7 @@ def test_offset_loss_is_the_l1_error_at_the_cells_near_each_keypoint():
     peaks = np.repeat(np.moveaxis(peak_mask(np.moveaxis(hm[0], -1, 0)), 0, -1), 2, -1)  # (H, W, 6)
     assert 0 < (peaks & (np.repeat(weight, 2, -1) > 0)).sum() < (np.repeat(weight, 2, -1) > 0).sum()
     off_peak = np.where(peaks, target - fit[0], 5.0)
-    assert float(estimator_loss(hm, paf, kps[None], mask[None], stride, cfg, off_peak[None], residual=True)[1]["offset"]) < 1e-4
+    assert (
+        float(estimator_loss(hm, paf, kps[None], mask[None], stride, cfg, off_peak[None], residual=True)[1]["offset"])
+        < 1e-4
+    )

@@ -47,14 +47,16 @@ def test_association_cost_gates_and_swaps_flips():
     # match keeps the body only (never the flipped ends)
     bent = _robot(100, 100, (-1.0, 0.2))
     bent[0] = [60, 160]
-    cost2, swap2, keep2 = association_cost(bent[None], np.ones((1, 3), bool), mean[:1], cov[:1], ready[:1],
-                                           ref[:1], np.ones(1, bool), cfg)
+    cost2, swap2, keep2 = association_cost(
+        bent[None], np.ones((1, 3), bool), mean[:1], cov[:1], ready[:1], ref[:1], np.ones(1, bool), cfg
+    )
     assert not swap2[0, 0] and keep2[0, 0].tolist() == [False, True, False] and cost2[0, 0] < BIG
     # a wrong head (20 px off) is dropped from the match, the rest kept
     wrong = _robot(100, 100)
     wrong[0] += [0, 20]
-    _, _, keep3 = association_cost(wrong[None], np.ones((1, 3), bool), mean[:1], cov[:1], ready[:1], ref[:1],
-                                   np.ones(1, bool), cfg)
+    _, _, keep3 = association_cost(
+        wrong[None], np.ones((1, 3), bool), mean[:1], cov[:1], ready[:1], ref[:1], np.ones(1, bool), cfg
+    )
     assert keep3[0, 0].tolist() == [False, True, True]
 
 
@@ -111,8 +113,12 @@ def video(tmp_path_factory):
 
     enable_compilation_cache()  # the simulator's compile (~25 s) is then paid once per machine
     root = tmp_path_factory.mktemp("synth")
-    write_dataset(root, 7, SynthConfig(train_images=0, test_images=0, train_frames=0, test_frames=40, robots=4,
-                                       workers=1), progress=False)
+    write_dataset(
+        root,
+        7,
+        SynthConfig(train_images=0, test_images=0, train_frames=0, test_frames=40, robots=4, workers=1),
+        progress=False,
+    )
     return root / "testing" / "testVideos.json"
 
 
@@ -216,8 +222,12 @@ def test_frames_of_another_size_are_tracked_as_the_camera_frames_scaled():
     import tempfile
 
     with tempfile.TemporaryDirectory() as root:
-        write_dataset(root, 11, SynthConfig(train_images=0, test_images=0, train_frames=0, test_frames=20, robots=3,
-                                            workers=1), progress=False)
+        write_dataset(
+            root,
+            11,
+            SynthConfig(train_images=0, test_images=0, train_frames=0, test_frames=20, robots=3, workers=1),
+            progress=False,
+        )
         coco = load_coco(Path(root) / "testing" / "testVideos.json")
     runs = []
     for k, hw in ((1.0, (480, 752)), (2.0, (960, 1504))):
@@ -253,8 +263,9 @@ def test_identities_with_iol_and_roi_share_in_eval(video, tmp_path):
     from fishjax.iol.predictor import load_predictor
 
     det = LabelDetector(load_coco(video), noise_px=0.5, seed=1)
-    _, summary, r = _track_labels(video, det, TrackerConfig(robots=4), tmp_path / "t.csv",
-                                  iol=FusedIOL(load_predictor("iol_t30")))
+    _, summary, r = _track_labels(
+        video, det, TrackerConfig(robots=4), tmp_path / "t.csv", iol=FusedIOL(load_predictor("iol_t30"))
+    )
     assert r["id_switches"] == 0 and r["mota"] >= 0.99 and r["rmse_body"] < 1.5
     assert r["roi_share"] == pytest.approx(summary["roi_share"])
 
@@ -270,9 +281,19 @@ class _Coco:
             a = _robot(x, 240, heading)
             b = _robot(200 + t, 100)
             kps = np.concatenate([np.stack([a, b]), np.full((2, 3, 1), 2.0)], axis=2).astype(np.float32)
-            self.samples.append(Sample(image_id=t, file_name=f"{t:03d}.jpg", path=Path(f"{t:03d}.jpg"), width=w,
-                                       height=h, keypoints=kps, boxes=np.zeros((2, 4), np.float32),
-                                       areas=np.ones(2, np.float32), track_ids=np.array([0, 1])))
+            self.samples.append(
+                Sample(
+                    image_id=t,
+                    file_name=f"{t:03d}.jpg",
+                    path=Path(f"{t:03d}.jpg"),
+                    width=w,
+                    height=h,
+                    keypoints=kps,
+                    boxes=np.zeros((2, 4), np.float32),
+                    areas=np.ones(2, np.float32),
+                    track_ids=np.array([0, 1]),
+                )
+            )
 
 
 @pytest.mark.parametrize("robots", [2, None])
@@ -304,9 +325,19 @@ class _Crossing:
             b = _robot(*(np.array([200.0 + 4.0 * 25, 240.0]) + (t - 25) * vb + [0, 3]), tuple(vb))
             c, d = _robot(150 + 3 * t, 80), _robot(600 - 3 * t, 420, (-1.0, 0.0))
             kps = np.concatenate([np.stack([a, b, c, d]), np.full((4, 3, 1), 2.0)], axis=2).astype(np.float32)
-            self.samples.append(Sample(image_id=t, file_name=f"{t:03d}.jpg", path=Path(f"{t:03d}.jpg"), width=w,
-                                       height=h, keypoints=kps, boxes=np.zeros((4, 4), np.float32),
-                                       areas=np.ones(4, np.float32), track_ids=np.arange(4)))
+            self.samples.append(
+                Sample(
+                    image_id=t,
+                    file_name=f"{t:03d}.jpg",
+                    path=Path(f"{t:03d}.jpg"),
+                    width=w,
+                    height=h,
+                    keypoints=kps,
+                    boxes=np.zeros((4, 4), np.float32),
+                    areas=np.ones(4, np.float32),
+                    track_ids=np.arange(4),
+                )
+            )
 
 
 def _identity_runs(coco, tracker, detector):
@@ -499,8 +530,25 @@ def _cli(capsys, *args):
 
 def test_track_and_eval_commands(video, tiny_tab, tmp_path, capsys):
     out, mp4 = tmp_path / "tracks.csv", tmp_path / "overlay.mp4"
-    code, stdout, err = _cli(capsys, "track", video, "--out", out, "--render", mp4, "--robots", 4, "--checkpoint",
-                             tiny_tab, "--iol", "kalman", "--max-frames", 6, "--quiet", "--json")
+    code, stdout, err = _cli(
+        capsys,
+        "track",
+        video,
+        "--out",
+        out,
+        "--render",
+        mp4,
+        "--robots",
+        4,
+        "--checkpoint",
+        tiny_tab,
+        "--iol",
+        "kalman",
+        "--max-frames",
+        6,
+        "--quiet",
+        "--json",
+    )
     assert code == 0, err
     summary = json.loads(stdout)
     assert summary["frames"] == 6 and summary["skipped"] == 0
@@ -514,16 +562,34 @@ def test_track_and_eval_commands(video, tiny_tab, tmp_path, capsys):
     code, _, err = _cli(capsys, "track", tmp_path / "missing.avi", "--out", out, "--quiet")
     assert code == 2 and "error" in err
     # --robot-length: the length is read against the source's frames; a robot far off the weights' refused.
-    code, stdout, err = _cli(capsys, "track", video, "--out", out, "--robots", 4, "--checkpoint", tiny_tab,
-                             "--iol", "kalman", "--max-frames", 3, "--quiet", "--json", "--robot-length", 80)
+    code, stdout, err = _cli(
+        capsys,
+        "track",
+        video,
+        "--out",
+        out,
+        "--robots",
+        4,
+        "--checkpoint",
+        tiny_tab,
+        "--iol",
+        "kalman",
+        "--max-frames",
+        3,
+        "--quiet",
+        "--json",
+        "--robot-length",
+        80,
+    )
     assert code == 0 and json.loads(stdout)["frames"] == 3, err
     code, _, err = _cli(capsys, "track", video, "--out", out, "--checkpoint", tiny_tab, "--quiet", "--robot-length", 5)
     assert code != 0 and "0.25-4x" in err
 
 
 def test_module_entry_point_runs():
-    p = subprocess.run([sys.executable, "-m", "fishjax.track.cli", "eval", "track", "-h"], capture_output=True,
-                       text=True, timeout=120)
+    p = subprocess.run(
+        [sys.executable, "-m", "fishjax.track.cli", "eval", "track", "-h"], capture_output=True, text=True, timeout=120
+    )
     assert p.returncode == 0 and "--tracks" in p.stdout
 
 
@@ -531,8 +597,17 @@ def test_bench_track_keys(video, tiny_tab):
     from fishjax.track.bench import bench_track
 
     r = bench_track(checkpoint=tiny_tab, data=video.parents[1], frames=8, robots=4, iol="kalman", warmup=2)
-    for k in ("pipeline_ms", "pipeline_fps", "roi_ms", "iol_ms", "decode_ms", "tab_frame_ms", "parse_ms",
-              "assoc_ms", "compile_s"):
+    for k in (
+        "pipeline_ms",
+        "pipeline_fps",
+        "roi_ms",
+        "iol_ms",
+        "decode_ms",
+        "tab_frame_ms",
+        "parse_ms",
+        "assoc_ms",
+        "compile_s",
+    ):
         assert k in r
     assert r["timed_frames"] == 6 and r["pipeline_ms"] > 0
 
@@ -599,7 +674,7 @@ def test_bundled_tab_told_the_robot_length_finds_heads_of_smaller_robots(video):
     frames, heads, lengths = [], [], []
     for s in video_frames(load_coco(video))[:3]:
         small = np.full((h, w, 3), 128, np.uint8)
-        small[y0:y0 + sh, x0:x0 + sw] = cv2.resize(read_image(s), (sw, sh), interpolation=cv2.INTER_AREA)
+        small[y0 : y0 + sh, x0 : x0 + sw] = cv2.resize(read_image(s), (sw, sh), interpolation=cv2.INTER_AREA)
         kp = s.keypoints.copy()
         kp[..., 0] = (kp[..., 0] + 0.5) * sw / w - 0.5 + x0
         kp[..., 1] = (kp[..., 1] + 0.5) * sh / h - 0.5 + y0
@@ -709,8 +784,12 @@ def test_device_limb_scores_parse_like_group_robots(video, tiny_tab):
     from fishjax.track.detector import OracleTABDetector, TABDetector
 
     coco = load_coco(video)
-    pairs = [(OracleTABDetector(Predictor.from_file(tiny_tab), coco, slots=4),
-              OracleTABDetector(Predictor.from_file(tiny_tab), coco, slots=4))]
+    pairs = [
+        (
+            OracleTABDetector(Predictor.from_file(tiny_tab), coco, slots=4),
+            OracleTABDetector(Predictor.from_file(tiny_tab), coco, slots=4),
+        )
+    ]
     if BUNDLED_TAB.is_file():
         p = Predictor.from_file()
         pairs.append((TABDetector(p, slots=4, bake=False), TABDetector(p, slots=4, device_limbs=False, bake=False)))

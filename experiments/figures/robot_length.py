@@ -35,8 +35,10 @@ def main() -> int:
 
     coco = load_split(args.data, "testImages")
     length, _ = estimate_robot_length([read_image(s) for s in coco.samples[:8]])
-    runs = (("as it is (448x288)", Predictor.from_file()),
-            (f"--robot-length auto: {length:.1f} px", Predictor.from_file(robot_length=length)))
+    runs = (
+        ("as it is (448x288)", Predictor.from_file()),
+        (f"--robot-length auto: {length:.1f} px", Predictor.from_file(robot_length=length)),
+    )
     rows = []
     for i in args.images:
         s = coco.samples[i]

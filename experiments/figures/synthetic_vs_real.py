@@ -64,7 +64,9 @@ def main():
     bottom = np.concatenate([label(s[0], f"synthetic seed {i}") for i, s in enumerate(synth)], axis=1)
     grid = np.concatenate([top, bottom], axis=0)
     q = [cv2.IMWRITE_JPEG_QUALITY, 88]
-    cv2.imwrite(str(out / "synthetic_vs_real.jpg"), cv2.resize(grid, None, fx=0.6, fy=0.6, interpolation=cv2.INTER_AREA), q)
+    cv2.imwrite(
+        str(out / "synthetic_vs_real.jpg"), cv2.resize(grid, None, fx=0.6, fy=0.6, interpolation=cv2.INTER_AREA), q
+    )
     cv2.imwrite(str(out / "synthetic_labels.jpg"), draw_labels(*synth[1]), q)
     cv2.imwrite(str(out / "synthetic_frame.jpg"), synth[0][0], [cv2.IMWRITE_JPEG_QUALITY, 90])
     print(f"wrote {out / 'synthetic_vs_real.jpg'}, {out / 'synthetic_labels.jpg'}, {out / 'synthetic_frame.jpg'}")

@@ -44,8 +44,13 @@ def run(starts: int, seconds: float, bp: B.BaselineParams, seed: int = 0, noise:
                 off = np.linalg.norm(pos[w, t, i] - c) - params.radius_m
                 desc.append(f"r{i}<-r{j} fwd {fwd:+.2f} left {left:+.2f} off-circle {off:+.2f}")
             print(f"start {w:2d} t {t * params.world.dt_s:5.2f} s: " + "; ".join(desc))
-    res = dict(onsets_per_start=float(n_on.mean()), starts_with_onset=int((n_on > 0).sum()), starts=starts,
-               onsets_at_t0=int(onsets[:, 0].any(1).sum()), seconds=seconds)
+    res = dict(
+        onsets_per_start=float(n_on.mean()),
+        starts_with_onset=int((n_on > 0).sum()),
+        starts=starts,
+        onsets_at_t0=int(onsets[:, 0].any(1).sum()),
+        seconds=seconds,
+    )
     return res
 
 
@@ -62,8 +67,15 @@ def main():
     kw = {k: float(v) for k, v in (s.split("=") for s in args.set)}
     bp = B.BaselineParams(**kw)
     env_kw = {k: float(v) for k, v in (s.split("=") for s in args.env_set)}
-    print(json.dumps(dict(run(args.starts, args.seconds, bp, args.seed, args.noise, verbose=not args.q, **env_kw), set=kw,
-                          env_set=env_kw)))
+    print(
+        json.dumps(
+            dict(
+                run(args.starts, args.seconds, bp, args.seed, args.noise, verbose=not args.q, **env_kw),
+                set=kw,
+                env_set=env_kw,
+            )
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -44,13 +44,32 @@ def steps_for(workdir: Path, tiny: bool = False) -> list[Step]:
     steps = []
     for out, config in POLICIES.items():
         run_dir = workdir / "runs" / config
-        steps.append(Step(config, run_dir / "weights.msgpack",
-                          cmd=[*FISHJAX, "formation", "train", "--config", str(HERE / f"{config}.py"),
-                               "--workdir", str(run_dir), *(["--set", *TINY] if tiny else [])],
-                          what=f"-> {out}"))
+        steps.append(
+            Step(
+                config,
+                run_dir / "weights.msgpack",
+                cmd=[
+                    *FISHJAX,
+                    "formation",
+                    "train",
+                    "--config",
+                    str(HERE / f"{config}.py"),
+                    "--workdir",
+                    str(run_dir),
+                    *(["--set", *TINY] if tiny else []),
+                ],
+                what=f"-> {out}",
+            )
+        )
         for ext in (".json", ".msgpack"):  # the .msgpack last: its presence says the export is whole
-            steps.append(Step(f"export {out}{ext}", workdir / f"{out}{ext}", what=f"copy W/runs/{config}/weights{ext}",
-                              fn=copy(run_dir / f"weights{ext}", workdir / f"{out}{ext}")))
+            steps.append(
+                Step(
+                    f"export {out}{ext}",
+                    workdir / f"{out}{ext}",
+                    what=f"copy W/runs/{config}/weights{ext}",
+                    fn=copy(run_dir / f"weights{ext}", workdir / f"{out}{ext}"),
+                )
+            )
     return steps
 
 
@@ -59,14 +78,24 @@ def main(argv=None) -> int:
     p.add_argument("--workdir", required=True, type=Path, help="the runs and the weights go here")
     p.add_argument("--dry-run", action="store_true", help="print the steps and their commands, run nothing")
     p.add_argument("--tiny", action="store_true", help="tiny runs: checks the recipe")
-    p.add_argument("--code", default=None, metavar="DIR", help="run the steps with the fishjax of this checkout "
-                   "(e.g. a git worktree of the commit the bundled files were made with)")
+    p.add_argument(
+        "--code",
+        default=None,
+        metavar="DIR",
+        help="run the steps with the fishjax of this checkout "
+        "(e.g. a git worktree of the commit the bundled files were made with)",
+    )
     a = p.parse_args(argv)
     workdir = a.workdir.absolute()
     rc = run(steps_for(workdir, a.tiny), a.dry_run, env=code_env(a.code))
     if not a.dry_run:
-        compare({workdir / f"{n}{e}": ROOT / "fishjax" / "weights" / f"{n}{e}"
-                 for n in POLICIES for e in (".msgpack", ".json")})
+        compare(
+            {
+                workdir / f"{n}{e}": ROOT / "fishjax" / "weights" / f"{n}{e}"
+                for n in POLICIES
+                for e in (".msgpack", ".json")
+            }
+        )
     return rc
 
 

@@ -35,10 +35,18 @@ def run(act, ctrl, starts: int, key: int, noise: str, chunk: int = 64, detail: b
             print(f"start {w}: onsets at {[round(float(t) * params.world.dt_s, 2) for t in ts]} s")
     rows = V.phase_metrics(out, params)
     pick = lambda k, scale=1.0: [round(scale * r[k], 3) for r in rows]  # noqa: E731
-    return dict(onsets_per_start=float(per.mean()), starts_touching=int((per > 0).sum()), starts=starts,
-                radius_cm=pick("radius_rmse_m", 100), radius_cm_max=pick("radius_rmse_m_max", 100),
-                gap_deg=pick("gap_rmse_deg"), gap_deg_max=pick("gap_rmse_deg_max"),
-                converge_s=pick("converge_s"), converge_s_p90=pick("converge_s_p90"), converged=pick("converged_frac"))
+    return dict(
+        onsets_per_start=float(per.mean()),
+        starts_touching=int((per > 0).sum()),
+        starts=starts,
+        radius_cm=pick("radius_rmse_m", 100),
+        radius_cm_max=pick("radius_rmse_m_max", 100),
+        gap_deg=pick("gap_rmse_deg"),
+        gap_deg_max=pick("gap_rmse_deg_max"),
+        converge_s=pick("converge_s"),
+        converge_s_p90=pick("converge_s_p90"),
+        converged=pick("converged_frac"),
+    )
 
 
 def main():
@@ -53,11 +61,21 @@ def main():
     args = ap.parse_args()
     from fishjax.formation.cli import controllers
 
-    (act, ctrl), = controllers([args.controller], args.weights, args.safety).values()
+    ((act, ctrl),) = controllers([args.controller], args.weights, args.safety).values()
     t0 = time.perf_counter()
     res = run(act, ctrl, args.starts, args.key, args.noise, detail=args.detail)
-    print(json.dumps(dict(controller=args.controller, noise=args.noise, safety=args.safety, key=args.key, **res,
-                          wall_s=round(time.perf_counter() - t0, 1))))
+    print(
+        json.dumps(
+            dict(
+                controller=args.controller,
+                noise=args.noise,
+                safety=args.safety,
+                key=args.key,
+                **res,
+                wall_s=round(time.perf_counter() - t0, 1),
+            )
+        )
+    )
 
 
 if __name__ == "__main__":

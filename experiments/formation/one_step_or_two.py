@@ -52,15 +52,21 @@ def main():
     variants = {"physics": physics.step_batch, "world": world_step_batch}
     rates = {k: [] for k in variants}
     for r in range(args.rounds):
-        for name in (("physics", "world") if r % 2 == 0 else ("world", "physics")):
+        for name in ("physics", "world") if r % 2 == 0 else ("world", "physics"):
             physics.step_batch = variants[name]  # env.step_batch reads it from the module
             try:
                 out = bench.env_bench(n_worlds=args.worlds, n_steps=100, repeats=3, actions=args.actions)
             finally:
                 physics.step_batch = variants["physics"]
             rates[name].append(out["env_steps_per_s"])
-    print(json.dumps({k: {"median_env_steps_per_s": float(np.median(v)), "runs": [round(x) for x in v]}
-                      for k, v in rates.items()}))
+    print(
+        json.dumps(
+            {
+                k: {"median_env_steps_per_s": float(np.median(v)), "runs": [round(x) for x in v]}
+                for k, v in rates.items()
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -31,6 +31,17 @@ from fishjax.formation.ppo import PPOConfig
 
 
 def get_config() -> PPOConfig:
-    return PPOConfig(name="ppo_linear", noise="none", num_envs=256, num_steps=64, num_updates=1500,
-                     num_minibatches=4, update_epochs=4, lr=1e-3, init_log_std=-1.5, actor_hidden=(),
-                     w_collision=10.0, chunk_updates=20)
+    return PPOConfig(
+        name="ppo_linear",
+        noise="none",
+        num_envs=256,
+        num_steps=64,
+        num_updates=1500,
+        num_minibatches=4,
+        update_epochs=4,
+        lr=1e-3,
+        init_log_std=-1.5,
+        actor_hidden=(),
+        w_collision=10.0,
+        chunk_updates=20,
+    )

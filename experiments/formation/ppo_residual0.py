@@ -17,5 +17,14 @@ from fishjax.formation.ppo import PPOConfig
 
 
 def get_config() -> PPOConfig:
-    return PPOConfig(name="ppo_residual0", noise="mix", num_envs=64, num_steps=128, num_updates=60,
-                     residual_scale=0.3, init_log_std=-1.5, lr=1e-4, chunk_updates=10)
+    return PPOConfig(
+        name="ppo_residual0",
+        noise="mix",
+        num_envs=64,
+        num_steps=128,
+        num_updates=60,
+        residual_scale=0.3,
+        init_log_std=-1.5,
+        lr=1e-4,
+        chunk_updates=10,
+    )

@@ -66,16 +66,19 @@ def make_variants(params, n_worlds):
             a2, hist, sim = jax.vmap(dynamics.actuate, in_axes=(0, 0, None))(s, a, params)
             ws, contact = physics.step_batch(z, s.world, sim, pw.replace(collide_iters=iters))
             return s.replace(world=ws, act_hist=hist, contact=contact), contact.sum()
+
         return f
 
     def after_only(k, s, a):  # observation, measurement, reward, errors on the free-swimming step
         noise = E.batch_noise(k, n_worlds, 3)
         a2, hist, sim = jax.vmap(dynamics.actuate, in_axes=(0, 0, None))(s, a, params)
-        new, u = jax.vmap(jax.tree_util.Partial(__import__("fishjax.sim.world", fromlist=["x"]).integrate),
-                          in_axes=(0, 0, 0, None))(noise["z_world"], s.world, sim, pw)
+        new, u = jax.vmap(
+            jax.tree_util.Partial(__import__("fishjax.sim.world", fromlist=["x"]).integrate), in_axes=(0, 0, 0, None)
+        )(noise["z_world"], s.world, sim, pw)
         contact = jnp.zeros((n_worlds, 3), bool)
         obs, s2, r, term, trunc, info = jax.vmap(E._after_physics, in_axes=(0, 0, 0, 0, 0, 0, None))(
-            noise, s, a2, hist, new, contact, params)
+            noise, s, a2, hist, new, contact, params
+        )
         return s2, r.sum() + obs.sum() + trunc.sum()
 
     def observe_only(k, s, a):
@@ -84,6 +87,7 @@ def make_variants(params, n_worlds):
 
     def baseline_only(k, s, a):
         from fishjax.formation import baseline
+
         act = jax.vmap(baseline.act, in_axes=(0, None))(s, params)
         return s.replace(t=s.t + 1), act.sum()
 
@@ -100,7 +104,8 @@ def make_variants(params, n_worlds):
             pose_hist = jnp.concatenate([pose[None], s.pose_hist[:-1]], 0)
             z = noise["z_obs"]
             seen = pose_hist[s.latency] + jnp.concatenate(
-                [params.pos_noise_m * z[:, :2], params.heading_noise_rad * z[:, 2:3]], -1)
+                [params.pos_noise_m * z[:, :2], params.heading_noise_rad * z[:, 2:3]], -1
+            )
             dropped = (noise["u_drop"] < params.drop_prob) & (params.drop_prob > 0)
             new = s.replace(t=s.t + 1, pose_hist=pose_hist)
             return E.apply_measurement(s, new, seen, dropped, a, params)
@@ -118,21 +123,35 @@ def make_variants(params, n_worlds):
         noise = last(E.batch_noise(k, n_worlds, 3))
         al = jnp.moveaxis(a, 0, -1)
         a2, hist, sim = jax.vmap(dynamics.actuate, in_axes=(-1, -1, None), out_axes=-1)(s, al, params)
-        new, u = jax.vmap(__import__("fishjax.sim.world", fromlist=["x"]).integrate,
-                          in_axes=(-1, -1, -1, None), out_axes=-1)(noise["z_world"], s.world, sim, pw)
+        new, u = jax.vmap(
+            __import__("fishjax.sim.world", fromlist=["x"]).integrate, in_axes=(-1, -1, -1, None), out_axes=-1
+        )(noise["z_world"], s.world, sim, pw)
         contact = jnp.zeros((3, n_worlds), bool)
-        obs, s2, r, term, trunc, info = jax.vmap(E._after_physics, in_axes=(-1, -1, -1, -1, -1, -1, None),
-                                                 out_axes=-1)(noise, s, a2, hist, new, contact, params)
+        obs, s2, r, term, trunc, info = jax.vmap(E._after_physics, in_axes=(-1, -1, -1, -1, -1, -1, None), out_axes=-1)(
+            noise, s, a2, hist, new, contact, params
+        )
         return s2, r.sum() + obs.sum() + trunc.sum()
 
     variants_wl = {"observe_wl": observe_wl, "after_wl": after_wl}
     for v in variants_wl.values():
         v.worlds_last = True
 
-    return {**variants_wl, "full": full, "full_ungated": full_ungated, "full_free_reset": full_free_reset, "measure": measure_only, "full_no_obs": full_no_obs, "noise": noise_only, "integrate": integrate_only,
-            "physics_iters2": physics_only(params.world.collide_iters), "physics_iters0": physics_only(0),
-            "after_physics": after_only, "observe": observe_only, "baseline": baseline_only,
-            "reward_errors": reward_errors_only}
+    return {
+        **variants_wl,
+        "full": full,
+        "full_ungated": full_ungated,
+        "full_free_reset": full_free_reset,
+        "measure": measure_only,
+        "full_no_obs": full_no_obs,
+        "noise": noise_only,
+        "integrate": integrate_only,
+        "physics_iters2": physics_only(params.world.collide_iters),
+        "physics_iters0": physics_only(0),
+        "after_physics": after_only,
+        "observe": observe_only,
+        "baseline": baseline_only,
+        "reward_errors": reward_errors_only,
+    }
 
 
 def load_old(rev):
@@ -145,8 +164,12 @@ def load_old(rev):
     root = Path(__file__).resolve().parents[2]
     mods = {}
     for name in ("physics", "env", "baseline"):
-        src = subprocess.run(["git", "-C", str(root), "show", f"{rev}:fishjax/formation/{name}.py"],
-                             capture_output=True, text=True, check=True).stdout
+        src = subprocess.run(
+            ["git", "-C", str(root), "show", f"{rev}:fishjax/formation/{name}.py"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
         src = src.replace("from fishjax.formation import env as E", "import old_env as E")
         src = src.replace("from fishjax.formation import baseline", "import old_baseline as baseline")
         src = src.replace("from fishjax.formation import physics", "import old_physics as physics")
@@ -218,13 +241,20 @@ def main():
         t = sorted(times[n])[len(times[n]) // 2]
         c = sorted(cpu[n])[len(cpu[n]) // 2]
         print(n, "wall", [round(x, 3) for x in sorted(times[n])], "cpu", [round(x, 3) for x in sorted(cpu[n])])
-        out[n] = dict(cpu_us_per_world_step=1e6 * c / (args.worlds * args.steps),us_per_world_step=1e6 * t / (args.worlds * args.steps),
-                      world_steps_per_s=args.worlds * args.steps / t, compile_s=round(compile_s[n], 1))
+        out[n] = dict(
+            cpu_us_per_world_step=1e6 * c / (args.worlds * args.steps),
+            us_per_world_step=1e6 * t / (args.worlds * args.steps),
+            world_steps_per_s=args.worlds * args.steps / t,
+            compile_s=round(compile_s[n], 1),
+        )
     ref = out[names[0]]["us_per_world_step"]
     for n in names:
         out[n]["ratio_to_first"] = out[n]["us_per_world_step"] / ref
-        print(f"{n:16s} cpu {out[n]['cpu_us_per_world_step']:7.3f} us  wall {out[n]['us_per_world_step']:7.3f} us/world-step  {out[n]['world_steps_per_s']:10.3e}/s  "
-              f"x{out[n]['ratio_to_first']:.2f}  (compile {out[n]['compile_s']} s)", flush=True)
+        print(
+            f"{n:16s} cpu {out[n]['cpu_us_per_world_step']:7.3f} us  wall {out[n]['us_per_world_step']:7.3f} us/world-step  {out[n]['world_steps_per_s']:10.3e}/s  "
+            f"x{out[n]['ratio_to_first']:.2f}  (compile {out[n]['compile_s']} s)",
+            flush=True,
+        )
     print(json.dumps(dict(worlds=args.worlds, steps=args.steps, reps=args.reps, variants=out)))
 
 

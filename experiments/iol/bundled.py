@@ -37,10 +37,22 @@ sys.path.insert(0, str(HERE.parent))  # experiments/recipe.py
 from recipe import FISHJAX, ROOT, Step, code_env, compare, copy, run  # noqa: E402
 
 # name -> (the run it starts from, tiny model)
-RUNS = {"iol_t10": (None, "tiny"), "iol_t30": ("iol_t10", "tiny"), "il_t30": (None, "tiny_il"),
-        "ol_t30": (None, "tiny_ol")}
-TINY = ["steps=2", "data_worlds=4", "data_frames=100", "val_worlds=2", "val_windows=16", "eval_every=1",
-        "checkpoint_every=1", "log_every=1"]
+RUNS = {
+    "iol_t10": (None, "tiny"),
+    "iol_t30": ("iol_t10", "tiny"),
+    "il_t30": (None, "tiny_il"),
+    "ol_t30": (None, "tiny_ol"),
+}
+TINY = [
+    "steps=2",
+    "data_worlds=4",
+    "data_frames=100",
+    "val_worlds=2",
+    "val_windows=16",
+    "eval_every=1",
+    "checkpoint_every=1",
+    "log_every=1",
+]
 
 
 def _finished(steps: int):
@@ -59,19 +71,40 @@ def steps_for(workdir: Path, tiny: bool = False) -> list[Step]:
     for name, (after, tiny_model) in RUNS.items():
         cfg = load_config(HERE / f"{name}.py")
         run_dir = workdir / "runs" / name
-        sets = ([f"init_from={workdir / 'runs' / after}"] if cfg.init_from else [])
+        sets = [f"init_from={workdir / 'runs' / after}"] if cfg.init_from else []
         sets += [*TINY, f"model={tiny_model}"] if tiny else []
         n = 2 if tiny else cfg.steps
-        steps.append(Step(name, run_dir / "weights.msgpack", finished=_finished(n), after=[after] if after else [],
-                          cmd=[*FISHJAX, "train", "iol", "--config", str(HERE / f"{name}.py"),
-                               "--workdir", str(run_dir), *(["--set", *sets] if sets else [])],
-                          log=workdir / "runs" / f"{name}.out",
-                          what=f"{cfg.model}, T={cfg.window}, {n} steps"
-                               + (f", from {after}" if cfg.init_from else ", from scratch")))
+        steps.append(
+            Step(
+                name,
+                run_dir / "weights.msgpack",
+                finished=_finished(n),
+                after=[after] if after else [],
+                cmd=[
+                    *FISHJAX,
+                    "train",
+                    "iol",
+                    "--config",
+                    str(HERE / f"{name}.py"),
+                    "--workdir",
+                    str(run_dir),
+                    *(["--set", *sets] if sets else []),
+                ],
+                log=workdir / "runs" / f"{name}.out",
+                what=f"{cfg.model}, T={cfg.window}, {n} steps"
+                + (f", from {after}" if cfg.init_from else ", from scratch"),
+            )
+        )
     for name in RUNS:
-        steps.append(Step(f"export {name}", workdir / f"{name}.msgpack", after=[name],
-                          what=f"copy W/runs/{name}/weights.msgpack",
-                          fn=copy(workdir / "runs" / name / "weights.msgpack", workdir / f"{name}.msgpack")))
+        steps.append(
+            Step(
+                f"export {name}",
+                workdir / f"{name}.msgpack",
+                after=[name],
+                what=f"copy W/runs/{name}/weights.msgpack",
+                fn=copy(workdir / "runs" / name / "weights.msgpack", workdir / f"{name}.msgpack"),
+            )
+        )
     return steps
 
 
@@ -81,8 +114,13 @@ def main(argv=None) -> int:
     p.add_argument("--dry-run", action="store_true", help="print the steps and their commands, run nothing")
     p.add_argument("--jobs", type=int, default=2, help="runs at a time (default 2, as the bundled weights were made)")
     p.add_argument("--tiny", action="store_true", help="tiny models and runs: checks the recipe")
-    p.add_argument("--code", default=None, metavar="DIR", help="run the steps with the fishjax of this checkout "
-                   "(e.g. a git worktree of the commit the bundled files were made with)")
+    p.add_argument(
+        "--code",
+        default=None,
+        metavar="DIR",
+        help="run the steps with the fishjax of this checkout "
+        "(e.g. a git worktree of the commit the bundled files were made with)",
+    )
     a = p.parse_args(argv)
     workdir = a.workdir.absolute()
     rc = run(steps_for(workdir, a.tiny), a.dry_run, jobs=a.jobs, env=code_env(a.code))

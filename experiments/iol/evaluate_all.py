@@ -35,8 +35,12 @@ def video(seed: int) -> Path:
     out = RUNS / "videos" / f"s{seed}"
     path = out / "testing" / "testVideos.json"
     if not path.is_file():
-        write_dataset(out, seed, SynthConfig(train_images=0, test_images=0, train_frames=0, test_frames=200, robots=5),
-                      progress=False)
+        write_dataset(
+            out,
+            seed,
+            SynthConfig(train_images=0, test_images=0, train_frames=0, test_frames=200, robots=5),
+            progress=False,
+        )
     return path
 
 
@@ -97,21 +101,35 @@ def main(argv=None):
             mask[:, :30] = False
             mask &= ok_w[..., None] & ok_s[..., None]
             d = np.linalg.norm(m_w - m_s, axis=-1)
-            diff[name] = {k: {"mean_px": float(d[..., i][mask[..., i]].mean()), "max_px": float(d[..., i][mask[..., i]].max())}
-                          for i, k in enumerate(KEYPOINTS)}
+            diff[name] = {
+                k: {"mean_px": float(d[..., i][mask[..., i]].mean()), "max_px": float(d[..., i][mask[..., i]].max())}
+                for i, k in enumerate(KEYPOINTS)
+            }
             kstep[f"{name}_stream"] = kstep_errors(pred.replace(mode="stream"), xy, vis)
-            summary[name].update({f"{k}_stream": v for k, v in time_predictor(pred.replace(mode="stream"), xy, vis).items()})
+            summary[name].update(
+                {f"{k}_stream": v for k, v in time_predictor(pred.replace(mode="stream"), xy, vis).items()}
+            )
         kstep[name] = kstep_errors(pred, xy, vis)
         summary[name].update(time_predictor(pred, xy, vis))
-    out = {"videos": {str(s): str(video(s)) for s in args.seeds}, "weights": {k: str(v) for k, v in w.items()},
-           "summary": summary, "per_video": {str(s): r for s, r in per_video.items()},
-           "stream_vs_window": diff, "kstep": kstep}
+    out = {
+        "videos": {str(s): str(video(s)) for s in args.seeds},
+        "weights": {k: str(v) for k, v in w.items()},
+        "summary": summary,
+        "per_video": {str(s): r for s, r in per_video.items()},
+        "stream_vs_window": diff,
+        "kstep": kstep,
+    }
     path = HERE / "results" / "eval_iol.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=1))
     print("mean over videos\n" + format_table(summary))
     print("stream vs window predictions (px):", json.dumps(diff))
-    print("k-step:", json.dumps({k: {kk: {a: round(b, 2) for a, b in vv.items()} for kk, vv in v.items()} for k, v in kstep.items()}))
+    print(
+        "k-step:",
+        json.dumps(
+            {k: {kk: {a: round(b, 2) for a, b in vv.items()} for kk, vv in v.items()} for k, v in kstep.items()}
+        ),
+    )
     return out
 
 

@@ -17,5 +17,11 @@ from fishjax.iol.train import IOLConfig
 
 
 def get_config() -> IOLConfig:
-    return IOLConfig(name="iol_t30", model="iol", window=30, steps=600, plateau_accumulation=25,
-                     init_from=str(Path(__file__).resolve().parent / "runs" / "iol_t10"))
+    return IOLConfig(
+        name="iol_t30",
+        model="iol",
+        window=30,
+        steps=600,
+        plateau_accumulation=25,
+        init_from=str(Path(__file__).resolve().parent / "runs" / "iol_t10"),
+    )

@@ -49,9 +49,14 @@ def main():
     for k, name in enumerate(("head", "body", "tail")):
         (q, r), e = min(table.items(), key=lambda kv: kv[1][k])
         best[name] = {"q_px2": q, "r_px2": r, "error_px": round(float(e[k]), 4)}
-    out = {"tracks": list(tracks.shape), "grid": {"q_px2": Q_GRID, "r_px2": R_GRID}, "best": best,
-           "default_error_px": [round(float(v), 4) for v in errors(tracks, KalmanPredictor().q_px2,
-                                                                   KalmanPredictor().r_px2)]}
+    out = {
+        "tracks": list(tracks.shape),
+        "grid": {"q_px2": Q_GRID, "r_px2": R_GRID},
+        "best": best,
+        "default_error_px": [
+            round(float(v), 4) for v in errors(tracks, KalmanPredictor().q_px2, KalmanPredictor().r_px2)
+        ],
+    }
     path = Path(__file__).parent / "results" / "kalman_fit.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=1))

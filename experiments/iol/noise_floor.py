@@ -49,8 +49,11 @@ def main(n_worlds: int = 32, n_steps: int = 600, warmup: int = 100):
 
     d_m = np.asarray(jax.jit(jax.vmap(one))(jax.random.split(jax.random.key(0), n_worlds)))[:, warmup:]
     floor = (d_m * PX_PER_M).mean((0, 1, 2))
-    out = {"worlds": n_worlds, "steps": n_steps - warmup,
-           "floor_px": {k: round(float(v), 4) for k, v in zip(("head", "body", "tail"), floor)}}
+    out = {
+        "worlds": n_worlds,
+        "steps": n_steps - warmup,
+        "floor_px": {k: round(float(v), 4) for k, v in zip(("head", "body", "tail"), floor)},
+    }
     path = Path(__file__).parent / "results" / "noise_floor.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=1))

@@ -34,6 +34,7 @@ def axis_errors(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
 
     Axes from the labels: head along body->head, body along head->tail, tail along body->tail; "along"
     is positive outwards for head and tail and towards the tail for the body."""
+
     def unit(v):
         return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-9)
 
@@ -89,7 +90,7 @@ def crop(img: np.ndarray, centre: np.ndarray) -> np.ndarray:
     """(2 HALF, 2 HALF, 3) window of img around centre (px), edge-padded."""
     pad = cv2.copyMakeBorder(img, HALF, HALF, HALF, HALF, cv2.BORDER_REPLICATE)
     x, y = np.round(centre).astype(int) + HALF
-    return pad[y - HALF:y + HALF, x - HALF:x + HALF].copy()
+    return pad[y - HALF : y + HALF, x - HALF : x + HALF].copy()
 
 
 def draw_points(tile: np.ndarray, gt: np.ndarray, pred: np.ndarray | None, centre: np.ndarray) -> np.ndarray:
@@ -117,14 +118,17 @@ def figure(pairs, out: Path, title: str) -> None:
     cols = 3
     blank = np.full_like(tiles[0], 255)
     tiles += [blank] * (-len(tiles) % cols)
-    rows = [np.concatenate([np.pad(t, ((4, 4), (4, 4), (0, 0)), constant_values=255) for t in tiles[r:r + cols]], 1)
-            for r in range(0, len(tiles), cols)]
+    rows = [
+        np.concatenate([np.pad(t, ((4, 4), (4, 4), (0, 0)), constant_values=255) for t in tiles[r : r + cols]], 1)
+        for r in range(0, len(tiles), cols)
+    ]
     sheet = np.concatenate(rows, 0)
     head = np.full((40, sheet.shape[1], 3), 255, np.uint8)
     cv2.putText(head, title, (10, 27), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (0, 0, 0), 2, cv2.LINE_AA)
     sheet = np.concatenate([head, sheet], 0)
-    cv2.imwrite(str(out), cv2.resize(sheet, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA),
-                [cv2.IMWRITE_JPEG_QUALITY, 85])
+    cv2.imwrite(
+        str(out), cv2.resize(sheet, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA), [cv2.IMWRITE_JPEG_QUALITY, 85]
+    )
 
 
 def diagnose(weights=None, refine=True, flip=False) -> tuple[dict, list]:
@@ -134,8 +138,9 @@ def diagnose(weights=None, refine=True, flip=False) -> tuple[dict, list]:
     from fishjax.tab.predict import Predictor
 
     coco = load_coco(REAL)
-    predictor = Predictor.from_file(weights, flip=flip, refine=refine, frame_wh=(coco.samples[0].width,
-                                                                                 coco.samples[0].height))
+    predictor = Predictor.from_file(
+        weights, flip=flip, refine=refine, frame_wh=(coco.samples[0].width, coco.samples[0].height)
+    )
     results = predictor.predict_coco(coco, progress=False)
     scores = evaluate_pose(coco, results)
     pairs = matched(coco, results)
@@ -144,19 +149,30 @@ def diagnose(weights=None, refine=True, flip=False) -> tuple[dict, list]:
     err = axis_errors(pred, gt)
     names = ("head", "body", "tail")
     summary = {
-        "scores": {k: scores.get(k) for k in ("AP", "AP50", "AP75", "PCK2", "PCK5", "PCK10",
-                                               "rmse_head", "rmse_body", "rmse_tail")},
+        "scores": {
+            k: scores.get(k)
+            for k in ("AP", "AP50", "AP75", "PCK2", "PCK5", "PCK10", "rmse_head", "rmse_body", "rmse_tail")
+        },
         "robots_labelled": int(sum(len(s.keypoints) for s in coco.samples)),
-        "robots_predicted": len(results), "robots_matched": len(gt),
+        "robots_predicted": len(results),
+        "robots_matched": len(gt),
         "median_along_px": {n: float(np.median(err[:, j, 0])) for j, n in enumerate(names)},
         "median_across_px": {n: float(np.median(err[:, j, 1])) for j, n in enumerate(names)},
         "median_abs_across_px": {n: float(np.median(np.abs(err[:, j, 1]))) for j, n in enumerate(names)},
-        "head_body_px": {"predicted": float(np.median(np.linalg.norm(pred[:, 0] - pred[:, 1], axis=-1))),
-                         "labelled": float(np.median(np.linalg.norm(gt[:, 0] - gt[:, 1], axis=-1)))},
-        "length_px": {"predicted": float(np.median(np.linalg.norm(pred[:, 0] - pred[:, 1], axis=-1)
-                                                   + np.linalg.norm(pred[:, 2] - pred[:, 1], axis=-1))),
-                      "labelled": float(np.median(np.linalg.norm(gt[:, 0] - gt[:, 1], axis=-1)
-                                                  + np.linalg.norm(gt[:, 2] - gt[:, 1], axis=-1)))},
+        "head_body_px": {
+            "predicted": float(np.median(np.linalg.norm(pred[:, 0] - pred[:, 1], axis=-1))),
+            "labelled": float(np.median(np.linalg.norm(gt[:, 0] - gt[:, 1], axis=-1))),
+        },
+        "length_px": {
+            "predicted": float(
+                np.median(
+                    np.linalg.norm(pred[:, 0] - pred[:, 1], axis=-1) + np.linalg.norm(pred[:, 2] - pred[:, 1], axis=-1)
+                )
+            ),
+            "labelled": float(
+                np.median(np.linalg.norm(gt[:, 0] - gt[:, 1], axis=-1) + np.linalg.norm(gt[:, 2] - gt[:, 1], axis=-1))
+            ),
+        },
     }
     return summary, pairs
 
@@ -173,23 +189,35 @@ def main(argv=None):
     refine = False if args.no_refine else (args.refiner or True)
     summary, pairs = diagnose(args.weights, refine, args.flip)
     s = summary["scores"]
-    print(f"real samples ({summary['robots_matched']} of {summary['robots_labelled']} robots matched, "
-          f"{summary['robots_predicted']} predicted): AP {s['AP']:.3f}  AP50 {s['AP50']:.3f}  "
-          f"PCK@5 {s['PCK5']:.3f}  PCK@10 {s['PCK10']:.3f}")
-    print("median error along the axis (px, + = outwards / towards the tail): "
-          + "  ".join(f"{k} {v:+.1f}" for k, v in summary["median_along_px"].items()))
-    print("median |error| across the axis (px): "
-          + "  ".join(f"{k} {v:.1f}" for k, v in summary["median_abs_across_px"].items()))
-    print(f"head->body {summary['head_body_px']['predicted']:.1f} px predicted, "
-          f"{summary['head_body_px']['labelled']:.1f} labelled; length {summary['length_px']['predicted']:.1f} "
-          f"/ {summary['length_px']['labelled']:.1f}")
+    print(
+        f"real samples ({summary['robots_matched']} of {summary['robots_labelled']} robots matched, "
+        f"{summary['robots_predicted']} predicted): AP {s['AP']:.3f}  AP50 {s['AP50']:.3f}  "
+        f"PCK@5 {s['PCK5']:.3f}  PCK@10 {s['PCK10']:.3f}"
+    )
+    print(
+        "median error along the axis (px, + = outwards / towards the tail): "
+        + "  ".join(f"{k} {v:+.1f}" for k, v in summary["median_along_px"].items())
+    )
+    print(
+        "median |error| across the axis (px): "
+        + "  ".join(f"{k} {v:.1f}" for k, v in summary["median_abs_across_px"].items())
+    )
+    print(
+        f"head->body {summary['head_body_px']['predicted']:.1f} px predicted, "
+        f"{summary['head_body_px']['labelled']:.1f} labelled; length {summary['length_px']['predicted']:.1f} "
+        f"/ {summary['length_px']['labelled']:.1f}"
+    )
     out = ROOT / "experiments/real/results" / f"diagnosis_{args.name}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(summary, indent=1))
     if not args.no_figure:
         fig = ROOT / "docs" / f"real_diagnosis_{args.name}.jpg"
-        figure(pairs, fig, f"{args.name}: real robots (labels o, predictions +) | a synthetic robot in the "
-                           f"same pose; AP {s['AP']:.3f}")
+        figure(
+            pairs,
+            fig,
+            f"{args.name}: real robots (labels o, predictions +) | a synthetic robot in the "
+            f"same pose; AP {s['AP']:.3f}",
+        )
         print(f"wrote {out.relative_to(ROOT)} and {fig.relative_to(ROOT)}")
 
 

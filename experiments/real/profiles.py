@@ -64,8 +64,11 @@ def robots(json_path: Path, limit: int | None = None, apart_only: bool = True):
         for i, k in enumerate(anns):
             if (k[:, 2] < 2).any():
                 continue
-            if apart_only and any(np.min(np.linalg.norm(k[:, None, :2] - o[None, :, :2], axis=-1)) < 30
-                                  for j, o in enumerate(anns) if j != i):
+            if apart_only and any(
+                np.min(np.linalg.norm(k[:, None, :2] - o[None, :, :2], axis=-1)) < 30
+                for j, o in enumerate(anns)
+                if j != i
+            ):
                 continue
             yield path.name, k[:, :2], straighten(img, k[:, :2])
             count += 1
@@ -101,10 +104,14 @@ def summarise(json_path: Path, limit=None) -> dict:
         lengths.append(polyline_frame(k, U)[2])
     stack = {key: np.stack([p[key] for p in profs]) for key in profs[0]}
     front, back = zip(*[ends(r) for r in stack["red_rel"]])
-    return {"robots": len(profs), "length_px": float(np.median(lengths)),
-            "median": {k: np.median(v, 0).tolist() for k, v in stack.items()},
-            "front_end_u": float(np.median(front)), "back_end_u": float(np.median(back)),
-            "back_end_u_iqr": [float(np.percentile(back, 25)), float(np.percentile(back, 75))]}
+    return {
+        "robots": len(profs),
+        "length_px": float(np.median(lengths)),
+        "median": {k: np.median(v, 0).tolist() for k, v in stack.items()},
+        "front_end_u": float(np.median(front)),
+        "back_end_u": float(np.median(back)),
+        "back_end_u_iqr": [float(np.percentile(back, 25)), float(np.percentile(back, 75))],
+    }
 
 
 def main(argv=None):
@@ -121,8 +128,10 @@ def main(argv=None):
         print(f"{kind:9s} red " + " ".join(f"{m['red_rel'][i]:5.2f}" for i in idx))
         print(f"{kind:9s} wid " + " ".join(f"{m['width_px'][i]:5.1f}" for i in idx))
         print(f"{kind:9s} bri " + " ".join(f"{m['bright'][i]:5.0f}" for i in idx))
-        print(f"  {out[kind]['robots']} robots, length {out[kind]['length_px']:.1f} px, colour from u="
-              f"{out[kind]['front_end_u']:.3f} to {out[kind]['back_end_u']:.3f} {out[kind]['back_end_u_iqr']}")
+        print(
+            f"  {out[kind]['robots']} robots, length {out[kind]['length_px']:.1f} px, colour from u="
+            f"{out[kind]['front_end_u']:.3f} to {out[kind]['back_end_u']:.3f} {out[kind]['back_end_u_iqr']}"
+        )
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=1))
 

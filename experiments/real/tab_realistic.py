@@ -23,5 +23,6 @@ from fishjax.config import load_config
 
 def get_config():
     base = load_config(Path(__file__).parents[1] / "tab" / "finetune.py")
-    return base.replace(data="data/synth_real200", init_from="runs/stage13/tab.msgpack", match_robot_length=False,
-                        seed=27)
+    return base.replace(
+        data="data/synth_real200", init_from="runs/stage13/tab.msgpack", match_robot_length=False, seed=27
+    )

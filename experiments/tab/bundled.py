@@ -67,30 +67,88 @@ from recipe import FISHJAX, PY, ROOT, Step, code_env, compare, copy, run  # noqa
 BUNDLED = ROOT / "fishjax" / "weights" / "tab.msgpack"
 
 # name -> (seed, training stills, test stills)
-SYNTH = {"synth_tab": (100, 3000, 200), "synth_tab103": (103, 3000, 0), "synth_tab104": (104, 3000, 0),
-         "synth_tab105": (105, 3000, 0), "synth_tab106": (106, 3000, 0), "synth_tab107": (107, 3000, 0)}
+SYNTH = {
+    "synth_tab": (100, 3000, 200),
+    "synth_tab103": (103, 3000, 0),
+    "synth_tab104": (104, 3000, 0),
+    "synth_tab105": (105, 3000, 0),
+    "synth_tab106": (106, 3000, 0),
+    "synth_tab107": (107, 3000, 0),
+}
 # name -> the datasets whose touching stills are added to all of synth_tab's
-TOUCHING = {"synth_tab_touch": ("synth_tab103",), "synth_tab_touch2": ("synth_tab103", "synth_tab104"),
-            "synth_tab_touch3": ("synth_tab103", "synth_tab104", "synth_tab105"),
-            "synth_tab_touch5": ("synth_tab103", "synth_tab104", "synth_tab105", "synth_tab106", "synth_tab107")}
+TOUCHING = {
+    "synth_tab_touch": ("synth_tab103",),
+    "synth_tab_touch2": ("synth_tab103", "synth_tab104"),
+    "synth_tab_touch3": ("synth_tab103", "synth_tab104", "synth_tab105"),
+    "synth_tab_touch5": ("synth_tab103", "synth_tab104", "synth_tab105", "synth_tab106", "synth_tab107"),
+}
 
 # Every stage's settings beyond COMMON (the TrainConfig fields of stage 1, the former cpu_synth.py).
 # "init": the stage whose weights it starts from ("stage05@448": stage 5 exported at 448x288).
-COMMON = dict(batch_size=8, crop_hw=(192, 256), scale_range=(0.85, 1.2), plateau_every=200, plateau_patience=3,
-              log_every=20, checkpoint_every=250, eval_every=1000, eval_images=100)
-_LATE = dict(data="synth_tab_touch3", input_hw=(288, 448), estimator_skips=(16, 8, 4), w_heatmap_peak=4.0,
-             steps=2000, lr=5e-4, warmup_steps=100, decay_steps=(1400, 1800))
+COMMON = dict(
+    batch_size=8,
+    crop_hw=(192, 256),
+    scale_range=(0.85, 1.2),
+    plateau_every=200,
+    plateau_patience=3,
+    log_every=20,
+    checkpoint_every=250,
+    eval_every=1000,
+    eval_images=100,
+)
+_LATE = dict(
+    data="synth_tab_touch3",
+    input_hw=(288, 448),
+    estimator_skips=(16, 8, 4),
+    w_heatmap_peak=4.0,
+    steps=2000,
+    lr=5e-4,
+    warmup_steps=100,
+    decay_steps=(1400, 1800),
+)
 STAGES = {
-    "stage01": dict(data="synth_tab", init=None, steps=7000, lr=8e-3, warmup_steps=300, decay_steps=(4750, 5400),
-                    seed=0, fit_robot_length=False),
-    "stage02": dict(data="synth_tab_touch", init="stage01", steps=6000, lr=3e-3, warmup_steps=200,
-                    decay_steps=(3800, 5000), seed=1),
-    "stage03": dict(data="synth_tab_touch2", init="stage02", steps=4000, lr=1.5e-3, warmup_steps=150,
-                    decay_steps=(2600, 3500), seed=2),
-    "stage04": dict(data="synth_tab_touch2", init="stage03", w_heatmap_peak=4.0, steps=3000, lr=1e-3,
-                    warmup_steps=100, decay_steps=(2000, 2600), seed=3),
-    "stage05": dict(data="synth_tab_touch3", init="stage04", w_heatmap_peak=4.0, steps=2500, lr=8e-4,
-                    warmup_steps=100, decay_steps=(1700, 2200), seed=5),
+    "stage01": dict(
+        data="synth_tab",
+        init=None,
+        steps=7000,
+        lr=8e-3,
+        warmup_steps=300,
+        decay_steps=(4750, 5400),
+        seed=0,
+        fit_robot_length=False,
+    ),
+    "stage02": dict(
+        data="synth_tab_touch", init="stage01", steps=6000, lr=3e-3, warmup_steps=200, decay_steps=(3800, 5000), seed=1
+    ),
+    "stage03": dict(
+        data="synth_tab_touch2",
+        init="stage02",
+        steps=4000,
+        lr=1.5e-3,
+        warmup_steps=150,
+        decay_steps=(2600, 3500),
+        seed=2,
+    ),
+    "stage04": dict(
+        data="synth_tab_touch2",
+        init="stage03",
+        w_heatmap_peak=4.0,
+        steps=3000,
+        lr=1e-3,
+        warmup_steps=100,
+        decay_steps=(2000, 2600),
+        seed=3,
+    ),
+    "stage05": dict(
+        data="synth_tab_touch3",
+        init="stage04",
+        w_heatmap_peak=4.0,
+        steps=2500,
+        lr=8e-4,
+        warmup_steps=100,
+        decay_steps=(1700, 2200),
+        seed=5,
+    ),
     "stage09": dict(_LATE, init="stage05@448", seed=6),
     "stage10": dict(_LATE, init="stage09", seed=10),
     "stage11": dict(_LATE, init="stage10", seed=11),
@@ -118,11 +176,19 @@ def stage_config(name: str, workdir: Path, tiny: bool = False):
     model = dataclasses.replace(PRESETS["cpu"], **{k: s.pop(k) for k in ("input_hw", "estimator_skips") if k in s})
     loss = LossConfig(w_heatmap_peak=s.pop("w_heatmap_peak", 0.0))
     data, init = s.pop("data"), s.pop("init")
-    cfg = TrainConfig(model=model, loss=loss, data=str(workdir / "data" / data), init_from=weights_of(workdir, init),
-                      **COMMON, **s)
+    cfg = TrainConfig(
+        model=model, loss=loss, data=str(workdir / "data" / data), init_from=weights_of(workdir, init), **COMMON, **s
+    )
     if tiny:
-        cfg = cfg.replace(model=dataclasses.replace(cfg.model, backbone="tiny"), steps=TINY["steps"],
-                          decay_steps=(), warmup_steps=1, checkpoint_every=1, log_every=1, batch_size=4)
+        cfg = cfg.replace(
+            model=dataclasses.replace(cfg.model, backbone="tiny"),
+            steps=TINY["steps"],
+            decay_steps=(),
+            warmup_steps=1,
+            checkpoint_every=1,
+            log_every=1,
+            batch_size=4,
+        )
     return cfg
 
 
@@ -142,16 +208,48 @@ def dataset_steps(workdir: Path, names, tiny: bool = False) -> list[Step]:
             if tiny:
                 n_train, n_test = TINY["images"], TINY["test_images"] if n_test else 0
             split = out / ("testing/testImages.json" if n_test else "training/trainImages.json")
-            steps.append(Step(d, split, cmd=[*FISHJAX, "synth", "--out", str(out), "--seed", str(seed),
-                                              "--train-images", str(n_train), "--test-images", str(n_test),
-                                              "--train-frames", "0", "--test-frames", "0"],
-                              what=f"seed {seed}: {n_train} training stills, {n_test} test stills"))
+            steps.append(
+                Step(
+                    d,
+                    split,
+                    cmd=[
+                        *FISHJAX,
+                        "synth",
+                        "--out",
+                        str(out),
+                        "--seed",
+                        str(seed),
+                        "--train-images",
+                        str(n_train),
+                        "--test-images",
+                        str(n_test),
+                        "--train-frames",
+                        "0",
+                        "--test-frames",
+                        "0",
+                    ],
+                    what=f"seed {seed}: {n_train} training stills, {n_test} test stills",
+                )
+            )
         else:
             extra = [str(workdir / "data" / e) for e in TOUCHING[d]]
-            steps.append(Step(d, out / "training" / "trainImages.json",
-                              cmd=[*PY, str(HERE / "touching_set.py"), "--base", str(workdir / "data" / "synth_tab"),
-                                   "--extra", *extra, "--out", str(out)],
-                              what="synth_tab's stills + the touching stills of " + ", ".join(TOUCHING[d])))
+            steps.append(
+                Step(
+                    d,
+                    out / "training" / "trainImages.json",
+                    cmd=[
+                        *PY,
+                        str(HERE / "touching_set.py"),
+                        "--base",
+                        str(workdir / "data" / "synth_tab"),
+                        "--extra",
+                        *extra,
+                        "--out",
+                        str(out),
+                    ],
+                    what="synth_tab's stills + the touching stills of " + ", ".join(TOUCHING[d]),
+                )
+            )
     return steps
 
 
@@ -161,27 +259,60 @@ def steps_for(workdir: Path, tiny: bool = False) -> list[Step]:
     for name, s in STAGES.items():
         cfg = stage_config(name, workdir, tiny)
         base = stage_config("stage01", workdir, tiny)
-        diff = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)
-                if f.name not in ("data", "init_from", "model", "loss", "fit_robot_length")
-                and getattr(cfg, f.name) != getattr(base, f.name)}
+        diff = {
+            f.name: getattr(cfg, f.name)
+            for f in dataclasses.fields(cfg)
+            if f.name not in ("data", "init_from", "model", "loss", "fit_robot_length")
+            and getattr(cfg, f.name) != getattr(base, f.name)
+        }
         if name == "stage01":  # the settings every later stage changes
-            diff = {k: getattr(cfg, k) for k in ("steps", "lr", "warmup_steps", "decay_steps", "seed", "batch_size",
-                                                 "crop_hw", "scale_range")}
-        beyond = {"input_hw": (cfg.model.input_hw, base.model.input_hw),
-                  "estimator_skips": (cfg.model.estimator_skips, ()), "w_heatmap_peak": (cfg.loss.w_heatmap_peak, 0.0)}
+            diff = {
+                k: getattr(cfg, k)
+                for k in ("steps", "lr", "warmup_steps", "decay_steps", "seed", "batch_size", "crop_hw", "scale_range")
+            }
+        beyond = {
+            "input_hw": (cfg.model.input_hw, base.model.input_hw),
+            "estimator_skips": (cfg.model.estimator_skips, ()),
+            "w_heatmap_peak": (cfg.loss.w_heatmap_peak, 0.0),
+        }
         extra = [f"{k}={v}" for k, (v, v0) in beyond.items() if v != v0]
-        steps.append(Step(name, workdir / "runs" / name / "tab_weights.msgpack",
-                          cmd=[*PY, str(Path(__file__).resolve()), "--workdir", str(workdir), "--stage", name, *flag],
-                          what=f"data {s['data']}, from {s['init'] or 'random weights (cpu preset)'}: "
-                               + ", ".join(extra + [f"{k}={v}" for k, v in diff.items()])))
+        steps.append(
+            Step(
+                name,
+                workdir / "runs" / name / "tab_weights.msgpack",
+                cmd=[*PY, str(Path(__file__).resolve()), "--workdir", str(workdir), "--stage", name, *flag],
+                what=f"data {s['data']}, from {s['init'] or 'random weights (cpu preset)'}: "
+                + ", ".join(extra + [f"{k}={v}" for k, v in diff.items()]),
+            )
+        )
         if name == "stage05":
             src = workdir / "runs" / "stage05" / "tab_weights.msgpack"
-            steps.append(Step("stage05@448", workdir / "runs" / "stage05" / "tab_weights_448.msgpack",
-                              cmd=[*PY, str(HERE / "export_at_input.py"), "--weights", str(src),
-                                   "--input-hw", "288", "448", "--out", str(src.with_name("tab_weights_448.msgpack"))],
-                              what="stage 5 run at 448x288 (anchors and robot length x 448/416)"))
-    steps.append(Step("export", workdir / "tab.msgpack", what=f"copy W/runs/{FINAL}/tab_weights.msgpack",
-                      fn=copy(workdir / "runs" / FINAL / "tab_weights.msgpack", workdir / "tab.msgpack")))
+            steps.append(
+                Step(
+                    "stage05@448",
+                    workdir / "runs" / "stage05" / "tab_weights_448.msgpack",
+                    cmd=[
+                        *PY,
+                        str(HERE / "export_at_input.py"),
+                        "--weights",
+                        str(src),
+                        "--input-hw",
+                        "288",
+                        "448",
+                        "--out",
+                        str(src.with_name("tab_weights_448.msgpack")),
+                    ],
+                    what="stage 5 run at 448x288 (anchors and robot length x 448/416)",
+                )
+            )
+    steps.append(
+        Step(
+            "export",
+            workdir / "tab.msgpack",
+            what=f"copy W/runs/{FINAL}/tab_weights.msgpack",
+            fn=copy(workdir / "runs" / FINAL / "tab_weights.msgpack", workdir / "tab.msgpack"),
+        )
+    )
     return steps
 
 
@@ -203,8 +334,13 @@ def main(argv=None) -> int:
     p.add_argument("--until", default=None, metavar="STEP", help="stop after this step (a name --dry-run prints)")
     p.add_argument("--stage", default=None, choices=sorted(STAGES), help="train this one stage (its init must exist)")
     p.add_argument("--tiny", action="store_true", help="tiny datasets, backbone and runs: checks the recipe")
-    p.add_argument("--code", default=None, metavar="DIR", help="run the steps with the fishjax of this checkout "
-                   "(e.g. a git worktree of the commit the bundled files were made with)")
+    p.add_argument(
+        "--code",
+        default=None,
+        metavar="DIR",
+        help="run the steps with the fishjax of this checkout "
+        "(e.g. a git worktree of the commit the bundled files were made with)",
+    )
     a = p.parse_args(argv)
     workdir = a.workdir.absolute()
     if a.stage:

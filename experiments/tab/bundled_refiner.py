@@ -43,12 +43,30 @@ def steps_for(workdir: Path, tiny: bool = False) -> list[Step]:
     steps = dataset_steps(workdir, ["synth_tab_touch5"], tiny)
     run_dir = workdir / "runs" / "refiner"
     small = ["--steps", "2", "--max-images", "8", "--batch", "16"] if tiny else []
-    steps.append(Step("refiner", run_dir / "refiner.msgpack",
-                      cmd=[*PY, str(HERE / "train_refiner.py"), "--data", str(workdir / "data" / "synth_tab_touch5"),
-                           "--workdir", str(run_dir), *small],
-                      what="8000 steps of 256 patches (train_refiner.py's defaults)" if not tiny else "2 steps"))
-    steps.append(Step("export", workdir / "refiner.msgpack", what="copy W/runs/refiner/refiner.msgpack",
-                      fn=copy(run_dir / "refiner.msgpack", workdir / "refiner.msgpack")))
+    steps.append(
+        Step(
+            "refiner",
+            run_dir / "refiner.msgpack",
+            cmd=[
+                *PY,
+                str(HERE / "train_refiner.py"),
+                "--data",
+                str(workdir / "data" / "synth_tab_touch5"),
+                "--workdir",
+                str(run_dir),
+                *small,
+            ],
+            what="8000 steps of 256 patches (train_refiner.py's defaults)" if not tiny else "2 steps",
+        )
+    )
+    steps.append(
+        Step(
+            "export",
+            workdir / "refiner.msgpack",
+            what="copy W/runs/refiner/refiner.msgpack",
+            fn=copy(run_dir / "refiner.msgpack", workdir / "refiner.msgpack"),
+        )
+    )
     return steps
 
 
@@ -58,8 +76,13 @@ def main(argv=None) -> int:
     p.add_argument("--dry-run", action="store_true", help="print the steps and their commands, run nothing")
     p.add_argument("--until", default=None, metavar="STEP", help="stop after this step (a name --dry-run prints)")
     p.add_argument("--tiny", action="store_true", help="tiny datasets and run: checks the recipe")
-    p.add_argument("--code", default=None, metavar="DIR", help="run the steps with the fishjax of this checkout "
-                   "(e.g. a git worktree of the commit the bundled files were made with)")
+    p.add_argument(
+        "--code",
+        default=None,
+        metavar="DIR",
+        help="run the steps with the fishjax of this checkout "
+        "(e.g. a git worktree of the commit the bundled files were made with)",
+    )
     a = p.parse_args(argv)
     workdir = a.workdir.absolute()
     rc = run(steps_for(workdir, a.tiny), a.dry_run, a.until, env=code_env(a.code))

@@ -27,12 +27,14 @@ TOUCH_PX = 14.0
 def segment_distance(p0, p1, q0, q1) -> float:
     """Shortest distance between 2D segments p0-p1 and q0-q1 (no intersection test needed for
     touching: crossing midlines are < TOUCH_PX apart at their ends' projections or cross)."""
+
     def point_seg(p, a, b):
         ab = b - a
         t = np.clip(np.dot(p - a, ab) / max(np.dot(ab, ab), 1e-9), 0, 1)
         return float(np.linalg.norm(p - (a + t * ab)))
 
     d = min(point_seg(p0, q0, q1), point_seg(p1, q0, q1), point_seg(q0, p0, p1), point_seg(q1, p0, p1))
+
     # proper crossing
     def orient(a, b, c):
         return np.sign((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
@@ -49,23 +51,29 @@ def touching_images(coco) -> set:
         kps = s.keypoints
         for i in range(len(kps)):
             for j in range(i + 1, len(kps)):
-                segs_i = [(kps[i, a, :2], kps[i, a + 1, :2]) for a in range(2) if kps[i, a, 2] > 0 and kps[i, a + 1, 2] > 0]
-                segs_j = [(kps[j, a, :2], kps[j, a + 1, :2]) for a in range(2) if kps[j, a, 2] > 0 and kps[j, a + 1, 2] > 0]
+                segs_i = [
+                    (kps[i, a, :2], kps[i, a + 1, :2]) for a in range(2) if kps[i, a, 2] > 0 and kps[i, a + 1, 2] > 0
+                ]
+                segs_j = [
+                    (kps[j, a, :2], kps[j, a + 1, :2]) for a in range(2) if kps[j, a, 2] > 0 and kps[j, a + 1, 2] > 0
+                ]
                 if any(segment_distance(*a, *b) < TOUCH_PX for a in segs_i for b in segs_j):
                     out.add(s.image_id)
     return out
 
 
-def score(weights, data, offsets: bool = True, flip: bool = False, robot_length: float | None = None,
-          refine=False) -> dict:
+def score(
+    weights, data, offsets: bool = True, flip: bool = False, robot_length: float | None = None, refine=False
+) -> dict:
     from fishjax.data import load_split
     from fishjax.eval import evaluate_pose
     from fishjax.tab.predict import ParseConfig, Predictor
 
     coco = load_split(data, "testImages")
     frame_wh = (coco.samples[0].width, coco.samples[0].height)
-    predictor = Predictor.from_file(weights, ParseConfig(offsets=offsets), flip=flip, robot_length=robot_length,
-                                    frame_wh=frame_wh, refine=refine)
+    predictor = Predictor.from_file(
+        weights, ParseConfig(offsets=offsets), flip=flip, robot_length=robot_length, frame_wh=frame_wh, refine=refine
+    )
     results = predictor.predict_coco(coco)
     touching = touching_images(coco)
     apart = {s.image_id for s in coco.samples} - touching
@@ -106,15 +114,14 @@ def real_overlays(weights, out_path, flip: bool = False, robot_length: float | N
     for f in files:
         img = cv2.imread(str(f))
         robots = predictor.predict_images([img])[0]
-        found.append({"file": f.name, "robots": len(robots),
-                      "scores": [round(r["score"], 2) for r in robots]})
+        found.append({"file": f.name, "robots": len(robots), "scores": [round(r["score"], 2) for r in robots]})
         tile = draw(img, robots)
         cv2.putText(tile, f"{f.name}: {len(robots)} robots", (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 2)
         tiles.append(cv2.resize(tile, (752, 480)))
     if tiles:
         while len(tiles) % 2:
             tiles.append(np.zeros_like(tiles[0]))
-        grid = np.vstack([np.hstack(tiles[i:i + 2]) for i in range(0, len(tiles), 2)])
+        grid = np.vstack([np.hstack(tiles[i : i + 2]) for i in range(0, len(tiles), 2)])
         Path(out_path).parent.mkdir(parents=True, exist_ok=True)
         cv2.imwrite(str(out_path), grid, [cv2.IMWRITE_JPEG_QUALITY, 85])
     return found
@@ -126,31 +133,54 @@ def main() -> int:
     p.add_argument("--data", default=str(ROOT / "data" / "synth_eval"))
     p.add_argument("--name", default=None, help="results name (default: the weights file's stem)")
     p.add_argument("--no-real", action="store_true")
-    p.add_argument("--no-offsets", action="store_true",
-                   help="a model with an offset head: place peaks by the heatmap fit instead (its ablation)")
+    p.add_argument(
+        "--no-offsets",
+        action="store_true",
+        help="a model with an offset head: place peaks by the heatmap fit instead (its ablation)",
+    )
     p.add_argument("--flip", action="store_true", help="flip averaging (fishjax predict --flip)")
-    p.add_argument("--robot-length", type=float, default=None, metavar="PX",
-                   help="the robots' head-body-tail length in the test frames (fishjax predict --robot-length)")
-    p.add_argument("--refine", nargs="?", const=True, default=False, metavar="REFINER",
-                   help="move the parts with the keypoint refiner (fishjax predict --refine): the bundled one, "
-                        "or the file given")
-    p.add_argument("--real-out", default=None,
-                   help="the real frames' overlay image (default docs/real_overlays.jpg, _flip.jpg with --flip)")
+    p.add_argument(
+        "--robot-length",
+        type=float,
+        default=None,
+        metavar="PX",
+        help="the robots' head-body-tail length in the test frames (fishjax predict --robot-length)",
+    )
+    p.add_argument(
+        "--refine",
+        nargs="?",
+        const=True,
+        default=False,
+        metavar="REFINER",
+        help="move the parts with the keypoint refiner (fishjax predict --refine): the bundled one, or the file given",
+    )
+    p.add_argument(
+        "--real-out",
+        default=None,
+        help="the real frames' overlay image (default docs/real_overlays.jpg, _flip.jpg with --flip)",
+    )
     args = p.parse_args()
     from fishjax.runtime import enable_compilation_cache
 
     enable_compilation_cache()
     suffix = ("_flip" if args.flip else "") + ("_refiner" if args.refine else "")
     name = args.name or Path(args.weights).stem + suffix
-    result = score(args.weights, args.data, offsets=not args.no_offsets, flip=args.flip, robot_length=args.robot_length,
-                   refine=args.refine)
+    result = score(
+        args.weights,
+        args.data,
+        offsets=not args.no_offsets,
+        flip=args.flip,
+        robot_length=args.robot_length,
+        refine=args.refine,
+    )
     result["flip"] = args.flip
     result["refine"] = args.refine
     result["robot_length"] = args.robot_length
     if not args.no_real:
         real_out = args.real_out or ROOT / "docs" / f"real_overlays{suffix}.jpg"
-        result["real"] = real_overlays(args.weights, real_out, flip=args.flip, robot_length=args.robot_length,
-                                       refine=args.refine)
+        result["real"] = real_overlays(
+            args.weights, real_out, flip=args.flip, robot_length=args.robot_length, refine=args.refine
+        )
     out = ROOT / "experiments" / "tab" / "results" / f"eval_{name}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1))

@@ -27,8 +27,11 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--weights", default=str(ROOT / "fishjax" / "weights" / "tab.msgpack"),
-                   help="a TAB weights file or training workdir (default: the bundled weights)")
+    p.add_argument(
+        "--weights",
+        default=str(ROOT / "fishjax" / "weights" / "tab.msgpack"),
+        help="a TAB weights file or training workdir (default: the bundled weights)",
+    )
     p.add_argument("--input-hw", type=int, nargs=2, required=True, metavar=("H", "W"))
     p.add_argument("--out", required=True)
     args = p.parse_args()
@@ -39,8 +42,10 @@ def main() -> int:
     scaled = at_input_size(model_cfg, args.input_hw)
     state = types.SimpleNamespace(params=variables["params"], batch_stats=variables["batch_stats"])
     out = export_weights(state, scaled, args.out)
-    print(f"{args.weights} ({model_cfg.input_hw[1]}x{model_cfg.input_hw[0]}) -> {out} "
-          f"({scaled.input_hw[1]}x{scaled.input_hw[0]}, robot length {scaled.robot_length_px:.1f} px)")
+    print(
+        f"{args.weights} ({model_cfg.input_hw[1]}x{model_cfg.input_hw[0]}) -> {out} "
+        f"({scaled.input_hw[1]}x{scaled.input_hw[0]}, robot length {scaled.robot_length_px:.1f} px)"
+    )
     return 0
 
 

@@ -30,4 +30,5 @@ def get_config():
     bundled = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bundled)
     return bundled.stage_config("stage13", Path(".")).replace(
-        model=None, init_from="bundled", match_robot_length=True, data="data/mine", seed=18)
+        model=None, init_from="bundled", match_robot_length=True, data="data/mine", seed=18
+    )

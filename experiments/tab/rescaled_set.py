@@ -26,7 +26,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-SPLITS = (("training", "trainImages"), ("testing", "testImages"), ("training", "trainVideos"), ("testing", "testVideos"))
+SPLITS = (
+    ("training", "trainImages"),
+    ("testing", "testImages"),
+    ("training", "trainVideos"),
+    ("testing", "testVideos"),
+)
 
 
 def shrink(img: np.ndarray, scale: float) -> tuple[np.ndarray, tuple, tuple]:
@@ -35,11 +40,13 @@ def shrink(img: np.ndarray, scale: float) -> tuple[np.ndarray, tuple, tuple]:
     h, w = img.shape[:2]
     sw, sh = round(w * scale), round(h * scale)
     small = cv2.resize(img, (sw, sh), interpolation=cv2.INTER_AREA)
-    band = np.concatenate([img[:8].reshape(-1, 3), img[-8:].reshape(-1, 3), img[:, :8].reshape(-1, 3), img[:, -8:].reshape(-1, 3)])
+    band = np.concatenate(
+        [img[:8].reshape(-1, 3), img[-8:].reshape(-1, 3), img[:, :8].reshape(-1, 3), img[:, -8:].reshape(-1, 3)]
+    )
     out = np.empty_like(img)
     out[:] = band.mean(0).round().astype(np.uint8)
     x0, y0 = (w - sw) // 2, (h - sh) // 2
-    out[y0:y0 + sh, x0:x0 + sw] = small
+    out[y0 : y0 + sh, x0 : x0 + sw] = small
     # cv2.resize maps pixel centres: native x lands at (x + 0.5) * sw / w - 0.5, then shifted by x0
     sx, sy = sw / w, sh / h
     return out, (sx, x0 + 0.5 * sx - 0.5), (sy, y0 + 0.5 * sy - 0.5)
@@ -51,7 +58,7 @@ def enlarge(img: np.ndarray, scale: float) -> tuple[np.ndarray, tuple, tuple]:
     h, w = img.shape[:2]
     cw, ch = round(w / scale), round(h / scale)
     x0, y0 = (w - cw) // 2, (h - ch) // 2
-    big = cv2.resize(img[y0:y0 + ch, x0:x0 + cw], (w, h), interpolation=cv2.INTER_LINEAR)
+    big = cv2.resize(img[y0 : y0 + ch, x0 : x0 + cw], (w, h), interpolation=cv2.INTER_LINEAR)
     sx, sy = w / cw, h / ch
     return big, (sx, (0.5 - x0) * sx - 0.5), (sy, (0.5 - y0) * sy - 0.5)
 
@@ -97,8 +104,12 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--src", required=True, help="dataset root (training/, testing/)")
     p.add_argument("--out", required=True)
-    p.add_argument("--scale", type=float, required=True,
-                   help="robots' size factor: < 1 shrinks the frame into a band of floor, > 1 enlarges its centre")
+    p.add_argument(
+        "--scale",
+        type=float,
+        required=True,
+        help="robots' size factor: < 1 shrinks the frame into a band of floor, > 1 enlarges its centre",
+    )
     args = p.parse_args()
     if not 0 < args.scale <= 2:
         p.error(f"--scale must be in (0, 2], got {args.scale}")

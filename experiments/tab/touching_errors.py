@@ -57,7 +57,9 @@ def categories(samples, robots_per_image) -> Counter:
                     continue
                 if np.allclose(p[k, :2], p[1, :2]) and p[k, 2] == 0:
                     kind = "missing (reported at the body)"
-                elif any(np.linalg.norm(p[k, :2] - h[k, :2]) <= OFF_PX for h in s.keypoints if h is not g and h[k, 2] > 0):
+                elif any(
+                    np.linalg.norm(p[k, :2] - h[k, :2]) <= OFF_PX for h in s.keypoints if h is not g and h[k, 2] > 0
+                ):
                     kind = "on another robot's part"
                 else:
                     kind = f"within {NEAR_PX:.0f} px" if e <= NEAR_PX else "further off"
@@ -104,9 +106,14 @@ def peak_misses(predictor, samples, forwards) -> dict:
         for src, o in maps.items():
             m, off = o["heatmaps"][0], o["offsets"][0] if "offsets" in o else None
             for k in range(3):
-                peaks = hm_ops.find_peaks(m[..., k], pc.peak_threshold, 1, mc.heatmap_stride,
-                                          offsets=None if off is None else off[..., 2 * k : 2 * k + 2],
-                                          residual=mc.offset_residual)
+                peaks = hm_ops.find_peaks(
+                    m[..., k],
+                    pc.peak_threshold,
+                    1,
+                    mc.heatmap_stride,
+                    offsets=None if off is None else off[..., 2 * k : 2 * k + 2],
+                    residual=mc.offset_residual,
+                )
                 xy = lb.to_native(peaks[:, :2]) if len(peaks) else np.zeros((0, 2))
                 for r in g[g[:, k, 2] > 0]:
                     far[src, k].append(not len(xy) or np.linalg.norm(xy - r[k, :2], axis=1).min() > OFF_PX)
@@ -123,8 +130,11 @@ def target_outputs(predictor, outputs, sample, lb) -> dict:
     g = np.asarray(sample.keypoints, float).copy()
     g[..., :2] = lb.to_net(g[..., :2])
     mask, hw = np.ones((1, len(g)), bool), outputs["heatmaps"].shape[1:3]
-    targets = dict(outputs, heatmaps=hm_ops.keypoint_heatmaps(g[None], mask, hw, stride, lc.heatmap_sigma_px),
-                   pafs=hm_ops.paf_targets(g[None], mask, hw, stride, lc.paf_width_px))
+    targets = dict(
+        outputs,
+        heatmaps=hm_ops.keypoint_heatmaps(g[None], mask, hw, stride, lc.heatmap_sigma_px),
+        pafs=hm_ops.paf_targets(g[None], mask, hw, stride, lc.paf_width_px),
+    )
     if "offsets" in outputs:
         targets["offsets"] = hm_ops.keypoint_offsets(g[None], mask, hw, stride, lc.offset_radius)[0]
         if predictor.model_cfg.offset_residual:  # the corrections that make the fit of the target maps exact
@@ -183,16 +193,26 @@ def main() -> None:
     robots = [predictor.parse(outputs, 0, lb) for outputs, lb in forwards]
     print(f"{len(samples)} touching frames")
     apart = [s for s in coco.samples if s.image_id not in touch]
-    misses = {"touching": peak_misses(predictor, samples, forwards),
-              "apart": peak_misses(predictor, apart, forward_all(predictor, [cv2.imread(str(s.path)) for s in apart]))}
+    misses = {
+        "touching": peak_misses(predictor, samples, forwards),
+        "apart": peak_misses(predictor, apart, forward_all(predictor, [cv2.imread(str(s.path)) for s in apart])),
+    }
     for frames, m in misses.items():
-        print(f"{frames} frames, parts with no peak within {OFF_PX:.0f} px, network / target heatmaps: " + ", ".join(
-            f"{part} {m['network', part]:.3f} / {m['target', part]:.3f}" for part in ("head", "body", "tail")))
+        print(
+            f"{frames} frames, parts with no peak within {OFF_PX:.0f} px, network / target heatmaps: "
+            + ", ".join(
+                f"{part} {m['network', part]:.3f} / {m['target', part]:.3f}" for part in ("head", "body", "tail")
+            )
+        )
     for k, v in sorted(categories(samples, robots).items()):
         print(f"{v:5d}  {k}")
-    from_targets = [predictor.parse(target_outputs(predictor, o, s, lb), 0, lb) for s, (o, lb) in zip(samples, forwards)]
-    print(f"touching frames, error of the parts within {CONTACT_PX:.0f} px of another robot / the rest (native px, "
-          "median and share > 2 px; parsed from the network's heatmaps, then from the targets):")
+    from_targets = [
+        predictor.parse(target_outputs(predictor, o, s, lb), 0, lb) for s, (o, lb) in zip(samples, forwards)
+    ]
+    print(
+        f"touching frames, error of the parts within {CONTACT_PX:.0f} px of another robot / the rest (native px, "
+        "median and share > 2 px; parsed from the network's heatmaps, then from the targets):"
+    )
     sources = [("network", robots), ("target", from_targets)]
     if "offsets" in forwards[0][0]:  # an offset head: its peaks against the heatmap fit's, same outputs
         from dataclasses import replace
@@ -203,8 +223,10 @@ def main() -> None:
         e = part_errors(samples, rs)
         for k, part in enumerate(("head", "body", "tail")):
             near, rest = e[(e[:, 1] == k) & (e[:, 0] == 1), 2], e[(e[:, 1] == k) & (e[:, 0] == 0), 2]
-            print(f"  {src:7s} {part}: near {np.median(near):.2f} px, {np.mean(near > 2):.3f} (n {len(near)}); "
-                  f"rest {np.median(rest):.2f} px, {np.mean(rest > 2):.3f} (n {len(rest)})")
+            print(
+                f"  {src:7s} {part}: near {np.median(near):.2f} px, {np.mean(near > 2):.3f} (n {len(near)}); "
+                f"rest {np.median(rest):.2f} px, {np.mean(rest > 2):.3f} (n {len(rest)})"
+            )
     results = [r for s, rs in zip(samples, robots) for r in to_coco_results(s.image_id, rs)]
     by_id = {s.image_id: s for s in samples}
     oracle = [dict(r, score=best_oks(r, by_id[r["image_id"]])) for r in results]

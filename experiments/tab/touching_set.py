@@ -41,9 +41,16 @@ def merge(sources: list[tuple[Path, set | None]], out: Path) -> dict:
         for a in data["annotations"]:
             if a["image_id"] in new_id:
                 annotations.append({**a, "id": len(annotations) + 1, "image_id": new_id[a["image_id"]]})
-    (out / "training" / "trainImages.json").write_text(json.dumps(
-        {"info": {"description": "touching-oversampled union: " + ", ".join(str(r) for r, _ in sources)},
-         "images": images, "annotations": annotations, "categories": categories}))
+    (out / "training" / "trainImages.json").write_text(
+        json.dumps(
+            {
+                "info": {"description": "touching-oversampled union: " + ", ".join(str(r) for r, _ in sources)},
+                "images": images,
+                "annotations": annotations,
+                "categories": categories,
+            }
+        )
+    )
     return {"images": len(images), "annotations": len(annotations)}
 
 

@@ -29,7 +29,9 @@ def main(argv=None) -> int:
     from fishjax.ops.grouping import fit_robot_length
     from fishjax.tab.refine import PatchSampling, RefinerTrainConfig, sample_patches, save_refiner, train_refiner
 
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--data", required=True, help="dataset root with training/trainImages.json")
     ap.add_argument("--workdir", required=True)
     ap.add_argument("--steps", type=int, default=RefinerTrainConfig.steps)
@@ -48,10 +50,15 @@ def main(argv=None) -> int:
     print(f"{len(data['kind'])} patches from {len(samples)} stills in {time.time() - t0:.0f} s", file=sys.stderr)
     params = train_refiner(data, cfg, workdir=a.workdir)
     kps = np.concatenate([s.keypoints for s in samples])
-    meta = {"train": asdict(cfg), "sampling": asdict(sampling), "data": str(a.data), "images": len(samples),
-            "patches": int(len(data["kind"])),
-            # native px; `Refiner.from_file(robot_length=...)` scales patches for robots of another size
-            "robot_length_px": round(fit_robot_length(kps[..., :2], kps[..., 2] > 0), 2)}
+    meta = {
+        "train": asdict(cfg),
+        "sampling": asdict(sampling),
+        "data": str(a.data),
+        "images": len(samples),
+        "patches": int(len(data["kind"])),
+        # native px; `Refiner.from_file(robot_length=...)` scales patches for robots of another size
+        "robot_length_px": round(fit_robot_length(kps[..., :2], kps[..., 2] > 0), 2),
+    }
     out = Path(a.workdir) / "refiner.msgpack"
     save_refiner(params, out, meta)
     print(json.dumps({"weights": str(out), **meta}))

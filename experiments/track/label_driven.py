@@ -41,31 +41,58 @@ def main():
     rows = []
     merge_on = TrackerConfig().merge_px
     cases = [  # (noise px, flip prob, miss prob, iol, robots, detector merge px, tracker merge px)
-        (0.0, 0.0, 0.0, "iol_t30", 5, 0, merge_on), (1.0, 0.0, 0.0, "iol_t30", 5, 0, merge_on),
-        (2.0, 0.0, 0.0, "iol_t30", 5, 0, merge_on), (1.0, 0.1, 0.1, "iol_t30", 5, 0, merge_on),
-        (1.0, 0.1, 0.1, "iol_t30", None, 0, merge_on), (1.0, 0.1, 0.1, "kalman", 5, 0, merge_on),
-        (2.0, 0.2, 0.2, "iol_t30", 5, 0, merge_on), (2.0, 0.2, 0.2, "kalman", 5, 0, merge_on),
-        (1.0, 0.0, 0.0, "iol_t30", 5, 20, merge_on), (1.0, 0.0, 0.0, "iol_t30", None, 20, merge_on),
-        (1.0, 0.1, 0.1, "iol_t30", 5, 20, merge_on), (1.0, 0.0, 0.0, "iol_t30", 5, 20, 0.0),
+        (0.0, 0.0, 0.0, "iol_t30", 5, 0, merge_on),
+        (1.0, 0.0, 0.0, "iol_t30", 5, 0, merge_on),
+        (2.0, 0.0, 0.0, "iol_t30", 5, 0, merge_on),
+        (1.0, 0.1, 0.1, "iol_t30", 5, 0, merge_on),
+        (1.0, 0.1, 0.1, "iol_t30", None, 0, merge_on),
+        (1.0, 0.1, 0.1, "kalman", 5, 0, merge_on),
+        (2.0, 0.2, 0.2, "iol_t30", 5, 0, merge_on),
+        (2.0, 0.2, 0.2, "kalman", 5, 0, merge_on),
+        (1.0, 0.0, 0.0, "iol_t30", 5, 20, merge_on),
+        (1.0, 0.0, 0.0, "iol_t30", None, 20, merge_on),
+        (1.0, 0.1, 0.1, "iol_t30", 5, 20, merge_on),
+        (1.0, 0.0, 0.0, "iol_t30", 5, 20, 0.0),
     ]
     with tempfile.TemporaryDirectory() as tmp:
         for noise, flip, miss, iol, robots, merge_px, tracker_merge_px in cases:
-            det = LabelDetector(coco, noise_px=noise, flip_prob=flip, miss_prob=miss, seed=0, merge_px=merge_px,
-                                merge_pull=0.5)
-            tracker = build_tracker(iol=iol, cfg=TrackerConfig(robots=robots, merge_px=tracker_merge_px),
-                                    detector=det)
+            det = LabelDetector(
+                coco, noise_px=noise, flip_prob=flip, miss_prob=miss, seed=0, merge_px=merge_px, merge_pull=0.5
+            )
+            tracker = build_tracker(iol=iol, cfg=TrackerConfig(robots=robots, merge_px=tracker_merge_px), detector=det)
             t0 = time.perf_counter()
             s = track_source(args.gt, Path(tmp) / "t.csv", tracker, progress=False)
             r = evaluate_tracks(args.gt, Path(tmp) / "t.csv")
-            row = {"noise_px": noise, "flip_prob": flip, "miss_prob": miss, "iol": iol,
-                   "mode": "exactly-N" if robots else "N unknown", "merge_px": merge_px,
-                   "tracker_merge_px": tracker_merge_px, "merged_frames": len(det.merged_frames),
-                   "merge_events": s["merge_events"],
-                   **{k: r[k] for k in ("mota", "idf1", "id_switches", "num_misses", "num_false_positives",
-                                        "rmse_head", "rmse_body", "rmse_tail")},
-                   "roi_share": s["roi_share"], "flips_injected": det.flips_injected,
-                   "flips_corrected": s["flips_corrected"], "track_flips": s["track_flips"],
-                   "identities": s["identities"], "wall_s": round(time.perf_counter() - t0, 1)}
+            row = {
+                "noise_px": noise,
+                "flip_prob": flip,
+                "miss_prob": miss,
+                "iol": iol,
+                "mode": "exactly-N" if robots else "N unknown",
+                "merge_px": merge_px,
+                "tracker_merge_px": tracker_merge_px,
+                "merged_frames": len(det.merged_frames),
+                "merge_events": s["merge_events"],
+                **{
+                    k: r[k]
+                    for k in (
+                        "mota",
+                        "idf1",
+                        "id_switches",
+                        "num_misses",
+                        "num_false_positives",
+                        "rmse_head",
+                        "rmse_body",
+                        "rmse_tail",
+                    )
+                },
+                "roi_share": s["roi_share"],
+                "flips_injected": det.flips_injected,
+                "flips_corrected": s["flips_corrected"],
+                "track_flips": s["track_flips"],
+                "identities": s["identities"],
+                "wall_s": round(time.perf_counter() - t0, 1),
+            }
             print(json.dumps(row), flush=True)
             rows.append(row)
     Path(args.out).write_text(json.dumps({"gt": args.gt, "rows": rows}, indent=1))

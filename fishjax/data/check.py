@@ -89,8 +89,12 @@ def track_report(samples) -> dict:
     for s in frames:
         if s.video != prev_video:
             last = {}
-        consecutive = s.video == prev_video and s.frame_index is not None and prev_index is not None \
+        consecutive = (
+            s.video == prev_video
+            and s.frame_index is not None
+            and prev_index is not None
             and s.frame_index == prev_index + 1
+        )
         seen = {}
         for tid, kp in zip(s.track_ids.tolist(), s.keypoints):
             n_ids.add((s.video, tid))
@@ -119,8 +123,11 @@ def check_dataset(root, max_images: int | None = None) -> dict:
         except DatasetError:
             continue
         coco = load_coco(path, on_error="skip")
-        out[name] = {"summary": coco.summary(), "skipped": [list(map(str, s)) for s in coco.skipped],
-                     **check_split(coco, max_images)}
+        out[name] = {
+            "summary": coco.summary(),
+            "skipped": [list(map(str, s)) for s in coco.skipped],
+            **check_split(coco, max_images),
+        }
     if not out:
         find_split(root, "trainImages")  # raises with what was looked for and what exists
     return out

@@ -330,7 +330,9 @@ def _check_categories(json_path: Path, categories: list) -> set:
         # The order is what the rest of fishjax relies on, so a different order is an error,
         # while case and whitespace are not.
         if [str(n).strip().lower() for n in names] != list(KEYPOINT_NAMES):
-            raise DatasetError(json_path, record, f"bad category: keypoints must be {list(KEYPOINT_NAMES)}, got {names}")
+            raise DatasetError(
+                json_path, record, f"bad category: keypoints must be {list(KEYPOINT_NAMES)}, got {names}"
+            )
         ids.add(cat["id"])
     return ids
 
@@ -550,7 +552,9 @@ def read_image(sample: Sample) -> np.ndarray:
         raise DatasetError(sample.path, record, img)
     h, w = img.shape[:2]
     if (w, h) != (sample.width, sample.height):
-        raise DatasetError(sample.path, record, f"size {w}x{h} does not match the json's {sample.width}x{sample.height}")
+        raise DatasetError(
+            sample.path, record, f"size {w}x{h} does not match the json's {sample.width}x{sample.height}"
+        )
     return img
 
 
@@ -588,10 +592,19 @@ def find_split(root: str | Path, name: str) -> Path:
         tried.append(p)
         if p.is_file():
             return p
-    found = sorted(
-        {str(p.relative_to(root)) for base in _dataset_candidates(root) if base.is_dir() for p in base.glob("*/*.json")}
-        | {str(p.relative_to(root)) for p in root.glob("*.json")}
-    ) if root.is_dir() else []
+    found = (
+        sorted(
+            {
+                str(p.relative_to(root))
+                for base in _dataset_candidates(root)
+                if base.is_dir()
+                for p in base.glob("*/*.json")
+            }
+            | {str(p.relative_to(root)) for p in root.glob("*.json")}
+        )
+        if root.is_dir()
+        else []
+    )
     where = "folder does not exist" if not root.is_dir() else f"found: {found if found else 'no json files'}"
     raise DatasetError(root, f"split {name!r}", f"not found; looked for {[str(t) for t in tried]}; {where}")
 

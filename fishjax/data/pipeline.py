@@ -215,7 +215,9 @@ def hsv_lut(hue_shift: float, sat_gain: float, val_gain: float) -> np.ndarray:
     return np.stack([hue, sat, val], axis=-1).astype(np.uint8)[:, None, :]
 
 
-def hsv_jitter(img: np.ndarray, rng: np.random.Generator, amount: tuple[float, float, float] = HSV_JITTER) -> np.ndarray:
+def hsv_jitter(
+    img: np.ndarray, rng: np.random.Generator, amount: tuple[float, float, float] = HSV_JITTER
+) -> np.ndarray:
     """Random colour jitter of a BGR uint8 (H, W, 3) image; returns a new (H, W, 3) uint8 image.
 
     The paper's "H +-10 %, S +-20 %, V +-30 %" read as in the Keras YOLOv3 code of its time:
@@ -272,10 +274,17 @@ def load_example(
     img, kps, boxes = flip(img, sample.keypoints, sample.boxes, horizontal=hflip, vertical=vflip)
     areas = np.asarray(sample.areas, np.float64)
     if rng is not None and crop_wh is not None:
-        lb = _crop_letterbox(letterbox_params((img.shape[1], img.shape[0]), out_wh, align), kps, crop_wh,
-                             scale_range, rng)
-        img = cv2.warpAffine(img, lb.matrix, lb.out_wh, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                             borderValue=(PAD_VALUE,) * 3)
+        lb = _crop_letterbox(
+            letterbox_params((img.shape[1], img.shape[0]), out_wh, align), kps, crop_wh, scale_range, rng
+        )
+        img = cv2.warpAffine(
+            img,
+            lb.matrix,
+            lb.out_wh,
+            flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=(PAD_VALUE,) * 3,
+        )
     else:
         img, lb = letterbox(img, out_wh, align=align)
     if rng is not None:
@@ -402,8 +411,9 @@ def make_batches(
 
     def work(idx: int) -> dict:
         rng = _example_rng(seed, epoch, idx) if augment else None
-        return load_example(coco_set.samples[idx], rng, out_wh=out_wh, align=align, crop_wh=crop_wh,
-                            scale_range=scale_range)
+        return load_example(
+            coco_set.samples[idx], rng, out_wh=out_wh, align=align, crop_wh=crop_wh, scale_range=scale_range
+        )
 
     def assemble(indices: np.ndarray, examples: list[dict]) -> dict:
         nonlocal warned
@@ -449,6 +459,7 @@ def benchmark(coco_set: CocoSet, batch_size: int = 16, n_batches: int = 10, **kw
     One batch is drawn first as warm-up (thread start, first decodes); then ``n_batches`` batches
     are timed, cycling epochs if the set is small. Prints one JSON line with the numbers.
     """
+
     def stream():
         epoch = 0
         while True:
@@ -469,6 +480,14 @@ def benchmark(coco_set: CocoSet, batch_size: int = 16, n_batches: int = 10, **kw
         times.append(time.perf_counter() - t0)
     it.close()
     ips = batch_size * n_batches / sum(times)
-    print(json.dumps({"images_per_s": round(ips, 1), "batch_size": batch_size, "n_batches": n_batches,
-                      "median_batch_ms": round(1e3 * float(np.median(times)), 2)}))
+    print(
+        json.dumps(
+            {
+                "images_per_s": round(ips, 1),
+                "batch_size": batch_size,
+                "n_batches": n_batches,
+                "median_batch_ms": round(1e3 * float(np.median(times)), 2),
+            }
+        )
+    )
     return ips

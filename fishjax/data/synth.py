@@ -39,8 +39,13 @@ SPLITS = (  # (folder, name, kind); the order fixes each split's random stream
     ("training", "trainVideos", "video"),
     ("testing", "testVideos", "video"),
 )
-CATEGORY = {"id": 1, "name": "fish", "supercategory": "robot", "keypoints": list(KEYPOINT_NAMES),
-            "skeleton": [list(s) for s in SKELETON]}
+CATEGORY = {
+    "id": 1,
+    "name": "fish",
+    "supercategory": "robot",
+    "keypoints": list(KEYPOINT_NAMES),
+    "skeleton": [list(s) for s in SKELETON],
+}
 
 
 @dataclass(frozen=True)
@@ -59,8 +64,12 @@ class SynthConfig:
     workers: int = 0  # render processes; 0 = one per core, 1 = render in this process
 
     def count(self, name: str) -> int:
-        return {"trainImages": self.train_images, "testImages": self.test_images,
-                "trainVideos": self.train_frames, "testVideos": self.test_frames}[name]
+        return {
+            "trainImages": self.train_images,
+            "testImages": self.test_images,
+            "trainVideos": self.train_frames,
+            "testVideos": self.test_frames,
+        }[name]
 
 
 # --------------------------------------------------------------------------------------------
@@ -176,9 +185,18 @@ def frame_annotations(geom_px, ids: np.ndarray, z_rank: np.ndarray, track_ids, s
             hidden = owner >= 0 and owner != k and z_rank[owner] > z_rank[k]
             v = 2 if inside and not hidden else 0
             kps += [round(float(x), 2), round(float(y), 2), v]
-        anns.append({"category_id": 1, "keypoints": kps, "num_keypoints": sum(v > 0 for v in kps[2::3]),
-                     "bbox": [round(b, 2) for b in bbox], "area": float(area), "iscrowd": 0,
-                     "segmentation": [], "track_id": int(track_ids[k])})
+        anns.append(
+            {
+                "category_id": 1,
+                "keypoints": kps,
+                "num_keypoints": sum(v > 0 for v in kps[2::3]),
+                "bbox": [round(b, 2) for b in bbox],
+                "area": float(area),
+                "iscrowd": 0,
+                "segmentation": [],
+                "track_id": int(track_ids[k]),
+            }
+        )
     return anns
 
 
@@ -222,8 +240,19 @@ def _render_task(img_dir: Path, task: _Task) -> list:
         file_name = f"{i + 1:06d}.jpg"
         ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, scene.jpeg_quality])
         (img_dir / file_name).write_bytes(buf.tobytes())
-        out.append(({"id": i + 1, "file_name": file_name, "width": IMAGE_W, "height": IMAGE_H,
-                     "frame_index": int(frame_index), "video": video}, anns))
+        out.append(
+            (
+                {
+                    "id": i + 1,
+                    "file_name": file_name,
+                    "width": IMAGE_W,
+                    "height": IMAGE_H,
+                    "frame_index": int(frame_index),
+                    "video": video,
+                },
+                anns,
+            )
+        )
     return out
 
 
@@ -240,7 +269,7 @@ def _tasks_images(seed_seq, n_images, cfg: SynthConfig, n_robots: int):
     for w in range(n_worlds):
         alive = np.arange(n_robots) < n_alive[w]
         frames = []
-        for t in stills[:n_images - index]:
+        for t in stills[: n_images - index]:
             frames.append((index, t, sim[w][t], alive, np.arange(n_robots), f"world{w:04d}", t))
             index += 1
         yield _Task(int(scene_seeds[w]), n_robots, frames)
@@ -255,8 +284,10 @@ def _tasks_video(seed_seq, n_frames, cfg: SynthConfig, name: str, n_robots: int,
     scene_seed = int(rng.integers(0, 2**63 - 1))
     alive = np.arange(n_robots) < cfg.robots
     for i0 in range(0, n_frames, chunk):
-        frames = [(i, cfg.warmup_steps + i, sim[cfg.warmup_steps + i], alive, np.arange(n_robots), name, i)
-                  for i in range(i0, min(i0 + chunk, n_frames))]
+        frames = [
+            (i, cfg.warmup_steps + i, sim[cfg.warmup_steps + i], alive, np.arange(n_robots), name, i)
+            for i in range(i0, min(i0 + chunk, n_frames))
+        ]
         yield _Task(scene_seed, n_robots, frames)
 
 
@@ -287,8 +318,9 @@ def render_pool(workers: int):
         return _Inline()
     import multiprocessing
 
-    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_worker_init)
+    return ProcessPoolExecutor(
+        max_workers=workers, mp_context=multiprocessing.get_context("spawn"), initializer=_worker_init
+    )
 
 
 def _worker_init():
@@ -318,8 +350,12 @@ def write_split(out_dir: Path, folder: str, name: str, tasks, pool, in_flight: i
             collect(pending.popleft())
     while pending:
         collect(pending.popleft())
-    coco = {"info": {"description": f"fishjax synthetic {name}", "version": "1"},
-            "images": images, "annotations": annotations, "categories": [CATEGORY]}
+    coco = {
+        "info": {"description": f"fishjax synthetic {name}", "version": "1"},
+        "images": images,
+        "annotations": annotations,
+        "categories": [CATEGORY],
+    }
     json_path = out_dir / folder / f"{name}.json"
     json_path.write_text(json.dumps(coco, separators=(",", ":")))
     return json_path
@@ -348,6 +384,8 @@ def write_dataset(out_dir, seed: int, cfg: SynthConfig = SynthConfig(), progress
             bar.set_postfix_str(name)
             # (Simulating the next split in a thread while this one renders was measured: no gain on
             # 2 cores, which the render workers already fill.)
-            tasks = _tasks_images(ss, n, cfg, n_robots) if kind == "images" else _tasks_video(ss, n, cfg, name, n_robots)
+            tasks = (
+                _tasks_images(ss, n, cfg, n_robots) if kind == "images" else _tasks_video(ss, n, cfg, name, n_robots)
+            )
             written[name] = write_split(out_dir, folder, name, tasks, pool, 2 * workers, bar)
     return written

@@ -89,9 +89,7 @@ def oks(pred_xy: np.ndarray, gt_kps: np.ndarray, area: float, sigmas: float | Se
     return float(np.mean(np.exp(-e[vis])))
 
 
-def match_image(
-    pred_xy: np.ndarray, gt_kps: np.ndarray, match_px: float = MATCH_PX
-) -> tuple[np.ndarray, np.ndarray]:
+def match_image(pred_xy: np.ndarray, gt_kps: np.ndarray, match_px: float = MATCH_PX) -> tuple[np.ndarray, np.ndarray]:
     """One image's predictions assigned to its robots for PCK and RMSE.
 
     Hungarian assignment (``scipy.optimize.linear_sum_assignment``) on the mean distance over each
@@ -162,8 +160,10 @@ def load_predictions(pred: str | Path | Iterable[dict]) -> tuple[list, str]:
         if isinstance(data, dict) and isinstance(data.get("annotations"), list):
             data = data["annotations"]
         if not isinstance(data, list):
-            raise ValueError(f"{source}: top level is a {type(data).__name__}, expected a list of COCO keypoint "
-                             "results [{image_id, category_id, keypoints: [x, y, score] * 3, score}]")
+            raise ValueError(
+                f"{source}: top level is a {type(data).__name__}, expected a list of COCO keypoint "
+                "results [{image_id, category_id, keypoints: [x, y, score] * 3, score}]"
+            )
         return data, source
     if isinstance(pred, dict):
         raise ValueError("<predictions>: got one dict, expected a list of COCO keypoint results")
@@ -303,8 +303,12 @@ def evaluate_pose(
         j = lookup(iid)
         if j is None:
             some = ", ".join(repr(s.image_id) for s in coco.samples[:3])
-            raise _bad(source, i, rec, f"image_id {iid!r} is not in the GT file {gt_source} "
-                                       f"({len(coco.samples)} images, ids like {some})")
+            raise _bad(
+                source,
+                i,
+                rec,
+                f"image_id {iid!r} is not in the GT file {gt_source} ({len(coco.samples)} images, ids like {some})",
+            )
         if j in scored:
             preds[j].append((score, kps))
 
@@ -319,16 +323,33 @@ def evaluate_pose(
         for r in range(s.num_robots):
             n_kp = int(np.count_nonzero(kps_gt[r, :, 2] > 0))  # 0: COCOeval ignores the robot
             x, y, w, h = (float(v) for v in s.boxes[r])
-            gt_anns.append({"id": len(gt_anns) + 1, "image_id": j + 1, "category_id": 1, "iscrowd": 0,
-                            "keypoints": kps_gt[r].ravel().tolist(), "num_keypoints": n_kp,
-                            "area": float(s.areas[r]), "bbox": [x, y, w, h]})
+            gt_anns.append(
+                {
+                    "id": len(gt_anns) + 1,
+                    "image_id": j + 1,
+                    "category_id": 1,
+                    "iscrowd": 0,
+                    "keypoints": kps_gt[r].ravel().tolist(),
+                    "num_keypoints": n_kp,
+                    "area": float(s.areas[r]),
+                    "bbox": [x, y, w, h],
+                }
+            )
         # Highest score first, at most MAX_DETS: the predictions COCOeval scores.
         ranked = sorted(preds[j], key=lambda p: -p[0])[:MAX_DETS]
         for score, kps in ranked:
             xy = kps[:, :2]
             ext = xy.max(0) - xy.min(0)
-            dt_anns.append({"id": len(dt_anns) + 1, "image_id": j + 1, "category_id": 1, "score": score,
-                            "keypoints": kps.ravel().tolist(), "area": float(ext[0] * ext[1])})
+            dt_anns.append(
+                {
+                    "id": len(dt_anns) + 1,
+                    "image_id": j + 1,
+                    "category_id": 1,
+                    "score": score,
+                    "keypoints": kps.ravel().tolist(),
+                    "area": float(ext[0] * ext[1]),
+                }
+            )
         pred_xy = np.array([k[:, :2] for _, k in ranked], np.float64).reshape(-1, 3, 2)
         vis = kps_gt[..., 2] > 0  # (n, 3)
         n_vis += int(vis.sum())
@@ -346,16 +367,28 @@ def evaluate_pose(
         ev = _cocoeval(gt_anns, dt_anns, [j + 1 for j in chosen], sig, verbose)
         precision = ev.eval["precision"]
         thr = ev.params.iouThrs
-        ap = {"AP": _ap(precision, slice(None)),
-              "AP50": _ap(precision, int(np.argmin(np.abs(thr - 0.5)))),
-              "AP75": _ap(precision, int(np.argmin(np.abs(thr - 0.75))))}
+        ap = {
+            "AP": _ap(precision, slice(None)),
+            "AP50": _ap(precision, int(np.argmin(np.abs(thr - 0.5)))),
+            "AP75": _ap(precision, int(np.argmin(np.abs(thr - 0.75)))),
+        }
     out = dict(ap)
     for t, h in zip(PCK_PX, hits):
         out[f"PCK{t}"] = float(h / n_vis) if n_vis else None
     for k, name in enumerate(KEYPOINT_NAMES):
         out[f"rmse_{name}"] = float(math.sqrt(sq_sum[k] / sq_n[k])) if sq_n[k] else None
-    out.update(n_images=len(chosen), n_gt=len(gt_anns), n_pred=n_pred, n_matched=n_matched, n_visible=n_vis,
-               sigmas=sig.tolist(), max_dets=MAX_DETS, match_px=float(match_px), gt=gt_source, pred=source)
+    out.update(
+        n_images=len(chosen),
+        n_gt=len(gt_anns),
+        n_pred=n_pred,
+        n_matched=n_matched,
+        n_visible=n_vis,
+        sigmas=sig.tolist(),
+        max_dets=MAX_DETS,
+        match_px=float(match_px),
+        gt=gt_source,
+        pred=source,
+    )
     return out
 
 
@@ -372,7 +405,8 @@ def format_report(result: dict) -> str:
         + ("  (no predictions: AP = 0)" if result["n_pred"] == 0 and result["n_gt"] else ""),
         f"  OKS AP {f(result['AP'])}   AP50 {f(result['AP50'])}   AP75 {f(result['AP75'])}"
         f"   (sigma {sig_text}, area range all, maxDets {result.get('max_dets', MAX_DETS)})",
-        "  PCK " + "   ".join(f"@{t}px {f(result[f'PCK{t}'])}" for t in PCK_PX)
+        "  PCK "
+        + "   ".join(f"@{t}px {f(result[f'PCK{t}'])}" for t in PCK_PX)
         + f"   ({result.get('n_visible', '?')} visible GT keypoints, {result.get('n_matched', '?')} robots matched)",
         "  RMSE px " + "   ".join(f"{n} {f(result[f'rmse_{n}'], '.2f')}" for n in KEYPOINT_NAMES),
     ]

@@ -81,7 +81,7 @@ def _threat(pose, ch, sh, along, range_m, bp: BaselineParams):
     d = others(pt) - pose[:, None, :2]  # (i, s): the point of robot j = i + 1 + s relative to i
     fwd = ch[:, None] * d[..., 0] + sh[:, None] * d[..., 1]
     left = -sh[:, None] * d[..., 0] + ch[:, None] * d[..., 1]
-    dist = jnp.sqrt(fwd ** 2 + left ** 2 + 1e-9)
+    dist = jnp.sqrt(fwd**2 + left**2 + 1e-9)
     ahead = (fwd > 0.0) & (jnp.abs(left) < bp.avoid_width_m)
     return jnp.where(ahead, jnp.clip((range_m - dist) / range_m, 0.0, 1.0), 0.0), left
 
@@ -139,8 +139,14 @@ def avoidance_may_act(pose, obs_hist, dt_s, bp: BaselineParams = BaselineParams(
     return near
 
 
-def act_batch(state: FormationState, params: FormationParams, params_axis=None,
-              bp: BaselineParams = BaselineParams(), geo=None, heading_cs=None):
+def act_batch(
+    state: FormationState,
+    params: FormationParams,
+    params_axis=None,
+    bp: BaselineParams = BaselineParams(),
+    geo=None,
+    heading_cs=None,
+):
     """`vmap(act)` over W worlds (state with a leading world axis; params shared or per world on
     params_axis 0), with `avoidance` computed only for the worlds where two robots are within its reach
     (`avoidance_may_act`), in chunks sized to how many there are; elsewhere it is 0.  Under the baseline's
@@ -152,15 +158,23 @@ def act_batch(state: FormationState, params: FormationParams, params_axis=None,
 
     def rows(idx, safe):
         cs = None if heading_cs is None else jax.tree.map(lambda x: x[safe], heading_cs)
-        return jax.vmap(avoidance, in_axes=(0, 0, 0, None, 0))(state.obs_pose[safe], state.obs_hist[safe], dt[safe], bp, cs)
+        return jax.vmap(avoidance, in_axes=(0, 0, 0, None, 0))(
+            state.obs_pose[safe], state.obs_hist[safe], dt[safe], bp, cs
+        )
 
     zero = jnp.zeros((w, n), state.obs_pose.dtype)
     avoid = where_sized(near, rows, (zero, zero), w, max(16, w // 32))
     return jax.vmap(act, in_axes=(0, params_axis, None, 0, 0, 0))(state, params, bp, avoid, geo, heading_cs)
 
 
-def act(state: FormationState, params: FormationParams, bp: BaselineParams = BaselineParams(), avoid=None,
-        geo=None, heading_cs=None):
+def act(
+    state: FormationState,
+    params: FormationParams,
+    bp: BaselineParams = BaselineParams(),
+    avoid=None,
+    geo=None,
+    heading_cs=None,
+):
     """Actions (R, 2) in [-1, 1] for every robot from the observed poses.  avoid: `avoidance`'s
     (threat (R,), side (R,)) if already computed; geo: `circle_geometry` of the observed poses and
     heading_cs the (cos, sin) of their headings, if at hand."""
@@ -173,7 +187,7 @@ def act(state: FormationState, params: FormationParams, bp: BaselineParams = Bas
     e_a = geo["gap_ahead"] - des_a
     e_b = geo["gap_behind"] - des_b
     # Far off the circle the gaps mean little: fade the spacing term in as the robot arrives.
-    near = jnp.exp(-((geo["rho"] - params.radius_m) / bp.gap_fade_m) ** 2)
+    near = jnp.exp(-(((geo["rho"] - params.radius_m) / bp.gap_fade_m) ** 2))
     v = bp.v0_mps + near * bp.k_gap_mps * 0.5 * (e_a - e_b)
     # Along-track drift is swept into the angular speed: take it off the commanded speed.
     ch, sh = (jnp.cos(pose[:, 2]), jnp.sin(pose[:, 2])) if heading_cs is None else heading_cs

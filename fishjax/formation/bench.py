@@ -35,8 +35,14 @@ def steady_start(key, n_worlds: int, params, env=None):
     return s.replace(t=(jax.random.uniform(key_t, (n_worlds,)) * s.phase_start[:, -1]).astype(jnp.int32))
 
 
-def env_bench(n_worlds: int = 4096, n_steps: int = 100, repeats: int = 3, impl: str = "batch",
-              actions: str = "baseline", warmup: int = 250) -> dict:
+def env_bench(
+    n_worlds: int = 4096,
+    n_steps: int = 100,
+    repeats: int = 3,
+    impl: str = "batch",
+    actions: str = "baseline",
+    warmup: int = 250,
+) -> dict:
     """World steps per second of `n_worlds` worlds of 3 robots stepped by a `lax.scan` of n_steps (full
     noise, auto-reset).  impl "batch": `env.step_batch`; "vmap": `vmap(env.step_auto)` (the first
     implementation).  actions "baseline": every robot does what the analytic baseline says (the
@@ -63,9 +69,15 @@ def env_bench(n_worlds: int = 4096, n_steps: int = 100, repeats: int = 3, impl: 
     n_dev = len(devices) if n_worlds % len(devices) == 0 else 1
     w_local = n_worlds // n_dev
     if impl == "batch":
-        step = lambda k, s, a: E.step_batch(k, s, a, params)  # noqa: E731
+
+        def step(k, s, a):
+            return E.step_batch(k, s, a, params)
+
     elif impl == "vmap":
-        step = lambda k, s, a: jax.vmap(E.step_auto, in_axes=(0, 0, 0, None))(jax.random.split(k, w_local), s, a, params)  # noqa: E731
+
+        def step(k, s, a):
+            return jax.vmap(E.step_auto, in_axes=(0, 0, 0, None))(jax.random.split(k, w_local), s, a, params)
+
     else:
         raise ValueError(f"impl {impl!r}: expected batch or vmap")
 
@@ -103,14 +115,32 @@ def env_bench(n_worlds: int = 4096, n_steps: int = 100, repeats: int = 3, impl: 
         return total
 
     compile_s, sec = _timed(timed_run, lambda i: jax.random.split(jax.random.key(i + 1), n_dev), repeats)
-    return dict(env_steps_per_s=n_worlds * n_steps / sec, robot_steps_per_s=3 * n_worlds * n_steps / sec,
-                env_compile_s=compile_s, env_worlds=n_worlds, env_impl=impl, env_actions=actions,
-                env_devices=n_dev, env_warmup=warmup, device=str(devices[0].platform), cpu_count=os.cpu_count(),
-                xla_flags=os.environ.get("XLA_FLAGS", ""))
+    return dict(
+        env_steps_per_s=n_worlds * n_steps / sec,
+        robot_steps_per_s=3 * n_worlds * n_steps / sec,
+        env_compile_s=compile_s,
+        env_worlds=n_worlds,
+        env_impl=impl,
+        env_actions=actions,
+        env_devices=n_dev,
+        env_warmup=warmup,
+        device=str(devices[0].platform),
+        cpu_count=os.cpu_count(),
+        xla_flags=os.environ.get("XLA_FLAGS", ""),
+    )
 
 
-def bench(n_worlds: int = 4096, n_steps: int = 100, repeats: int = 3, ppo_config=None, ppo_updates: int = 2,
-          with_ppo: bool = True, impl: str = "batch", actions: str = "baseline", warmup: int = 250) -> dict:
+def bench(
+    n_worlds: int = 4096,
+    n_steps: int = 100,
+    repeats: int = 3,
+    ppo_config=None,
+    ppo_updates: int = 2,
+    with_ppo: bool = True,
+    impl: str = "batch",
+    actions: str = "baseline",
+    warmup: int = 250,
+) -> dict:
     """{"env_steps_per_s", "robot_steps_per_s", "ppo_steps_per_s", ...}: env = `env_bench`; ppo = world
     steps per second of whole PPO updates (rollout + GAE + epochs) of `ppo_config` (default PPOConfig())."""
     import jax
@@ -126,5 +156,11 @@ def bench(n_worlds: int = 4096, n_steps: int = 100, repeats: int = 3, ppo_config
     run_j = jax.jit(lambda r: run(r, ppo_updates)[1]["reward"])
     ppo_compile, ppo_s = _timed(run_j, lambda i: runner, repeats)
     world_steps = cfg.num_envs * cfg.num_steps * ppo_updates
-    return dict(env, ppo_steps_per_s=world_steps / ppo_s, ppo_robot_steps_per_s=3 * world_steps / ppo_s,
-                ppo_compile_s=ppo_compile, ppo_num_envs=cfg.num_envs, ppo_num_steps=cfg.num_steps)
+    return dict(
+        env,
+        ppo_steps_per_s=world_steps / ppo_s,
+        ppo_robot_steps_per_s=3 * world_steps / ppo_s,
+        ppo_compile_s=ppo_compile,
+        ppo_num_envs=cfg.num_envs,
+        ppo_num_steps=cfg.num_steps,
+    )

@@ -96,14 +96,17 @@ def write_demo(out_mp4, act, ctrl, noise: str = "none", seed: int = 0, frame_ste
         img = sc.finish(img, scene, t)
         p = int(out["phase"][0, t])
         er, eg = out["radius_err_m"][0, t], np.rad2deg(out["gap_err_rad"][0, t])
-        lines = [f"{title} noise={noise}  t={(t + 1) * params.world.dt_s:5.1f} s",
-                 f"{E.FORMATIONS[p]} gaps {'/'.join(str(int(x)) for x in GAPS_DEG[p])} deg",
-                 f"worst |radius err| {100 * np.abs(er).max():4.1f} cm  worst |gap err| {np.abs(eg).max():5.1f} deg"]
+        lines = [
+            f"{title} noise={noise}  t={(t + 1) * params.world.dt_s:5.1f} s",
+            f"{E.FORMATIONS[p]} gaps {'/'.join(str(int(x)) for x in GAPS_DEG[p])} deg",
+            f"worst |radius err| {100 * np.abs(er).max():4.1f} cm  worst |gap err| {np.abs(eg).max():5.1f} deg",
+        ]
         for i, line in enumerate(lines):
             cv2.putText(img, line, (70, 16 + 15 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (255, 255, 255), 1, cv2.LINE_AA)
         writer.write(img)
         frames += 1
     writer.release()
-    png = _errors_png(out_mp4.with_name(out_mp4.stem + "_errors.png"), out, params,
-                      f"{title} (noise {noise}, seed {seed})")
+    png = _errors_png(
+        out_mp4.with_name(out_mp4.stem + "_errors.png"), out, params, f"{title} (noise {noise}, seed {seed})"
+    )
     return {"video": str(out_mp4), "errors_png": str(png), "frames": frames, "seconds": n_steps * params.world.dt_s}

@@ -37,11 +37,14 @@ def measure(state: FormationState, seen, dropped, action, params: FormationParam
     # frame): ground velocity minus the swimming velocity the robot expects from what it commanded.
     w = params.world
     f_cmd = FREQ_MID_HZ + FREQ_HALF_HZ * action[:, 0]
-    model_speed = state.model_speed + (jnp.minimum(w.k_speed * f_cmd * AMP_RAD, w.max_speed_mps) - state.model_speed) * (
-        w.dt_s / (w.speed_tau_s + w.cpg_tau_s))
+    model_speed = state.model_speed + (
+        jnp.minimum(w.k_speed * f_cmd * AMP_RAD, w.max_speed_mps) - state.model_speed
+    ) * (w.dt_s / (w.speed_tau_s + w.cpg_tau_s))
     vg_pool = jnp.stack([c * vg[:, 0] - s_ * vg[:, 1], s_ * vg[:, 0] + c * vg[:, 1]], -1)
     drift_inst = vg_pool - model_speed[:, None] * jnp.stack([c, s_], -1)
-    drift_est = jnp.where(dropped[:, None], state.drift_est, state.drift_est + (drift_inst - state.drift_est) * DRIFT_RATE)
+    drift_est = jnp.where(
+        dropped[:, None], state.drift_est, state.drift_est + (drift_inst - state.drift_est) * DRIFT_RATE
+    )
     return obs_pose, obs_hist, vel_est, model_speed, drift_est
 
 
@@ -56,8 +59,9 @@ def apply_measurement(prev: FormationState, new: FormationState, seen, dropped, 
 def measure_and_assign(prev, new, seen, dropped, action, params: FormationParams, zero=None):
     """`apply_measurement`, and the `circle_geometry` of the observed poses it chose the assignment on."""
     obs_pose, obs_hist, vel_est, model_speed, drift_est = measure(prev, seen, dropped, action, params, zero)
-    new = new.replace(obs_pose=obs_pose, obs_hist=obs_hist, vel_est=vel_est, model_speed=model_speed,
-                      drift_est=drift_est)
+    new = new.replace(
+        obs_pose=obs_pose, obs_hist=obs_hist, vel_est=vel_est, model_speed=model_speed, drift_est=drift_est
+    )
     geo_obs = once(circle_geometry(obs_pose, params), zero)
     return new.replace(assign=best_assignment(geo_obs, new.formation[phase_index(new)], new.assign, params)), geo_obs
 

@@ -59,9 +59,30 @@ from fishjax.formation.types import (
 from fishjax.formation.xla_cpu import hash_normal, hash_uniform, materialize, once, where_chunked
 
 # The environment's interface: params and state, reset, step (one world), step_batch (many).
-__all__ = ["ACT_DIM", "FORMATIONS", "N_PHASES", "OBS_DIM", "FormationParams", "FormationState", "make_params",
-           "reset", "step", "step_auto", "step_batch", "step_noise", "step_from_noise", "batch_noise",
-           "observe", "reward", "errors", "measure", "apply_measurement", "ground_velocity", "separated_start"]
+__all__ = [
+    "ACT_DIM",
+    "FORMATIONS",
+    "N_PHASES",
+    "OBS_DIM",
+    "FormationParams",
+    "FormationState",
+    "make_params",
+    "reset",
+    "step",
+    "step_auto",
+    "step_batch",
+    "step_noise",
+    "step_from_noise",
+    "batch_noise",
+    "observe",
+    "reward",
+    "errors",
+    "measure",
+    "apply_measurement",
+    "ground_velocity",
+    "separated_start",
+]
+
 
 def reset(key, params: FormationParams):
     """Random start, robots at least `min_clearance_m` apart -> (obs (R, OBS_DIM), state)."""
@@ -77,9 +98,11 @@ def step_noise(key, params: FormationParams):
     """The noise one `step` uses, drawn from its key: z_world (2 + 3R,), z_obs (R, 3), u_drop (R,)."""
     n = params.n_robots
     key_w, key_obs = jax.random.split(key)
-    return dict(z_world=jax.random.normal(key_w, (_noise_dims(n)[0],)),
-                z_obs=jax.random.normal(key_obs, (n, 4))[:, :3],
-                u_drop=jax.random.uniform(jax.random.fold_in(key_obs, 1), (n,)))
+    return dict(
+        z_world=jax.random.normal(key_w, (_noise_dims(n)[0],)),
+        z_obs=jax.random.normal(key_obs, (n, 4))[:, :3],
+        u_drop=jax.random.uniform(jax.random.fold_in(key_obs, 1), (n,)),
+    )
 
 
 def step_from_noise(noise, state: FormationState, action, params: FormationParams):
@@ -93,14 +116,17 @@ def step_from_noise(noise, state: FormationState, action, params: FormationParam
 
 
 def _after_physics(noise, state: FormationState, action, act_hist, ws, contact, params: FormationParams):
-    new, geo_obs, r, terminated, truncated, info = _measure_and_reward(noise, state, action, act_hist, ws, contact, params)
+    new, geo_obs, r, terminated, truncated, info = _measure_and_reward(
+        noise, state, action, act_hist, ws, contact, params
+    )
     with jax.named_scope("observe"):
         obs = observe(new, params, geo=geo_obs)
     return obs, new, r, terminated, truncated, info
 
 
-def _measure_and_reward(noise, state: FormationState, action, act_hist, ws, contact, params: FormationParams,
-                        zero=None):
+def _measure_and_reward(
+    noise, state: FormationState, action, act_hist, ws, contact, params: FormationParams, zero=None
+):
     """`_after_physics` without the observation: (new state, `circle_geometry` of the observed poses, reward,
     terminated, truncated, info).  zero: see `materialize` (the geometries are then computed once)."""
     # Observation: the tracker sees the pose `latency` steps late, with noise, and sometimes not at all.
@@ -109,7 +135,8 @@ def _measure_and_reward(noise, state: FormationState, action, act_hist, ws, cont
         pose_hist = jnp.concatenate([pose[None], state.pose_hist[:-1]], 0)
         z = noise["z_obs"]
         seen = pose_hist[state.latency] + jnp.concatenate(
-            [params.pos_noise_m * z[:, :2], params.heading_noise_rad * z[:, 2:3]], -1)
+            [params.pos_noise_m * z[:, :2], params.heading_noise_rad * z[:, 2:3]], -1
+        )
         dropped = (noise["u_drop"] < params.drop_prob) & (params.drop_prob > 0)
         new = state.replace(world=ws, t=state.t + 1, act_hist=act_hist, pose_hist=pose_hist, contact=contact)
         new, geo_obs = measure_and_assign(state, new, seen, dropped, action, params, zero)
@@ -161,8 +188,15 @@ def batch_noise(key, n_worlds: int, n: int, zero=None):
     return dict(z_world=z[:, :dw], z_obs=z[:, dw:].reshape(n_worlds, n, 3), u_drop=u)
 
 
-def step_batch(key, state: FormationState, action, params: FormationParams, params_axis=None, reset_chunk: int = 32,
-               contact_chunk: int | None = None):
+def step_batch(
+    key,
+    state: FormationState,
+    action,
+    params: FormationParams,
+    params_axis=None,
+    reset_chunk: int = 32,
+    contact_chunk: int | None = None,
+):
     """`vmap(step_auto)` over W worlds, faster: state and action have a leading world axis (W, ...).
 
     params: one FormationParams for all worlds (params_axis=None) or one per world (params_axis=0).
@@ -187,8 +221,8 @@ def step_batch(key, state: FormationState, action, params: FormationParams, para
     with jax.named_scope("physics"):
         ws, contact = physics.step_batch(noise["z_world"], state.world, sim_action, params.world, pa, contact_chunk)
     new, geo_obs, r, terminated, truncated, info = jax.vmap(
-        functools.partial(_measure_and_reward, zero=zero), in_axes=(0, 0, 0, 0, 0, 0, pa))(
-        noise, state, action, act_hist, ws, contact, params)
+        functools.partial(_measure_and_reward, zero=zero), in_axes=(0, 0, 0, 0, 0, 0, pa)
+    )(noise, state, action, act_hist, ws, contact, params)
     h = new.obs_pose[..., 2]
     cs = materialize((jnp.cos(h), jnp.sin(h)), zero)  # read by a dozen fusions of the observation and baseline
     with jax.named_scope("observe"):
@@ -196,6 +230,7 @@ def step_batch(key, state: FormationState, action, params: FormationParams, para
     with jax.named_scope("baseline"):  # batched: its collision avoidance only where robots are close
         obs = jnp.concatenate([obs, baseline.act_batch(new, params, pa, geo=geo_obs, heading_cs=cs)], axis=-1)
     info = dict(info, final_obs=obs)
+
     def fresh(idx, safe):  # the finished worlds idx restart from reset(fold_in(key_reset, w))
         keys = jax.vmap(lambda i: jax.random.fold_in(key_reset, i))(idx)
         p = params if params_axis is None else jax.tree.map(lambda x: x[safe], params)

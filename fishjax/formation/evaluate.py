@@ -78,10 +78,16 @@ def rollout(keys, params, ctrl, act, n_steps: int, record_pose: bool = False):
             key_act, key_env = jax.random.split(k)
             a = act(key_act, obs, state, params, ctrl)
             obs, state, r, term, trunc, info = E.step(key_env, state, a, params)
-            out = dict(radius_err_m=info["radius_err_m"], gap_err_rad=info["gap_err_rad"],
-                       contact=info["contact"], phase=info["phase"], reward=r)
+            out = dict(
+                radius_err_m=info["radius_err_m"],
+                gap_err_rad=info["gap_err_rad"],
+                contact=info["contact"],
+                phase=info["phase"],
+                reward=r,
+            )
             if record_pose:
                 from fishjax.sim import world
+
                 p, h, q = world.pose(state.world, params.world)
                 out.update(pos=p, head=h, joints=q, obs_pos=state.obs_pose[:, :2])
             return (obs, state), out
@@ -98,9 +104,9 @@ def rollout_starts(keys, params, ctrl, act, chunk: int = 64) -> dict:
     n_steps, n = episode_steps(params), keys.shape[0]
     outs = []
     for i in range(0, n, chunk):
-        k = keys[i:i + chunk]
+        k = keys[i : i + chunk]
         if k.shape[0] < chunk:  # pad to the compiled batch
-            k = jnp.concatenate([k, keys[:chunk - k.shape[0]]])
+            k = jnp.concatenate([k, keys[: chunk - k.shape[0]]])
         o = rollout(k, params, ctrl, act, n_steps)
         outs.append({kk: np.asarray(v)[: min(chunk, n - i)] for kk, v in o.items()})
     return {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
@@ -135,19 +141,34 @@ def phase_metrics(out: dict, params, settle_s=10.0, band_m=0.05, band_deg=5.0) -
         conv_s = (last_bad + 1) * dt
         converged = last_bad < len(idx) - 1
         coll = onsets[:, idx].sum((1, 2))
-        rows.append(dict(
-            formation=E.FORMATIONS[p], radius_rmse_m=float(r_rmse.mean()), gap_rmse_deg=float(g_rmse.mean()),
-            converge_s=float(np.median(conv_s)), collisions=float(coll.mean()),
-            radius_rmse_m_p90=float(np.percentile(r_rmse, 90)), radius_rmse_m_max=float(r_rmse.max()),
-            gap_rmse_deg_p90=float(np.percentile(g_rmse, 90)), gap_rmse_deg_max=float(g_rmse.max()),
-            converge_s_p90=float(np.percentile(conv_s, 90)), converged_frac=float(converged.mean()),
-            collision_free_frac=float((coll == 0).mean()), phase_s=len(idx) * dt,
-        ))
+        rows.append(
+            dict(
+                formation=E.FORMATIONS[p],
+                radius_rmse_m=float(r_rmse.mean()),
+                gap_rmse_deg=float(g_rmse.mean()),
+                converge_s=float(np.median(conv_s)),
+                collisions=float(coll.mean()),
+                radius_rmse_m_p90=float(np.percentile(r_rmse, 90)),
+                radius_rmse_m_max=float(r_rmse.max()),
+                gap_rmse_deg_p90=float(np.percentile(g_rmse, 90)),
+                gap_rmse_deg_max=float(g_rmse.max()),
+                converge_s_p90=float(np.percentile(conv_s, 90)),
+                converged_frac=float(converged.mean()),
+                collision_free_frac=float((coll == 0).mean()),
+                phase_s=len(idx) * dt,
+            )
+        )
     return rows
 
 
-def evaluate(controllers: dict, noises=("none", "full"), n_starts: int = 64, seed: int = 0, chunk: int = 64,
-             settle_s: float = 10.0) -> list[dict]:
+def evaluate(
+    controllers: dict,
+    noises=("none", "full"),
+    n_starts: int = 64,
+    seed: int = 0,
+    chunk: int = 64,
+    settle_s: float = 10.0,
+) -> list[dict]:
     """Rows {controller, noise, formation, radius_rmse_m, gap_rmse_deg, converge_s, collisions, ...}.
 
     controllers: {name: (act, ctrl)} from `controller_fn`.  The same starts (keys) for every controller
@@ -165,10 +186,14 @@ def evaluate(controllers: dict, noises=("none", "full"), n_starts: int = 64, see
 
 
 def format_rows(rows) -> str:
-    lines = [f"{'controller':10s} {'noise':5s} {'formation':16s} {'radius_cm':>9s} {'gap_deg':>8s} "
-             f"{'conv_s':>7s} {'coll':>6s} {'conv%':>6s}"]
+    lines = [
+        f"{'controller':10s} {'noise':5s} {'formation':16s} {'radius_cm':>9s} {'gap_deg':>8s} "
+        f"{'conv_s':>7s} {'coll':>6s} {'conv%':>6s}"
+    ]
     for r in rows:
-        lines.append(f"{r['controller']:10s} {r['noise']:5s} {r['formation']:16s} {100 * r['radius_rmse_m']:9.2f} "
-                     f"{r['gap_rmse_deg']:8.2f} {r['converge_s']:7.1f} {r['collisions']:6.2f} "
-                     f"{100 * r['converged_frac']:6.1f}")
+        lines.append(
+            f"{r['controller']:10s} {r['noise']:5s} {r['formation']:16s} {100 * r['radius_rmse_m']:9.2f} "
+            f"{r['gap_rmse_deg']:8.2f} {r['converge_s']:7.1f} {r['collisions']:6.2f} "
+            f"{100 * r['converged_frac']:6.1f}"
+        )
     return "\n".join(lines)

@@ -44,8 +44,11 @@ def separated_start(key, params: FormationParams):
         i, ws = c
         return (clearance(ws, params) < params.min_clearance_m) & (i < params.reset_tries - 1)
 
-    i, ws = jax.lax.while_loop(cond, lambda c: (c[0] + 1, draw(c[0] + 1)),
-                               (jnp.zeros((), jnp.int32), world.reset(key, params.world, n_robots=n)))
+    i, ws = jax.lax.while_loop(
+        cond,
+        lambda c: (c[0] + 1, draw(c[0] + 1)),
+        (jnp.zeros((), jnp.int32), world.reset(key, params.world, n_robots=n)),
+    )
     return ws, i + 1
 
 
@@ -57,14 +60,21 @@ def initial_state(key, params: FormationParams) -> FormationState:
     formation, starts = schedule(key_s, params)
     pose = jnp.concatenate([ws.pos, ws.heading[:, None]], -1)
     state = FormationState(
-        world=ws, t=jnp.zeros((), jnp.int32), formation=formation, phase_start=starts,
-        assign=jnp.zeros((), jnp.int32), act_hist=jnp.zeros((HIST, n, ACT_DIM)),
+        world=ws,
+        t=jnp.zeros((), jnp.int32),
+        formation=formation,
+        phase_start=starts,
+        assign=jnp.zeros((), jnp.int32),
+        act_hist=jnp.zeros((HIST, n, ACT_DIM)),
         delay=jax.random.randint(key_d, (), params.delay_min, params.delay_max + 1),
         gain=1.0 + params.speed_spread * jax.random.uniform(key_g, (n,), minval=-1.0, maxval=1.0),
         pose_hist=jnp.tile(pose[None], (HIST, 1, 1)),
         latency=jax.random.randint(key_l, (), params.latency_min, params.latency_max + 1),
-        obs_pose=pose, obs_hist=jnp.tile(pose[None], (VHIST, 1, 1)), vel_est=jnp.zeros((n, 2)),
-        model_speed=jnp.zeros(n), drift_est=jnp.zeros((n, 2)),
+        obs_pose=pose,
+        obs_hist=jnp.tile(pose[None], (VHIST, 1, 1)),
+        vel_est=jnp.zeros((n, 2)),
+        model_speed=jnp.zeros(n),
+        drift_est=jnp.zeros((n, 2)),
         contact=jnp.zeros(n, bool),
     )
     geo = circle_geometry(pose, params)

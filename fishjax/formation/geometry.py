@@ -41,8 +41,9 @@ def circle_geometry(pose, params: FormationParams):
     gap_ahead = functools.reduce(jnp.minimum, ahead, full)
     gap_behind = two_pi - functools.reduce(jnp.maximum, ahead, jnp.zeros_like(theta))
     rel0 = mod_2pi(theta - theta[0])
-    rank = functools.reduce(jnp.add, [(jnp.roll(rel0, -s) < rel0).astype(jnp.int32) for s in range(1, n)],
-                            jnp.zeros(n, jnp.int32))
+    rank = functools.reduce(
+        jnp.add, [(jnp.roll(rel0, -s) < rel0).astype(jnp.int32) for s in range(1, n)], jnp.zeros(n, jnp.int32)
+    )
     return dict(rho=rho, theta=theta, psi=psi, gap_ahead=gap_ahead, gap_behind=gap_behind, rank=rank, d=d)
 
 

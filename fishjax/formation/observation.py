@@ -39,19 +39,29 @@ def observe(state: FormationState, params: FormationParams, with_baseline: bool 
     ct, st = radial_unit(geo)
     sin_psi, cos_psi = -(c * ct + s * st), s * ct - c * st
     prev = state.act_hist[0]
-    obs = jnp.stack([
-        jnp.clip(e_r, -2.0, 2.0) * 5.0,  # 1 unit = 12 cm at R = 0.6 m
-        sin_psi, cos_psi,
-        state.vel_est[:, 0] / 0.2, state.vel_est[:, 1] / 0.05,
-        (c * state.drift_est[:, 0] + s * state.drift_est[:, 1]) / 0.03,
-        (-s * state.drift_est[:, 0] + c * state.drift_est[:, 1]) / 0.03,
-        wrap(geo["gap_ahead"] - des_a) / 0.5, wrap(geo["gap_behind"] - des_b) / 0.5,
-        des_a / jnp.pi - 0.67, des_b / jnp.pi - 0.67,
-        geo["gap_ahead"] / jnp.pi - 0.67,
-        jnp.clip(nn_fwd, -1.0, 1.0), jnp.clip(nn_left, -1.0, 1.0), jnp.clip(nn_d, 0.0, 1.0) * 2 - 1,
-        jnp.clip(geo["rho"], 0.0, 2.0) - 0.6,
-        prev[:, 0], prev[:, 1],
-    ], axis=-1)
+    obs = jnp.stack(
+        [
+            jnp.clip(e_r, -2.0, 2.0) * 5.0,  # 1 unit = 12 cm at R = 0.6 m
+            sin_psi,
+            cos_psi,
+            state.vel_est[:, 0] / 0.2,
+            state.vel_est[:, 1] / 0.05,
+            (c * state.drift_est[:, 0] + s * state.drift_est[:, 1]) / 0.03,
+            (-s * state.drift_est[:, 0] + c * state.drift_est[:, 1]) / 0.03,
+            wrap(geo["gap_ahead"] - des_a) / 0.5,
+            wrap(geo["gap_behind"] - des_b) / 0.5,
+            des_a / jnp.pi - 0.67,
+            des_b / jnp.pi - 0.67,
+            geo["gap_ahead"] / jnp.pi - 0.67,
+            jnp.clip(nn_fwd, -1.0, 1.0),
+            jnp.clip(nn_left, -1.0, 1.0),
+            jnp.clip(nn_d, 0.0, 1.0) * 2 - 1,
+            jnp.clip(geo["rho"], 0.0, 2.0) - 0.6,
+            prev[:, 0],
+            prev[:, 1],
+        ],
+        axis=-1,
+    )
     if not with_baseline:
         return obs
     with jax.named_scope("baseline"):

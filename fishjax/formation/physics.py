@@ -84,8 +84,9 @@ def _pairs_near(px, py, live):
     return pair
 
 
-def step_batch(z, state: world.EnvState, action, params: world.EnvParams, params_axis=None,
-               contact_chunk: int | None = None):
+def step_batch(
+    z, state: world.EnvState, action, params: world.EnvParams, params_axis=None, contact_chunk: int | None = None
+):
     """`world.step` for W worlds with their noise given: z (W, 2 + 3R) standard normals, state and
     action (W, R, 3) with a leading world axis; params shared (params_axis None) or per world (0).
 
@@ -115,6 +116,7 @@ def step_batch(z, state: world.EnvState, action, params: world.EnvParams, params
             take = lambda x: x[safe]  # noqa: E731
             p = params if params_axis is None else jax.tree.map(take, params)
             return fn(jax.tree.map(take, new), p, state.alive[safe], pool_wh[safe])
+
         return chunk
 
     with jax.named_scope("contacts"):

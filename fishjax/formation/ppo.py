@@ -109,8 +109,12 @@ class ActorCritic(nn.Module):
 
 def network(config: PPOConfig) -> ActorCritic:
     actor = None if config.actor_hidden is None else tuple(config.actor_hidden)
-    return ActorCritic(hidden=tuple(config.hidden), init_log_std=config.init_log_std,
-                       residual_scale=config.residual_scale, actor_hidden=actor)
+    return ActorCritic(
+        hidden=tuple(config.hidden),
+        init_log_std=config.init_log_std,
+        residual_scale=config.residual_scale,
+        actor_hidden=actor,
+    )
 
 
 def env_params(config: PPOConfig):
@@ -137,9 +141,12 @@ def clip_actor_critic(grads, max_norm):
 
     One norm over both lets the value loss (returns of tens) shrink the policy's step to nothing.
     """
-    is_critic = lambda path: any(getattr(k, "key", "") == "v" or getattr(k, "key", "").startswith("critic") for k in path)  # noqa: E731
+
+    def is_critic(path):
+        return any(getattr(k, "key", "") == "v" or getattr(k, "key", "").startswith("critic") for k in path)
+
     flat = jax.tree_util.tree_flatten_with_path(grads)[0]
-    norms = {c: jnp.sqrt(sum(jnp.sum(g ** 2) for p, g in flat if is_critic(p) == c) + 1e-12) for c in (True, False)}
+    norms = {c: jnp.sqrt(sum(jnp.sum(g**2) for p, g in flat if is_critic(p) == c) + 1e-12) for c in (True, False)}
     scale = {c: jnp.minimum(1.0, max_norm / n) for c, n in norms.items()}
     return jax.tree_util.tree_map_with_path(lambda p, g: g * scale[is_critic(p)], grads)
 
@@ -168,8 +175,14 @@ def make_runner(config: PPOConfig):
         key_net, key_env, key_run = jax.random.split(key, 3)
         params = net.init(key_net, jnp.zeros((1, E.OBS_DIM)))
         obs, env_state = v_reset(jax.random.split(key_env, n_envs), params_w)
-        return dict(params=params, opt_state=tx.init(params), env_state=env_state, obs=obs,
-                    update=jnp.zeros((), jnp.int32), key=jax.random.key_data(key_run))
+        return dict(
+            params=params,
+            opt_state=tx.init(params),
+            env_state=env_state,
+            obs=obs,
+            update=jnp.zeros((), jnp.int32),
+            key=jax.random.key_data(key_run),
+        )
 
     def rollout(params, env_state, obs, key):
         def body(carry, key_t):
@@ -179,14 +192,23 @@ def make_runner(config: PPOConfig):
             action = mean + jnp.exp(log_std) * jax.random.normal(key_a, mean.shape)
             logp = _gaussian_logp(action, mean, log_std)
             obs2, env_state, reward, term, trunc, info = E.step_batch(
-                key_e, env_state, net.apply(params, obs, action, method=net.to_env), params_w, params_axis=0)
+                key_e, env_state, net.apply(params, obs, action, method=net.to_env), params_w, params_axis=0
+            )
             next_value = net.apply(params, info["final_obs"])[2]
-            tr = dict(obs=obs, action=action, logp=logp, value=value, reward=reward * config.reward_scale,
-                      term=jnp.broadcast_to(term[:, None], reward.shape).astype(jnp.float32),
-                      done=jnp.broadcast_to((term | trunc)[:, None], reward.shape).astype(jnp.float32),
-                      next_value=next_value,
-                      radius_err=jnp.abs(info["radius_err_m"]), gap_err=jnp.abs(info["gap_err_rad"]),
-                      contact=info["contact"].astype(jnp.float32), raw_reward=reward)
+            tr = dict(
+                obs=obs,
+                action=action,
+                logp=logp,
+                value=value,
+                reward=reward * config.reward_scale,
+                term=jnp.broadcast_to(term[:, None], reward.shape).astype(jnp.float32),
+                done=jnp.broadcast_to((term | trunc)[:, None], reward.shape).astype(jnp.float32),
+                next_value=next_value,
+                radius_err=jnp.abs(info["radius_err_m"]),
+                gap_err=jnp.abs(info["gap_err_rad"]),
+                contact=info["contact"].astype(jnp.float32),
+                raw_reward=reward,
+            )
             return (env_state, obs2), tr
 
         (env_state, obs), traj = jax.lax.scan(body, (env_state, obs), jax.random.split(key, n_steps))
@@ -240,14 +262,21 @@ def make_runner(config: PPOConfig):
             (params, opt_state), aux = jax.lax.scan(mb_step, (params, opt_state), mbs)
             return (params, opt_state), aux
 
-        (params, opt_state), aux = jax.lax.scan(epoch, (runner["params"], runner["opt_state"]),
-                                                jax.random.split(key_perm, config.update_epochs))
+        (params, opt_state), aux = jax.lax.scan(
+            epoch, (runner["params"], runner["opt_state"]), jax.random.split(key_perm, config.update_epochs)
+        )
         metrics = {k: v.mean() for k, v in aux.items()}
-        metrics.update(reward=traj["raw_reward"].mean(), radius_err_m=traj["radius_err"].mean(),
-                       gap_err_deg=jnp.rad2deg(traj["gap_err"].mean()), contact=traj["contact"].mean(),
-                       terminated=traj["term"].mean(), log_std=params["params"]["log_std"].mean())
-        runner = dict(runner, params=params, opt_state=opt_state, env_state=env_state, obs=obs,
-                      update=runner["update"] + 1)
+        metrics.update(
+            reward=traj["raw_reward"].mean(),
+            radius_err_m=traj["radius_err"].mean(),
+            gap_err_deg=jnp.rad2deg(traj["gap_err"].mean()),
+            contact=traj["contact"].mean(),
+            terminated=traj["term"].mean(),
+            log_std=params["params"]["log_std"].mean(),
+        )
+        runner = dict(
+            runner, params=params, opt_state=opt_state, env_state=env_state, obs=obs, update=runner["update"] + 1
+        )
         return runner, metrics
 
     def run(runner, n_updates: int):
@@ -276,8 +305,7 @@ def save_weights(params, path, config: PPOConfig):
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_bytes(serialization.to_bytes(params))
-    meta = {"hidden": list(config.hidden), "init_log_std": config.init_log_std,
-            "residual_scale": config.residual_scale}
+    meta = {"hidden": list(config.hidden), "init_log_std": config.init_log_std, "residual_scale": config.residual_scale}
     if config.actor_hidden is not None:
         meta["actor_hidden"] = list(config.actor_hidden)
     path.with_suffix(".json").write_text(json.dumps(meta))
@@ -294,9 +322,12 @@ def load_weights(path):
     if not path.is_file():
         raise FileNotFoundError(f"no policy weights at {path}")
     meta = json.loads(path.with_suffix(".json").read_text()) if path.with_suffix(".json").exists() else {}
-    config = PPOConfig(hidden=tuple(meta.get("hidden", (64, 64))), init_log_std=meta.get("init_log_std", -0.7),
-                       residual_scale=meta.get("residual_scale", 0.0),
-                       actor_hidden=None if meta.get("actor_hidden") is None else tuple(meta["actor_hidden"]))
+    config = PPOConfig(
+        hidden=tuple(meta.get("hidden", (64, 64))),
+        init_log_std=meta.get("init_log_std", -0.7),
+        residual_scale=meta.get("residual_scale", 0.0),
+        actor_hidden=None if meta.get("actor_hidden") is None else tuple(meta["actor_hidden"]),
+    )
     net = network(config)
     target = net.init(jax.random.key(0), jnp.zeros((1, E.OBS_DIM)))
     return net, serialization.from_bytes(target, path.read_bytes())
@@ -342,16 +373,22 @@ def train_and_evaluate(config: PPOConfig, workdir, progress: bool = True) -> dic
         last = {k: float(v[-1]) for k, v in metrics.items()}
         ckpt.save(u_end, {k: v for k, v in runner.items()}, force=True)
         pb.update(n)
-        pb.set_postfix(reward=f"{last['reward']:.3f}", rad_cm=f"{100 * last['radius_err_m']:.1f}",
-                       gap=f"{last['gap_err_deg']:.1f}")
+        pb.set_postfix(
+            reward=f"{last['reward']:.3f}", rad_cm=f"{100 * last['radius_err_m']:.1f}", gap=f"{last['gap_err_deg']:.1f}"
+        )
         plot_curve(log, workdir / "curve.png", config)
     pb.close()
     ckpt.close()
     save_weights(runner["params"], workdir / "weights.msgpack", config)
     plot_curve(log, workdir / "curve.png", config)
-    return dict(last, updates=int(runner["update"]), env_steps=int(runner["update"]) * steps_per_update,
-                updates_run=int(runner["update"]) - start,
-                wall_s=time.perf_counter() - t_start, first_chunk_s=compile_s)
+    return dict(
+        last,
+        updates=int(runner["update"]),
+        env_steps=int(runner["update"]) * steps_per_update,
+        updates_run=int(runner["update"]) - start,
+        wall_s=time.perf_counter() - t_start,
+        first_chunk_s=compile_s,
+    )
 
 
 def _last_logged(log) -> dict:
@@ -386,9 +423,11 @@ def plot_curve(log, out_png, config: PPOConfig):
         return None
     x = np.array([r["env_steps"] for r in recs]) / 1e6
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.2))
-    for ax, key, scale, label in [(axes[0], "reward", 1, "reward per robot-step"),
-                                  (axes[1], "radius_err_m", 100, "|radius error| cm"),
-                                  (axes[2], "gap_err_deg", 1, "|gap error| deg")]:
+    for ax, key, scale, label in [
+        (axes[0], "reward", 1, "reward per robot-step"),
+        (axes[1], "radius_err_m", 100, "|radius error| cm"),
+        (axes[2], "gap_err_deg", 1, "|gap error| deg"),
+    ]:
         ax.plot(x, np.array([r[key] for r in recs]) * scale, lw=1)
         ax.set(xlabel="world steps (M), 3 robots each", title=label)
         ax.grid(alpha=0.3)

@@ -55,9 +55,14 @@ def _seg_point(p, a, b):
 
 def segment_distance(a0, a1, b0, b1):
     """Distance (...) between segments a0-a1 and b0-b1 (each (..., 2)); 0 when they cross."""
-    d = jnp.minimum(jnp.minimum(_seg_point(a0, b0, b1), _seg_point(a1, b0, b1)),
-                    jnp.minimum(_seg_point(b0, a0, a1), _seg_point(b1, a0, a1)))
-    cross = lambda o, p, q: (p[..., 0] - o[..., 0]) * (q[..., 1] - o[..., 1]) - (p[..., 1] - o[..., 1]) * (q[..., 0] - o[..., 0])  # noqa: E731
+    d = jnp.minimum(
+        jnp.minimum(_seg_point(a0, b0, b1), _seg_point(a1, b0, b1)),
+        jnp.minimum(_seg_point(b0, a0, a1), _seg_point(b1, a0, a1)),
+    )
+
+    def cross(o, p, q):
+        return (p[..., 0] - o[..., 0]) * (q[..., 1] - o[..., 1]) - (p[..., 1] - o[..., 1]) * (q[..., 0] - o[..., 0])
+
     hit = (cross(a0, a1, b0) * cross(a0, a1, b1) < 0) & (cross(b0, b1, a0) * cross(b0, b1, a1) < 0)
     return jnp.where(hit, 0.0, d)
 
@@ -127,7 +132,9 @@ def predicted_distances(state: E.FormationState, params: E.FormationParams, cand
             oh = pose[:, 2]
             oxy = oxy + vel * dt
         o0, o1 = _ends(oxy, _unit(oh))
-        d = segment_distance(own0[:, :, None], own1[:, :, None], o0[others][:, None], o1[others][:, None])  # (R, C, R-1)
+        d = segment_distance(
+            own0[:, :, None], own1[:, :, None], o0[others][:, None], o1[others][:, None]
+        )  # (R, C, R-1)
         dists.append(jnp.min(d, -1))
     return jnp.stack(dists, -1)
 

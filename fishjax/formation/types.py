@@ -101,8 +101,17 @@ def make_params(noise: str = "none", eval_schedule: bool = False, n_robots: int 
         p = FormationParams(world=w)
     elif noise == "full":
         w = world.EnvParams(current_sigma_mps=0.02, noise_speed_mps=0.02, noise_turn_radps=0.08, collide_iters=2)
-        p = FormationParams(world=w, delay_min=1, delay_max=3, speed_spread=0.1, pos_noise_m=0.008,
-                            heading_noise_rad=0.05, latency_min=1, latency_max=2, drop_prob=0.05)
+        p = FormationParams(
+            world=w,
+            delay_min=1,
+            delay_max=3,
+            speed_spread=0.1,
+            pos_noise_m=0.008,
+            heading_noise_rad=0.05,
+            latency_min=1,
+            latency_max=2,
+            drop_prob=0.05,
+        )
     else:
         raise ValueError(f"noise {noise!r}: expected 'none' or 'full'")
     return p.replace(eval_schedule=eval_schedule, n_robots=n_robots, **kw)

@@ -146,25 +146,45 @@ def run_start(act, ctrl, seed: int, params, tracker, video=None, title: str = ""
                     hd = seen_pose[r, 2] if np.isfinite(seen_pose[r, 2]) else 0.0
                     e = cam.to_px(seen_pose[r, :2] + 0.12 * np.array([np.cos(hd), np.sin(hd)]))
                     cv2.arrowedLine(img, tuple(int(v) for v in b), tuple(int(v) for v in e), (0, 255, 255), 2)
-                    cv2.putText(img, str(r), tuple(int(v) + 6 for v in b), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 255, 255), 1)
+                    cv2.putText(
+                        img, str(r), tuple(int(v) + 6 for v in b), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 255, 255), 1
+                    )
             p = int(info["phase"])
-            lines = [f"vision in the loop: {title}  t={(t + 1) * params.world.dt_s:5.1f} s  loop {1.0 / max(t3 - t0, 1e-6):4.1f} Hz",
-                     f"{E.FORMATIONS[p]} gaps {'/'.join(str(int(x)) for x in GAPS_DEG[p])} deg",
-                     f"worst |radius err| {100 * np.abs(info['radius_err_m']).max():4.1f} cm  "
-                     f"worst |gap err| {np.rad2deg(np.abs(info['gap_err_rad'])).max():5.1f} deg"]
+            lines = [
+                f"vision in the loop: {title}  t={(t + 1) * params.world.dt_s:5.1f} s  loop {1.0 / max(t3 - t0, 1e-6):4.1f} Hz",
+                f"{E.FORMATIONS[p]} gaps {'/'.join(str(int(x)) for x in GAPS_DEG[p])} deg",
+                f"worst |radius err| {100 * np.abs(info['radius_err_m']).max():4.1f} cm  "
+                f"worst |gap err| {np.rad2deg(np.abs(info['gap_err_rad'])).max():5.1f} deg",
+            ]
             for i, line in enumerate(lines):
-                cv2.putText(img, line, (70, 16 + 15 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (255, 255, 255), 1, cv2.LINE_AA)
+                cv2.putText(
+                    img, line, (70, 16 + 15 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (255, 255, 255), 1, cv2.LINE_AA
+                )
             writer.write(img)
     if writer is not None:
         writer.release()
     out = {k: np.stack(v)[None] for k, v in rec.items()}
     out["phase"] = out["phase"].reshape(1, -1)
-    return dict(out=out, times={k: np.asarray(v) for k, v in times.items()}, seen_frac=float(np.mean(seen_frac)),
-                identities=len(id_map))
+    return dict(
+        out=out,
+        times={k: np.asarray(v) for k, v in times.items()},
+        seen_frac=float(np.mean(seen_frac)),
+        identities=len(id_map),
+    )
 
 
-def run(act, ctrl, seeds, noise: str = "none", first_s: float = 30.0, next_s: float = 15.0, settle_s: float = 5.0,
-        video=None, title: str = "", log=print) -> tuple[list[dict], list[dict]]:
+def run(
+    act,
+    ctrl,
+    seeds,
+    noise: str = "none",
+    first_s: float = 30.0,
+    next_s: float = 15.0,
+    settle_s: float = 5.0,
+    video=None,
+    title: str = "",
+    log=print,
+) -> tuple[list[dict], list[dict]]:
     """Vision-in-the-loop rows and state-feedback rows on the same starts (`reset(key(seed))` split as below)
     and the same shortened schedule (first_s, next_s, next_s seconds).  Loop-rate fields: loop_hz_median
     (1 / median seconds per control step: render + track + control), and the stages' medians in ms."""
@@ -181,25 +201,38 @@ def run(act, ctrl, seeds, noise: str = "none", first_s: float = 30.0, next_s: fl
         tracker = build_tracker(cfg=TrackerConfig(robots=params.n_robots))
         t0 = time.perf_counter()
         r = run_start(act, ctrl, seed, params, tracker, video=video if i == 0 else None, title=title)
-        log(f"start {seed}: {r['out']['phase'].shape[1]} steps in {time.perf_counter() - t0:.0f} s, median loop "
-            f"{1.0 / np.median(r['times']['total']):.1f} Hz, robots seen {100 * r['seen_frac']:.1f} %, identities {r['identities']}")
+        log(
+            f"start {seed}: {r['out']['phase'].shape[1]} steps in {time.perf_counter() - t0:.0f} s, median loop "
+            f"{1.0 / np.median(r['times']['total']):.1f} Hz, robots seen {100 * r['seen_frac']:.1f} %, identities {r['identities']}"
+        )
         outs.append(r["out"])
         times.append(r["times"])
         seen.append(r["seen_frac"])
     out = {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
     tt = {k: np.concatenate([t[k][5:] for t in times]) for k in times[0]}  # the first steps compile
-    extra = dict(loop_hz_median=float(1.0 / np.median(tt["total"])), loop_ms_median=1e3 * float(np.median(tt["total"])),
-                 render_ms_median=1e3 * float(np.median(tt["render"])), track_ms_median=1e3 * float(np.median(tt["track"])),
-                 control_ms_median=1e3 * float(np.median(tt["control"])), robots_seen_frac=float(np.mean(seen)),
-                 n_starts=len(seeds), schedule_s=[first_s, next_s, next_s], settle_s=settle_s)
-    rows = [dict(controller=title, noise=noise, observation="vision", **r, **extra)
-            for r in V.phase_metrics(out, params, settle_s=settle_s)]
+    extra = dict(
+        loop_hz_median=float(1.0 / np.median(tt["total"])),
+        loop_ms_median=1e3 * float(np.median(tt["total"])),
+        render_ms_median=1e3 * float(np.median(tt["render"])),
+        track_ms_median=1e3 * float(np.median(tt["track"])),
+        control_ms_median=1e3 * float(np.median(tt["control"])),
+        robots_seen_frac=float(np.mean(seen)),
+        n_starts=len(seeds),
+        schedule_s=[first_s, next_s, next_s],
+        settle_s=settle_s,
+    )
+    rows = [
+        dict(controller=title, noise=noise, observation="vision", **r, **extra)
+        for r in V.phase_metrics(out, params, settle_s=settle_s)
+    ]
     # State feedback, same starts: the rollout's keys are split from key(seed) as run_start splits them.
     p_sf = E.make_params(noise, eval_schedule=True, first_phase_s=(first_s, first_s), next_phase_s=(next_s, next_s))
     ref = []
     for pp, obs_name in ((params, "true_pose"), (p_sf, "state_noise")):
         o = V.rollout(jax.numpy.stack([jax.random.key(s) for s in seeds]), pp, ctrl, act, V.episode_steps(pp))
         o = {k: np.asarray(v) for k, v in o.items()}
-        ref += [dict(controller=title, noise=noise, observation=obs_name, n_starts=len(seeds), **r)
-                for r in V.phase_metrics(o, pp, settle_s=settle_s)]
+        ref += [
+            dict(controller=title, noise=noise, observation=obs_name, n_starts=len(seeds), **r)
+            for r in V.phase_metrics(o, pp, settle_s=settle_s)
+        ]
     return rows, ref

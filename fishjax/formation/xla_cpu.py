@@ -64,8 +64,9 @@ def materialize(x, zero):
     a dozen times; `lax.optimization_barrier` does not stop that on CPU (it is expanded before fusion).
     A while loop does: its result leaves the loop in a buffer.  zero: a () int32 0 the compiler cannot
     fold (the loop runs once; any value <= 0 gives the same result)."""
-    return jax.lax.while_loop(lambda c: c[0] < 1, lambda c: (c[0] + 1, c[2], c[2]),
-                              (zero, jax.tree.map(jnp.zeros_like, x), x))[1]
+    return jax.lax.while_loop(
+        lambda c: c[0] < 1, lambda c: (c[0] + 1, c[2], c[2]), (zero, jax.tree.map(jnp.zeros_like, x), x)
+    )[1]
 
 
 def once(x, zero):
@@ -92,7 +93,7 @@ def hash_uniform(key, shape):
     c = jax.lax.iota(jnp.uint32, int(np.prod(shape))).reshape(shape)
     bits = lowbias32(lowbias32(c * jnp.uint32(0x9E3779B9) ^ seed[0]) + seed[1])
     # 23 bits: (k + 0.5) / 2^23 is exact in float32, so never 0 or 1 (24 bits rounded up to 1.0: an inf normal).
-    return ((bits >> 9).astype(jnp.float32) + 0.5) * (2.0 ** -23)
+    return ((bits >> 9).astype(jnp.float32) + 0.5) * (2.0**-23)
 
 
 def hash_normal(key, shape):

@@ -36,8 +36,15 @@ def _simulator(n_slots: int):
     return scripted_simulator(n_slots, _CHUNK_STEPS, _keypoints)
 
 
-def simulate_tracks(seed: int, n_worlds: int, n_frames: int, robots=(1, 7), n_slots: int = 7,
-                    warmup_steps: int = 100, progress: bool = False) -> np.ndarray:
+def simulate_tracks(
+    seed: int,
+    n_worlds: int,
+    n_frames: int,
+    robots=(1, 7),
+    n_slots: int = 7,
+    warmup_steps: int = 100,
+    progress: bool = False,
+) -> np.ndarray:
     """Tracks of every robot of `n_worlds` simulated worlds, in pixels of a random camera per world.
 
     Args:
@@ -80,7 +87,7 @@ def simulate_tracks(seed: int, n_worlds: int, n_frames: int, robots=(1, 7), n_sl
         kps_m = np.concatenate(chunks, axis=1)[:, warmup_steps:n_steps]  # (batch, F, R, 3, 2)
         for i, w in enumerate(idx):
             if w < n_worlds:
-                px = cameras[w].to_px(kps_m[i, :, :alive[i]])  # (F, n_alive, 3, 2)
+                px = cameras[w].to_px(kps_m[i, :, : alive[i]])  # (F, n_alive, 3, 2)
                 tracks.append(np.moveaxis(px, 1, 0))
     if bar is not None:
         bar.close()
@@ -130,8 +137,13 @@ def tracks_from_coco(json_path) -> dict:
             xy[r, f] = s.keypoints[k, :, :2]
             vis[r, f] = s.keypoints[k, :, 2] > 0
             present[r, f] = True
-    return dict(xy_px=xy, visible=vis, present=present, track_ids=track_ids.astype(np.int64),
-                file_names=np.array([s.file_name for s in frames]))
+    return dict(
+        xy_px=xy,
+        visible=vis,
+        present=present,
+        track_ids=track_ids.astype(np.int64),
+        file_names=np.array([s.file_name for s in frames]),
+    )
 
 
 def _link_by_body(frames, max_jump_px: float = 40.0) -> list[np.ndarray]:

@@ -26,8 +26,10 @@ def default_weights() -> dict:
     """The bundled weights of each model (fishjax/weights; rebuilt by experiments/iol/bundled.py)."""
     from fishjax.iol.predictor import WEIGHTS_DIR
 
-    return {name: WEIGHTS_DIR / f"{file}.msgpack"
-            for name, file in (("iol_t30", "iol_t30"), ("iol_t10", "iol_t10"), ("il", "il_t30"), ("ol", "ol_t30"))}
+    return {
+        name: WEIGHTS_DIR / f"{file}.msgpack"
+        for name, file in (("iol_t30", "iol_t30"), ("iol_t10", "iol_t10"), ("il", "il_t30"), ("ol", "ol_t30"))
+    }
 
 
 def run_predictor(predictor, xy_px, visible):
@@ -111,8 +113,10 @@ def prediction_errors(mean_px, ready, xy_px, visible, start_frame: int = 30) -> 
     mask = visible.copy()
     mask[:, :start_frame] = False
     mask &= ready[..., None]
-    res = {k: float(err[..., i][mask[..., i]].mean()) if mask[..., i].any() else float("nan")
-           for i, k in enumerate(KEYPOINTS)}
+    res = {
+        k: float(err[..., i][mask[..., i]].mean()) if mask[..., i].any() else float("nan")
+        for i, k in enumerate(KEYPOINTS)
+    }
     res["n"] = int(mask.sum())
     skipped = (visible[:, start_frame:] & ~ready[:, start_frame:, None]).sum()
     if skipped:
@@ -129,8 +133,9 @@ def time_predictor(predictor, xy_px, visible, n_frames: int = 60, warmup: int = 
     p = Jitted(predictor)
     n_r, n_f = xy_px.shape[:2]
     state = p.init(n_r)
-    frames = [(np.where(visible[:, f, :, None], xy_px[:, f], 0.0).astype(np.float32), visible[:, f])
-              for f in range(n_f)]
+    frames = [
+        (np.where(visible[:, f, :, None], xy_px[:, f], 0.0).astype(np.float32), visible[:, f]) for f in range(n_f)
+    ]
     t0 = time.perf_counter()
     jax.block_until_ready(p.step(state, *frames[0]))
     compile_s = time.perf_counter() - t0
@@ -164,8 +169,15 @@ def make_predictors(weights: dict | None = None, models=DEFAULT_MODELS, mode: st
     return out
 
 
-def evaluate_iol(gt_video_json, weights: dict | None = None, models=DEFAULT_MODELS, mode: str = "window",
-                 start_frame: int = 30, timing: bool = True, streaming: bool = False) -> dict:
+def evaluate_iol(
+    gt_video_json,
+    weights: dict | None = None,
+    models=DEFAULT_MODELS,
+    mode: str = "window",
+    start_frame: int = 30,
+    timing: bool = True,
+    streaming: bool = False,
+) -> dict:
     """Next-frame error (px per keypoint) and speed of each predictor on one labelled video.
 
     Args:

@@ -17,10 +17,7 @@ import numpy as np
 from flax import struct
 
 # numpy constants: importing this module computes nothing with JAX.
-_F = np.array([[1.0, 0.0, 1.0, 0.0],
-               [0.0, 1.0, 0.0, 1.0],
-               [0.0, 0.0, 1.0, 0.0],
-               [0.0, 0.0, 0.0, 1.0]], np.float32)
+_F = np.array([[1.0, 0.0, 1.0, 0.0], [0.0, 1.0, 0.0, 1.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]], np.float32)
 _H = np.eye(2, 4, dtype=np.float32)
 _P0_VEL_PX2 = 100.0  # prior velocity variance of a new track: (10 px/frame)^2
 _BIG_PX2 = 1e8  # covariance reported before a keypoint was ever seen
@@ -93,14 +90,24 @@ class KalmanPredictor:
     name: str = struct.field(pytree_node=False, default="kalman")
 
     def init(self, n_robots: int) -> KalmanState:
-        return KalmanState(x=jnp.zeros((n_robots, 3, 4)), p=jnp.tile(_BIG_PX2 * jnp.eye(4), (n_robots, 3, 1, 1)),
-                           started=jnp.zeros((n_robots, 3), bool))
+        return KalmanState(
+            x=jnp.zeros((n_robots, 3, 4)),
+            p=jnp.tile(_BIG_PX2 * jnp.eye(4), (n_robots, 3, 1, 1)),
+            started=jnp.zeros((n_robots, 3), bool),
+        )
 
     def update(self, state: KalmanState, obs_px, visible) -> KalmanState:
         per_kp = jax.vmap(kf_step)  # over the 3 keypoints, each with its own (q, r)
         per_robot = jax.vmap(per_kp, (0, 0, 0, 0, 0, None, None))
-        x, p, started = per_robot(state.x, state.p, state.started, jnp.asarray(obs_px, jnp.float32),
-                                  jnp.asarray(visible, bool), _per_keypoint(self.q_px2), _per_keypoint(self.r_px2))
+        x, p, started = per_robot(
+            state.x,
+            state.p,
+            state.started,
+            jnp.asarray(obs_px, jnp.float32),
+            jnp.asarray(visible, bool),
+            _per_keypoint(self.q_px2),
+            _per_keypoint(self.r_px2),
+        )
         return KalmanState(x=x, p=p, started=started)
 
     def predict(self, state: KalmanState):

@@ -69,9 +69,14 @@ class IOLPredictor:
         obs = {"xy": jnp.zeros((n_robots, 3, 2)), "visible": jnp.zeros((n_robots, 3), bool)}
         out = jax.eval_shape(self.model.step, self.params, carry, obs)[1]
         out = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), out)
-        return IOLState(carry=carry if self.mode == "stream" else {}, out=out if self.mode == "stream" else {},
-                        xy=jnp.zeros((n_robots, t, 3, 2)), visible=jnp.zeros((n_robots, t, 3), bool),
-                        last_px=jnp.zeros((n_robots, 3, 2)), seen=jnp.zeros((n_robots, 3), bool))
+        return IOLState(
+            carry=carry if self.mode == "stream" else {},
+            out=out if self.mode == "stream" else {},
+            xy=jnp.zeros((n_robots, t, 3, 2)),
+            visible=jnp.zeros((n_robots, t, 3), bool),
+            last_px=jnp.zeros((n_robots, 3, 2)),
+            seen=jnp.zeros((n_robots, 3), bool),
+        )
 
     def _norm(self, obs_px):
         return jnp.asarray(obs_px, jnp.float32) / jnp.asarray(self.model.image_wh, jnp.float32)
@@ -85,8 +90,10 @@ class IOLPredictor:
         if self.mode == "stream":
             carry, out = self.model.step(self.params, state.carry, {"xy": xy, "visible": visible})
             return state.replace(carry=carry, out=out)
-        return state.replace(xy=jnp.concatenate([state.xy[:, 1:], xy[:, None]], 1),
-                             visible=jnp.concatenate([state.visible[:, 1:], visible[:, None]], 1))
+        return state.replace(
+            xy=jnp.concatenate([state.xy[:, 1:], xy[:, None]], 1),
+            visible=jnp.concatenate([state.visible[:, 1:], visible[:, None]], 1),
+        )
 
     def _output(self, state: IOLState) -> dict:
         if self.mode == "stream":
@@ -120,6 +127,7 @@ def predict_ahead(predictor, state, k: int):
     Returns (mean (k, R, 3, 2) px, cov (k, R, 3, 2, 2) px^2) for frames t+1 .. t+k after `state`
     (which has taken frame t).  k is static.
     """
+
     def body(s, _):
         mean, cov = predictor.predict(s)
         hidden = jnp.zeros(mean.shape[:-1], bool)  # (R, 3): nothing observed
@@ -181,8 +189,10 @@ def save_weights(path, params, meta: dict, dtype=np.float16) -> Path:
     """Model variables (cast to `dtype`; float16 halves the file at ~1e-3 relative error) + meta, msgpack."""
     from flax import serialization
 
-    tree = {"meta": {k: str(v) for k, v in meta.items()},
-            "params": jax.tree.map(lambda a: np.asarray(a, dtype), jax.device_get(params))}
+    tree = {
+        "meta": {k: str(v) for k, v in meta.items()},
+        "params": jax.tree.map(lambda a: np.asarray(a, dtype), jax.device_get(params)),
+    }
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_bytes(serialization.msgpack_serialize(tree))

@@ -127,9 +127,14 @@ def make_optimizer(cfg: IOLConfig):
     return optax.chain(
         optax.clip_by_global_norm(cfg.clip_norm),
         optax.adam(cfg.lr),
-        contrib.reduce_on_plateau(factor=cfg.plateau_factor, patience=cfg.plateau_patience, rtol=0.0,
-                                  atol=cfg.plateau_atol, accumulation_size=cfg.plateau_accumulation,
-                                  min_scale=cfg.plateau_min_scale),
+        contrib.reduce_on_plateau(
+            factor=cfg.plateau_factor,
+            patience=cfg.plateau_patience,
+            rtol=0.0,
+            atol=cfg.plateau_atol,
+            accumulation_size=cfg.plateau_accumulation,
+            min_scale=cfg.plateau_min_scale,
+        ),
     )
 
 
@@ -212,7 +217,9 @@ def make_eval(model, chunk: int = 512):
         total = np.zeros(3)
         for i in range(0, n, chunk):
             sl = slice(i, min(i + chunk, n))
-            total += np.asarray(err_chunk(params, jax.tree.map(lambda a, sl=sl: a[sl], windows["x"]), windows["target"][sl]))
+            total += np.asarray(
+                err_chunk(params, jax.tree.map(lambda a, sl=sl: a[sl], windows["x"]), windows["target"][sl])
+            )
         return total / n
 
     return evaluate
@@ -245,11 +252,19 @@ def train_iol(config: IOLConfig, workdir, progress: bool = True, tracks=None, va
 
     t0 = time.perf_counter()
     if tracks is None:
-        tracks = cached_tracks(workdir / f"tracks_s{cfg.data_seed}_w{cfg.data_worlds}_f{cfg.data_frames}.npy",
-                               seed=cfg.data_seed, n_worlds=cfg.data_worlds, n_frames=cfg.data_frames)
+        tracks = cached_tracks(
+            workdir / f"tracks_s{cfg.data_seed}_w{cfg.data_worlds}_f{cfg.data_frames}.npy",
+            seed=cfg.data_seed,
+            n_worlds=cfg.data_worlds,
+            n_frames=cfg.data_frames,
+        )
     if val_tracks is None:
-        val_tracks = cached_tracks(workdir / f"tracks_s{cfg.val_seed}_w{cfg.val_worlds}_f{cfg.window + 201}.npy",
-                                   seed=cfg.val_seed, n_worlds=cfg.val_worlds, n_frames=cfg.window + 201)
+        val_tracks = cached_tracks(
+            workdir / f"tracks_s{cfg.val_seed}_w{cfg.val_worlds}_f{cfg.window + 201}.npy",
+            seed=cfg.val_seed,
+            n_worlds=cfg.val_worlds,
+            n_frames=cfg.window + 201,
+        )
     data_s = time.perf_counter() - t0
     tracks_dev = jax.device_put(tracks)
     val = validation_windows(cfg, val_tracks)
@@ -266,8 +281,13 @@ def train_iol(config: IOLConfig, workdir, progress: bool = True, tracks=None, va
     # that, so without this a resumed run would compile the train step twice.
     state = jax.tree.map(lambda a: jax.numpy.asarray(np.asarray(a)), state) if start else state
     if start == 0:
-        log.write(kind="start", tracks=int(tracks.shape[0]), frames=int(tracks.shape[1]), data_s=round(data_s, 1),
-                  init_from=cfg.init_from)
+        log.write(
+            kind="start",
+            tracks=int(tracks.shape[0]),
+            frames=int(tracks.shape[1]),
+            data_s=round(data_s, 1),
+            init_from=cfg.init_from,
+        )
     else:
         log.write(kind="resume", step=start)
 
@@ -282,9 +302,15 @@ def train_iol(config: IOLConfig, workdir, progress: bool = True, tracks=None, va
         if done % cfg.log_every == 0 or done == cfg.steps:
             m_host = jax.device_get(jax.tree.map(lambda a, n=n_acc: a / n, acc))
             now = time.perf_counter()
-            rec = dict(kind="train", step=done, loss=float(m_host["loss"]), grad_norm=float(m_host["grad_norm"]),
-                       lr=cfg.lr * lr_scale(state["opt_state"]), s_per_step=round((now - t_last) / n_acc, 3),
-                       **{f"train_{k}_px": float(v) for k, v in zip(("head", "body", "tail"), m_host["err_px"])})
+            rec = dict(
+                kind="train",
+                step=done,
+                loss=float(m_host["loss"]),
+                grad_norm=float(m_host["grad_norm"]),
+                lr=cfg.lr * lr_scale(state["opt_state"]),
+                s_per_step=round((now - t_last) / n_acc, 3),
+                **{f"train_{k}_px": float(v) for k, v in zip(("head", "body", "tail"), m_host["err_px"])},
+            )
             log.write(**rec)
             bar.set_postfix(loss=f"{rec['loss']:.3f}", lr=f"{rec['lr']:.1e}")
             acc, n_acc, t_last = None, 0, now
@@ -292,16 +318,22 @@ def train_iol(config: IOLConfig, workdir, progress: bool = True, tracks=None, va
             err = evaluate(state["params"], val)
             metrics = {f"val_{k}_px": float(v) for k, v in zip(("head", "body", "tail"), err)}
             log.write(kind="eval", step=done, **metrics)
-            save_weights(workdir / "weights.msgpack", state["params"],
-                         {"name": cfg.name, "model": cfg.model, "window": cfg.window, "step": done})
+            save_weights(
+                workdir / "weights.msgpack",
+                state["params"],
+                {"name": cfg.name, "model": cfg.model, "window": cfg.window, "step": done},
+            )
             plot_curves(log, workdir / "loss.png", title=f"{cfg.name}: next-frame NLL")
             t_last = time.perf_counter()
         ckpt.save(done, state, force=done == cfg.steps)
         bar.update(1)
     bar.close()
     ckpt.close()
-    save_weights(workdir / "weights.msgpack", state["params"],
-                 {"name": cfg.name, "model": cfg.model, "window": cfg.window, "step": int(state["step"])})
+    save_weights(
+        workdir / "weights.msgpack",
+        state["params"],
+        {"name": cfg.name, "model": cfg.model, "window": cfg.window, "step": int(state["step"])},
+    )
     plot_curves(log, workdir / "loss.png", title=f"{cfg.name}: next-frame NLL")
     return metrics
 

@@ -39,9 +39,14 @@ def fit_anchors(boxes_wh, k: int = 9, seed: int = 0, iters: int = 300) -> np.nda
     for _ in range(iters):
         dist = 1 - iou_wh(boxes, centres)
         assign = dist.argmin(1)
-        new = np.stack([np.median(boxes[assign == j], axis=0) if np.any(assign == j)
-                        else boxes[dist.min(1).argmax()]  # an empty cluster takes the worst-served box
-                        for j in range(k)])
+        new = np.stack(
+            [
+                np.median(boxes[assign == j], axis=0)
+                if np.any(assign == j)
+                else boxes[dist.min(1).argmax()]  # an empty cluster takes the worst-served box
+                for j in range(k)
+            ]
+        )
         if np.allclose(new, centres):
             break
         centres = new

@@ -45,14 +45,20 @@ def benchmark_tab(config: TABConfig, batch: int, hw: tuple[int, int], reps: int 
         cpu_times.append((time.process_time() - c0) * 1e3)
     n_params = sum(int(np.prod(a.shape)) for a in jax.tree.leaves(variables["params"]))
     return {
-        "backbone": config.backbone, "batch": batch, "input_hw": list(hw),
-        "ms_median": round(float(np.median(times)), 2), "ms_min": round(float(np.min(times)), 2),
-        "ms_per_image": round(float(np.median(times)) / batch, 2), "compile_s": round(compile_s, 2),
+        "backbone": config.backbone,
+        "batch": batch,
+        "input_hw": list(hw),
+        "ms_median": round(float(np.median(times)), 2),
+        "ms_min": round(float(np.min(times)), 2),
+        "ms_per_image": round(float(np.median(times)) / batch, 2),
+        "compile_s": round(compile_s, 2),
         # CPU time of all threads per call: other jobs on the cores stretch the wall time, much
         # less this; on an idle machine the wall time lies between cpu_ms / n_cores and cpu_ms
         "cpu_ms_median": round(float(np.median(cpu_times)), 2),
-        "params_m": round(n_params / 1e6, 3), "params_mb_f32": round(n_params * 4 / 2**20, 2),
-        "load_avg_1min": round(os.getloadavg()[0], 2), "matmul_gflops": matmul_gflops(),
+        "params_m": round(n_params / 1e6, 3),
+        "params_mb_f32": round(n_params * 4 / 2**20, 2),
+        "load_avg_1min": round(os.getloadavg()[0], 2),
+        "matmul_gflops": matmul_gflops(),
     }
 
 
@@ -77,16 +83,25 @@ def main():
     ap.add_argument("--preset", nargs="+", default=["b0", "cpu"], choices=sorted(PRESETS))
     ap.add_argument("--frame-hw", type=int, nargs=2, default=(288, 416), help="whole-frame input (H W)")
     ap.add_argument("--reps", type=int, default=30)
-    ap.add_argument("--set", nargs="*", default=[], metavar="FIELD=LITERAL",
-                    help="TABConfig overrides, e.g. detector_blocks=1 'estimator_features=(128, 64, 32)'")
+    ap.add_argument(
+        "--set",
+        nargs="*",
+        default=[],
+        metavar="FIELD=LITERAL",
+        help="TABConfig overrides, e.g. detector_blocks=1 'estimator_features=(128, 64, 32)'",
+    )
     args = ap.parse_args()
     overrides = {f: ast.literal_eval(v) for f, v in (item.split("=", 1) for item in args.set)}
     cases = (("frame", 1, tuple(args.frame_hw)), ("roi_crops", 5, (96, 192)))
     for name in args.preset:
         config = dataclasses.replace(PRESETS[name], **overrides)
         for case, batch, hw in cases:
-            print(json.dumps({"preset": name, "overrides": args.set, "case": case,
-                              **benchmark_tab(config, batch, hw, args.reps)}), flush=True)
+            print(
+                json.dumps(
+                    {"preset": name, "overrides": args.set, "case": case, **benchmark_tab(config, batch, hw, args.reps)}
+                ),
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

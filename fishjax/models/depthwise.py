@@ -40,8 +40,7 @@ def strided_taps(xp, kh: int, kw: int, s: int, ho: int, wo: int):
     b, _, _, c = xp.shape
     for i in range(kh):
         for j in range(kw):
-            yield (i, j), lax.slice(xp, (0, i, j, 0), (b, i + (ho - 1) * s + 1, j + (wo - 1) * s + 1, c),
-                                    (1, s, s, 1))
+            yield (i, j), lax.slice(xp, (0, i, j, 0), (b, i + (ho - 1) * s + 1, j + (wo - 1) * s + 1, c), (1, s, s, 1))
 
 
 def pad_same(x, kh: int, kw: int, s: int):
@@ -88,7 +87,7 @@ def _input_grad(g, kernel, s: int, in_hw: tuple[int, int]):
             acc = jnp.zeros((b, hs, ws, c), g.dtype)  # a phase with no taps (k < s) stays zero
             for i, di in th[rh]:
                 for j, dj in tw[rw]:
-                    acc = acc + gp[:, bh + di:bh + di + hs, bw + dj:bw + dj + ws] * kernel[i, j, 0]
+                    acc = acc + gp[:, bh + di : bh + di + hs, bw + dj : bw + dj + ws] * kernel[i, j, 0]
             row.append(acc)
         phases.append(row)
     if s == 1:

@@ -237,10 +237,17 @@ class EfficientNet(nn.Module):
         for st in spec.stages:
             for r in range(spec.repeats(st.repeats)):
                 s = st.stride if r == 0 else 1
-                x = MBConv(spec.filters(st.features), st.expand, st.kernel, s, spec.se_ratio,
-                           self.drop_path_rate * b / n_blocks, spec.act, dtype=self.dtype)(x, train)
+                x = MBConv(
+                    spec.filters(st.features),
+                    st.expand,
+                    st.kernel,
+                    s,
+                    spec.se_ratio,
+                    self.drop_path_rate * b / n_blocks,
+                    spec.act,
+                    dtype=self.dtype,
+                )(x, train)
                 stride *= s
                 b += 1
             taps[stride] = x  # a later stage at the same stride overwrites: keep the last
         return tuple(taps[s] for s in self.strides)
-

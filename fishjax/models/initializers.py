@@ -35,7 +35,7 @@ class _NoisePool:
         self.used += n
         if self.noise is None:
             return jnp.zeros(shape, dtype)
-        return self.noise[self.used - n:self.used].reshape(shape).astype(dtype)
+        return self.noise[self.used - n : self.used].reshape(shape).astype(dtype)
 
 
 @contextlib.contextmanager

@@ -104,9 +104,11 @@ def fuse_lstm_params(params):
         return params
     if all(f"i{g}" in params and f"h{g}" in params for g in _GATES):
         cat = lambda parts: jnp.concatenate([jnp.asarray(p) for p in parts], -1).T  # noqa: E731
-        return {"wi": cat(params[f"i{g}"]["kernel"] for g in _GATES),
-                "wh": cat(params[f"h{g}"]["kernel"] for g in _GATES),
-                "b": jnp.concatenate([jnp.asarray(params[f"h{g}"]["bias"]) for g in _GATES])}
+        return {
+            "wi": cat(params[f"i{g}"]["kernel"] for g in _GATES),
+            "wh": cat(params[f"h{g}"]["kernel"] for g in _GATES),
+            "b": jnp.concatenate([jnp.asarray(params[f"h{g}"]["bias"]) for g in _GATES]),
+        }
     return {k: fuse_lstm_params(v) for k, v in params.items()}
 
 
@@ -133,9 +135,15 @@ class IOLCell(nn.Module):
         # Reference positions: observed, else fed back from the last prediction.
         ref = jnp.where(vis[..., None], xy, carry["pred"])  # (B, 3, 2)
         motion = jnp.where(started[:, None, None], (ref - carry["ref"]) * wh / self.motion_px, 0.0)
-        feats = jnp.concatenate([2.0 * ref - 1.0, motion, vis[..., None].astype(jnp.float32),
-                                 jnp.broadcast_to(started[:, None, None], vis.shape + (1,)).astype(jnp.float32)],
-                                -1)  # (B, 3, 6)
+        feats = jnp.concatenate(
+            [
+                2.0 * ref - 1.0,
+                motion,
+                vis[..., None].astype(jnp.float32),
+                jnp.broadcast_to(started[:, None, None], vis.shape + (1,)).astype(jnp.float32),
+            ],
+            -1,
+        )  # (B, 3, 6)
 
         # Separate layers per keypoint type, called one by one: on XLA:CPU three plain matmuls run
         # about twice as fast as one batched matmul over a keypoint axis (nn.vmap).

@@ -51,7 +51,6 @@ BOX_CHANNELS = 5  # tx, ty, tw, th, objectness; one class, so no class channels
 OBJECTNESS_PRIOR = 0.01  # initial objectness probability: few cells hold a robot
 
 
-
 @dataclasses.dataclass(frozen=True)
 class TABConfig:
     """What to build.  `backbone` is a key of efficientnet.VARIANTS ("b0".."b4", "b0_lite", "tiny").
@@ -95,7 +94,9 @@ class TABConfig:
     # minus the fit of the network's own heatmap (stop-gradient), so at init the parse is the fit
     # exactly, and the head need only learn where the fit is biased (next to another robot).
     offset_residual: bool = False
-    offset_kernel: int = 1  # the offset conv's kernel size (odd); 3 lets it read the neighbouring cells, as the fit does
+    offset_kernel: int = (
+        1  # the offset conv's kernel size (odd); 3 lets it read the neighbouring cells, as the fit does
+    )
     # Beyond the paper: the last upsampling stage is a residual, sub-pixel refinement.  The heads
     # run on the stage before it (at 2 x heatmap_stride) and their maps are upsampled 2x
     # (bilinear); a correction for each of a cell's 2 x 2 sub-cells is made from that stage's
@@ -135,12 +136,18 @@ class TABConfig:
         if self.estimator_skips and not self.estimator:
             raise ValueError("estimator_skips need the estimator")
         if not set(self.estimator_skips) <= {s for s in (16, 8, 4, 2) if s >= self.heatmap_stride}:
-            raise ValueError(f"estimator_skips must be strides of the estimator's stages (16, 8, 4, 2 down to "
-                             f"heatmap_stride {self.heatmap_stride}), got {self.estimator_skips}")
+            raise ValueError(
+                f"estimator_skips must be strides of the estimator's stages (16, 8, 4, 2 down to "
+                f"heatmap_stride {self.heatmap_stride}), got {self.estimator_skips}"
+            )
         if self.estimator_refine and not (self.estimator and self.heatmap_stride <= 8):
             raise ValueError("estimator_refine needs the estimator and heatmap_stride <= 8 (two stages or more)")
-        if self.estimator_cascade and not (self.estimator and isinstance(self.estimator_cascade, int) and self.estimator_cascade > 0):
-            raise ValueError(f"estimator_cascade must be an int >= 0 and needs the estimator, got {self.estimator_cascade!r}")
+        if self.estimator_cascade and not (
+            self.estimator and isinstance(self.estimator_cascade, int) and self.estimator_cascade > 0
+        ):
+            raise ValueError(
+                f"estimator_cascade must be an int >= 0 and needs the estimator, got {self.estimator_cascade!r}"
+            )
         if self.estimator_cascade and (self.estimator_refine or self.keypoint_offsets):
             raise ValueError("estimator_cascade does not combine with estimator_refine or keypoint_offsets")
         if self.estimator_refine and self.keypoint_offsets:
@@ -164,8 +171,9 @@ PRESETS = {
     "b0": TABConfig(),
     # for the CPU budget (module docstring): the half-width hard-swish backbone, half-width detector
     # paths of one MBConv block, quarter-width estimator stages (the paper's cost 4x the backbone's)
-    "cpu": TABConfig(backbone="b0_lite", detector_features=(128, 64, 32), detector_blocks=1,
-                     estimator_features=(64, 32, 32)),
+    "cpu": TABConfig(
+        backbone="b0_lite", detector_features=(128, 64, 32), detector_blocks=1, estimator_features=(64, 32, 32)
+    ),
 }
 
 
@@ -213,10 +221,14 @@ def upsample2_linear(x):
     """
     for axis in (1, 2):
         n = x.shape[axis]
-        prev = jnp.concatenate([jax.lax.slice_in_dim(x, 0, 1, axis=axis), jax.lax.slice_in_dim(x, 0, n - 1, axis=axis)], axis)
-        nxt = jnp.concatenate([jax.lax.slice_in_dim(x, 1, n, axis=axis), jax.lax.slice_in_dim(x, n - 1, n, axis=axis)], axis)
+        prev = jnp.concatenate(
+            [jax.lax.slice_in_dim(x, 0, 1, axis=axis), jax.lax.slice_in_dim(x, 0, n - 1, axis=axis)], axis
+        )
+        nxt = jnp.concatenate(
+            [jax.lax.slice_in_dim(x, 1, n, axis=axis), jax.lax.slice_in_dim(x, n - 1, n, axis=axis)], axis
+        )
         pair = jnp.stack([0.75 * x + 0.25 * prev, 0.75 * x + 0.25 * nxt], axis + 1)
-        x = pair.reshape(x.shape[:axis] + (2 * n,) + x.shape[axis + 1:])
+        x = pair.reshape(x.shape[:axis] + (2 * n,) + x.shape[axis + 1 :])
     return x
 
 
@@ -231,9 +243,13 @@ class BoxPredictor(nn.Module):
         bias = np.zeros((self.anchors, BOX_CHANNELS), np.float32)
         # objectness starts at the prior, so the loss of the many empty cells does not dominate
         bias[:, 4] = math.log(OBJECTNESS_PRIOR / (1 - OBJECTNESS_PRIOR))
-        y = nn.Conv(self.anchors * BOX_CHANNELS, (1, 1), kernel_init=truncated_normal(0.01),
-                    bias_init=lambda key, shape, dtype=jnp.float32: jnp.asarray(bias.reshape(shape), dtype),
-                    dtype=self.dtype)(x)
+        y = nn.Conv(
+            self.anchors * BOX_CHANNELS,
+            (1, 1),
+            kernel_init=truncated_normal(0.01),
+            bias_init=lambda key, shape, dtype=jnp.float32: jnp.asarray(bias.reshape(shape), dtype),
+            dtype=self.dtype,
+        )(x)
         return y.reshape(*y.shape[:3], self.anchors, BOX_CHANNELS)
 
 
@@ -291,17 +307,19 @@ class Estimator(nn.Module):
 
     def _stage(self, x, f, stride, lateral, train):
         """One 4x4 stride-2 transposed conv (+ the skip at the new stride) + BN + activation."""
-        x = nn.ConvTranspose(f, (4, 4), (2, 2), padding="SAME", use_bias=False, kernel_init=conv_init,
-                             dtype=self.dtype)(x)
+        x = nn.ConvTranspose(
+            f, (4, 4), (2, 2), padding="SAME", use_bias=False, kernel_init=conv_init, dtype=self.dtype
+        )(x)
         if stride in lateral:
-            x = x + nn.Dense(f, use_bias=False, kernel_init=nn.initializers.zeros, dtype=self.dtype,
-                             name=f"skip{stride}")(lateral[stride])
+            x = x + nn.Dense(
+                f, use_bias=False, kernel_init=nn.initializers.zeros, dtype=self.dtype, name=f"skip{stride}"
+            )(lateral[stride])
         return ACTIVATIONS[self.act](batch_norm(train, self.dtype)(x))
 
     @nn.compact
     def __call__(self, x, lateral: dict, train: bool):
         stride = 32
-        for f in self.features[:len(self.features) - self.refine]:
+        for f in self.features[: len(self.features) - self.refine]:
             stride //= 2
             x = self._stage(x, f, stride, lateral, train)
         k = (self.head_kernel,) * 2
@@ -310,27 +328,49 @@ class Estimator(nn.Module):
         if self.cascade:
             y = jnp.concatenate([x, heatmaps, pafs], -1)
             for i in range(self.cascade):
-                y = nn.Conv(self.features[-1], (3, 3), use_bias=False, kernel_init=conv_init, dtype=self.dtype,
-                            name=f"cascade{i}")(y)
+                y = nn.Conv(
+                    self.features[-1],
+                    (3, 3),
+                    use_bias=False,
+                    kernel_init=conv_init,
+                    dtype=self.dtype,
+                    name=f"cascade{i}",
+                )(y)
                 y = ACTIVATIONS[self.act](batch_norm(train, self.dtype, f"cascade_bn{i}")(y))
-            c = nn.Dense(self.num_keypoints + 2 * self.num_limbs, kernel_init=nn.initializers.zeros,
-                         dtype=self.dtype, name="cascade_out")(y)
-            heatmaps, pafs = heatmaps + c[..., :self.num_keypoints], pafs + c[..., self.num_keypoints:]
+            c = nn.Dense(
+                self.num_keypoints + 2 * self.num_limbs,
+                kernel_init=nn.initializers.zeros,
+                dtype=self.dtype,
+                name="cascade_out",
+            )(y)
+            heatmaps, pafs = heatmaps + c[..., : self.num_keypoints], pafs + c[..., self.num_keypoints :]
         if self.refine:
             f, stride = self.features[-1], stride // 2
             y = nn.Dense(f, use_bias=False, kernel_init=lecun, dtype=self.dtype, name="refine_in")(x)
             if stride in lateral:
-                y = y + nn.Dense(f, use_bias=False, kernel_init=lecun, dtype=self.dtype,
-                                 name=f"skip{stride}")(space_to_depth2(lateral[stride]))
+                y = y + nn.Dense(f, use_bias=False, kernel_init=lecun, dtype=self.dtype, name=f"skip{stride}")(
+                    space_to_depth2(lateral[stride])
+                )
             y = ACTIVATIONS[self.act](batch_norm(train, self.dtype, "refine_bn")(y))
-            c = depth_to_space2(nn.Dense(4 * (self.num_keypoints + 2 * self.num_limbs), kernel_init=nn.initializers.zeros,
-                                         dtype=self.dtype, name="refine")(y))
-            heatmaps = upsample2_linear(heatmaps) + c[..., :self.num_keypoints]
-            pafs = upsample2_linear(pafs) + c[..., self.num_keypoints:]
+            c = depth_to_space2(
+                nn.Dense(
+                    4 * (self.num_keypoints + 2 * self.num_limbs),
+                    kernel_init=nn.initializers.zeros,
+                    dtype=self.dtype,
+                    name="refine",
+                )(y)
+            )
+            heatmaps = upsample2_linear(heatmaps) + c[..., : self.num_keypoints]
+            pafs = upsample2_linear(pafs) + c[..., self.num_keypoints :]
         if not self.offsets:
             return heatmaps, pafs, None
-        offsets = nn.Conv(2 * self.num_keypoints, (self.offset_kernel,) * 2, kernel_init=nn.initializers.zeros,
-                          dtype=self.dtype, name="offsets")(x)
+        offsets = nn.Conv(
+            2 * self.num_keypoints,
+            (self.offset_kernel,) * 2,
+            kernel_init=nn.initializers.zeros,
+            dtype=self.dtype,
+            name="offsets",
+        )(x)
         return heatmaps, pafs, offsets
 
 
@@ -350,15 +390,28 @@ class TAB(nn.Module):
         x = ((x - INPUT_MEAN) / INPUT_STD).astype(cfg.dtype)
         spec = VARIANTS[cfg.backbone]
         strides = tuple(sorted({*cfg.estimator_skips, *STRIDES}))
-        feats = dict(zip(strides, EfficientNet(spec, cfg.drop_path_rate, cfg.dtype, strides, name="backbone")(x, train)))
+        feats = dict(
+            zip(strides, EfficientNet(spec, cfg.drop_path_rate, cfg.dtype, strides, name="backbone")(x, train))
+        )
         out = {}
         if cfg.detector:
-            out["yolo"] = Detector(cfg.detector_features, cfg.detector_blocks, cfg.detector_expand, spec.act,
-                                   cfg.dtype, name="detector")(tuple(feats[s] for s in STRIDES), train)
+            out["yolo"] = Detector(
+                cfg.detector_features, cfg.detector_blocks, cfg.detector_expand, spec.act, cfg.dtype, name="detector"
+            )(tuple(feats[s] for s in STRIDES), train)
         if cfg.estimator:
-            hm, paf, off = Estimator(cfg.estimator_widths, cfg.num_keypoints, cfg.num_limbs, spec.act, cfg.dtype, cfg.head_kernel,
-                                     cfg.keypoint_offsets, cfg.offset_kernel, cfg.estimator_refine, cfg.estimator_cascade, name="estimator")(
-                feats[32], {s: feats[s] for s in cfg.estimator_skips}, train)
+            hm, paf, off = Estimator(
+                cfg.estimator_widths,
+                cfg.num_keypoints,
+                cfg.num_limbs,
+                spec.act,
+                cfg.dtype,
+                cfg.head_kernel,
+                cfg.keypoint_offsets,
+                cfg.offset_kernel,
+                cfg.estimator_refine,
+                cfg.estimator_cascade,
+                name="estimator",
+            )(feats[32], {s: feats[s] for s in cfg.estimator_skips}, train)
             out["heatmaps"], out["pafs"] = hm, paf
             if off is not None:
                 out["offsets"] = off
@@ -412,4 +465,3 @@ def param_groups(params) -> dict:
     replaced by "backbone" / "detector" / "estimator": the `param_labels` of optax.multi_transform.
     """
     return {name: jax.tree.map(lambda _, n=name: n, sub) for name, sub in params.items()}
-

@@ -103,7 +103,10 @@ def shape_iou(wh_a, wh_b):
 # Targets (host)
 # --------------------------------------------------------------------------------------------
 def yolo_targets(
-    boxes, mask, anchors, strides: Sequence[int] = STRIDES,
+    boxes,
+    mask,
+    anchors,
+    strides: Sequence[int] = STRIDES,
     grid_shapes: Sequence[tuple[int, int]] = GRID_SHAPES,
 ) -> list[np.ndarray]:
     """YOLOv3 training targets for one image.
@@ -130,8 +133,10 @@ def yolo_targets(
     """
     anchors = np.asarray(anchors, np.float64).reshape(-1, 2)
     if len(anchors) != ANCHORS_PER_SCALE * len(strides) or len(grid_shapes) != len(strides):
-        raise ValueError(f"need {ANCHORS_PER_SCALE} anchors per stride and one grid per stride: "
-                         f"{len(anchors)} anchors, {len(strides)} strides, {len(grid_shapes)} grids")
+        raise ValueError(
+            f"need {ANCHORS_PER_SCALE} anchors per stride and one grid per stride: "
+            f"{len(anchors)} anchors, {len(strides)} strides, {len(grid_shapes)} grids"
+        )
     out = [np.zeros((gh, gw, ANCHORS_PER_SCALE, 6), np.float32) for gh, gw in grid_shapes]
     boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
     keep = np.asarray(mask, bool).reshape(-1) & (boxes[:, 2] > 0) & (boxes[:, 3] > 0)
@@ -148,8 +153,14 @@ def yolo_targets(
         u, v = (x0 + w / 2 + 0.5) / s, (y0 + h / 2 + 0.5) / s  # continuous cell coordinates
         j, i = int(np.clip(np.floor(u), 0, gw - 1)), int(np.clip(np.floor(v), 0, gh - 1))
         aw, ah = anchors[best[r]]
-        out[scale][i, j, a] = [np.clip(u - j, 0, 1), np.clip(v - i, 0, 1), np.log(w / aw), np.log(h / ah),
-                               1.0, 2.0 - w * h / (img_w * img_h)]
+        out[scale][i, j, a] = [
+            np.clip(u - j, 0, 1),
+            np.clip(v - i, 0, 1),
+            np.log(w / aw),
+            np.log(h / ah),
+            1.0,
+            2.0 - w * h / (img_w * img_h),
+        ]
     return out
 
 
@@ -256,7 +267,12 @@ def nms(boxes, scores, iou_threshold: float = 0.5, max_out: int | None = None) -
 # nests for free.
 @partial(jax.jit, static_argnames=("max_out", "pre_nms_top_k"))
 def nms_fixed(
-    boxes, scores, iou_threshold: float, max_out: int, *, score_threshold: float = -np.inf,
+    boxes,
+    scores,
+    iou_threshold: float,
+    max_out: int,
+    *,
+    score_threshold: float = -np.inf,
     pre_nms_top_k: int | None = None,
 ) -> tuple[jax.Array, jax.Array]:
     """Greedy NMS with fixed shapes (jax; jittable, vmappable over images).

@@ -77,8 +77,10 @@ MIN_LIMB_FACTOR = 0.6
 def limb_length_bounds(robot_length: float = ROBOT_LENGTH_PX) -> dict:
     """{"max_lengths", "min_lengths"}: (2,) px each, the limb-length gates of `group_robots` (and
     `track.grouping.group_scored`) for robots `robot_length` px long."""
-    return dict(max_lengths=tuple(m * f * robot_length for m, f in zip(MAX_LIMB_FACTORS, LIMB_FRACTIONS)),
-                min_lengths=tuple(MIN_LIMB_FACTOR * f * robot_length for f in LIMB_FRACTIONS))
+    return dict(
+        max_lengths=tuple(m * f * robot_length for m, f in zip(MAX_LIMB_FACTORS, LIMB_FRACTIONS)),
+        min_lengths=tuple(MIN_LIMB_FACTOR * f * robot_length for f in LIMB_FRACTIONS),
+    )
 
 
 def fit_robot_length(keypoints, visible) -> float:
@@ -103,8 +105,16 @@ HEAD_LENGTH_RANGE = (0.96, 1.06)
 
 
 def limb_scores(
-    paf, a, b, stride: float = 4, n_samples: int = 10, max_length: float = np.inf, *,
-    min_length: float = 0.0, min_fraction: float = 0.0, sample_threshold: float = 0.05,
+    paf,
+    a,
+    b,
+    stride: float = 4,
+    n_samples: int = 10,
+    max_length: float = np.inf,
+    *,
+    min_length: float = 0.0,
+    min_fraction: float = 0.0,
+    sample_threshold: float = 0.05,
 ) -> np.ndarray:
     """OpenPose limb scores: mean of PAF . unit(a -> b) at points on the segment a -> b.
 
@@ -147,8 +157,7 @@ def points_in_boxes(xy, boxes, margin: float = 0.0) -> np.ndarray:
     bx = np.asarray(boxes, np.float64)
     bx = bx.reshape(-1, bx.shape[-1] if bx.size else 4)
     x, y = xy[:, None, 0], xy[:, None, 1]
-    return ((x >= bx[:, 0] - margin) & (x <= bx[:, 2] + margin)
-            & (y >= bx[:, 1] - margin) & (y <= bx[:, 3] + margin))
+    return (x >= bx[:, 0] - margin) & (x <= bx[:, 2] + margin) & (y >= bx[:, 1] - margin) & (y <= bx[:, 3] + margin)
 
 
 def match_pairs(weights, allowed, method: Literal["hungarian", "greedy"] = "greedy") -> list[tuple[int, int]]:
@@ -245,14 +254,35 @@ def group_robots(
 
     def score(l: int, fraction: float) -> np.ndarray:
         pa, pb = parts[LIMBS[l][0]], parts[LIMBS[l][1]]
-        return limb_scores(pafs[..., 2 * l : 2 * l + 2], pa[:, :2], pb[:, :2], stride, n_samples, max_lengths[l],
-                           min_length=min_lengths[l], min_fraction=fraction)
+        return limb_scores(
+            pafs[..., 2 * l : 2 * l + 2],
+            pa[:, :2],
+            pb[:, :2],
+            stride,
+            n_samples,
+            max_lengths[l],
+            min_length=min_lengths[l],
+            min_fraction=fraction,
+        )
 
     return group_by_limb_scores(
-        parts, boxes, score, max_lengths=max_lengths, min_lengths=min_lengths, min_limb_score=min_limb_score,
-        min_fraction=min_fraction, part_weight=part_weight, box_margin=box_margin, min_parts=min_parts,
-        keep_unboxed=keep_unboxed, unboxed_score=unboxed_score, matching=matching, complete_limbs=complete_limbs,
-        complete_fraction=complete_fraction, max_bend_deg=max_bend_deg)
+        parts,
+        boxes,
+        score,
+        max_lengths=max_lengths,
+        min_lengths=min_lengths,
+        min_limb_score=min_limb_score,
+        min_fraction=min_fraction,
+        part_weight=part_weight,
+        box_margin=box_margin,
+        min_parts=min_parts,
+        keep_unboxed=keep_unboxed,
+        unboxed_score=unboxed_score,
+        matching=matching,
+        complete_limbs=complete_limbs,
+        complete_fraction=complete_fraction,
+        max_bend_deg=max_bend_deg,
+    )
 
 
 def group_by_limb_scores(
@@ -371,8 +401,10 @@ def fill_missing_parts(
     from fishjax.ops.heatmaps import find_peaks
 
     hm = np.asarray(heatmaps)
-    taken = [np.array([r["keypoints"][k, :2] for r in robots if np.isfinite(r["keypoints"][k, 0])]).reshape(-1, 2)
-             for k in range(3)]
+    taken = [
+        np.array([r["keypoints"][k, :2] for r in robots if np.isfinite(r["keypoints"][k, 0])]).reshape(-1, 2)
+        for k in range(3)
+    ]
     cands: dict[int, np.ndarray] = {}
     out = []
     for r in robots:
@@ -394,16 +426,27 @@ def fill_missing_parts(
             est = body + LIMB_FRACTIONS[limb] * robot_length * u
             if min_support > 0:
                 seg = body + np.linspace(0.2, 0.8, 7)[:, None] * (est - body)
-                along = sample_bilinear(pafs[..., 2 * limb : 2 * limb + 2], seg, stride) @ (sign * u)  # the field points head->body, body->tail
+                along = sample_bilinear(pafs[..., 2 * limb : 2 * limb + 2], seg, stride) @ (
+                    sign * u
+                )  # the field points head->body, body->tail
                 if along.mean() < min_support:
                     continue
             if k not in cands:
-                cands[k] = find_peaks(hm[..., k], min_peak, 1, stride,
-                                      offsets=None if offsets is None else offsets[..., 2 * k : 2 * k + 2],
-                                      residual=offsets_residual)
+                cands[k] = find_peaks(
+                    hm[..., k],
+                    min_peak,
+                    1,
+                    stride,
+                    offsets=None if offsets is None else offsets[..., 2 * k : 2 * k + 2],
+                    residual=offsets_residual,
+                )
             c = cands[k]
             d = np.linalg.norm(c[:, :2] - est, axis=1) if len(c) else np.zeros(0)
-            free = np.all(np.linalg.norm(c[:, None, :2] - taken[k][None], axis=-1) > 2.0, axis=1) if len(taken[k]) else np.ones(len(c), bool)
+            free = (
+                np.all(np.linalg.norm(c[:, None, :2] - taken[k][None], axis=-1) > 2.0, axis=1)
+                if len(taken[k])
+                else np.ones(len(c), bool)
+            )
             ok = np.flatnonzero((d <= search_px) & free)
             if len(ok):
                 i = ok[np.argmin(d[ok])]
@@ -417,7 +460,9 @@ def fill_missing_parts(
 
 
 def clip_head_length(
-    robots: list[dict], robot_length: float = ROBOT_LENGTH_PX, length_range: tuple[float, float] = HEAD_LENGTH_RANGE,
+    robots: list[dict],
+    robot_length: float = ROBOT_LENGTH_PX,
+    length_range: tuple[float, float] = HEAD_LENGTH_RANGE,
 ) -> list[dict]:
     """Hold each robot's head within the rigid head's length of its body point.
 

@@ -152,6 +152,7 @@ def _keypoint_offsets(xp, kps, mask, out_hw, stride, radius):
         zeros = xp.zeros(kps.shape[:-3] + (h, w, kps.shape[-2]), xp.float32)
         return xp.concatenate([zeros, zeros], -1), zeros
     near = xp.argmin(d2, axis=-4)[..., None, :, :, :]  # (..., 1, K, H, W) the nearest robot
+
     def take(a):
         return xp.take_along_axis(xp.broadcast_to(a, d2.shape), near, axis=-4)[..., 0, :, :, :]
 
@@ -202,6 +203,7 @@ def _paf_targets(xp, kps, mask, out_hw, stride, limb_width, limbs):
     u = d / xp.maximum(length, 1e-3)[..., None]  # (..., R, L, 2) unit
     xs = cell_to_px(xp.arange(w, dtype=xp.float32), stride)
     ys = cell_to_px(xp.arange(h, dtype=xp.float32), stride)
+
     def ex(v):  # (..., R, L) -> (..., R, L, 1, 1)
         return v[..., None, None]
 
@@ -224,8 +226,14 @@ def _paf_targets(xp, kps, mask, out_hw, stride, limb_width, limbs):
 
 
 def paf_targets(
-    kps, mask, out_hw: tuple[int, int], stride: float = 4, limb_width: float = 4.0, *,
-    limbs=LIMBS, return_count: bool = False,
+    kps,
+    mask,
+    out_hw: tuple[int, int],
+    stride: float = 4,
+    limb_width: float = 4.0,
+    *,
+    limbs=LIMBS,
+    return_count: bool = False,
 ):
     """Part affinity field targets (OpenPose): unit vectors along each limb near its segment.
 
@@ -250,8 +258,14 @@ def paf_targets(
 
 
 def paf_targets_jnp(
-    kps, mask, out_hw: tuple[int, int], stride: float = 4, limb_width: float = 4.0, *,
-    limbs=LIMBS, return_count: bool = False,
+    kps,
+    mask,
+    out_hw: tuple[int, int],
+    stride: float = 4,
+    limb_width: float = 4.0,
+    *,
+    limbs=LIMBS,
+    return_count: bool = False,
 ):
     """:func:`paf_targets` in jax.numpy (jittable; ``out_hw``, ``limbs``, ``return_count`` static)."""
     paf, count = _paf_targets(jnp, kps, mask, out_hw, stride, limb_width, limbs)
@@ -312,12 +326,15 @@ def _axis_offset(xp, values_at, pos, n: int, method: str):
     curv = v[2] - 2 * v[1] + v[0]  # second derivative; < 0 at a maximum
     safe = xp.where(curv < 0, curv, -1.0)
     t = xp.clip(m - slope / safe, -0.5, 0.5)
+
     def fit(tt):  # quadratic through v, up to v[1]
         return slope * (tt - m) + curv / 2 * (tt - m) ** 2
 
     ok = curv < 0
-    return (xp.where(ok, t, 0.0).astype(xp.float32),
-            xp.where(ok, fit(t) - fit(xp.zeros_like(t)), 0.0).astype(xp.float32))
+    return (
+        xp.where(ok, t, 0.0).astype(xp.float32),
+        xp.where(ok, fit(t) - fit(xp.zeros_like(t)), 0.0).astype(xp.float32),
+    )
 
 
 def _refine(xp, h, i, j, method: str):
@@ -385,8 +402,13 @@ def _read_offsets(xp, off, dx, dy, residual: bool):
 
 
 def find_peaks(
-    heatmap, threshold: float = 0.1, nms_radius: int = 1, stride: float = 4,
-    refine: Refinement = "log_parabola", offsets=None, residual: bool = False,
+    heatmap,
+    threshold: float = 0.1,
+    nms_radius: int = 1,
+    stride: float = 4,
+    refine: Refinement = "log_parabola",
+    offsets=None,
+    residual: bool = False,
 ) -> np.ndarray:
     """Peaks of one heatmap channel with sub-pixel refinement (numpy, host side).
 
@@ -417,14 +439,20 @@ def find_peaks(
     if offsets is not None:
         dx, dy = _read_offsets(np, np.asarray(offsets, np.float32)[i, j], dx, dy, residual)
     score = height.astype(np.float64)
-    out = np.stack([cell_to_px(j + dx.astype(np.float64), stride),
-                    cell_to_px(i + dy.astype(np.float64), stride), score], axis=-1).reshape(-1, 3)
+    out = np.stack(
+        [cell_to_px(j + dx.astype(np.float64), stride), cell_to_px(i + dy.astype(np.float64), stride), score], axis=-1
+    ).reshape(-1, 3)
     return out[np.argsort(-score, kind="stable")]
 
 
 def top_k_peaks(
-    heatmaps, k: int, stride: float = 4, nms_radius: int = 1, refine: Refinement = "log_parabola",
-    offsets=None, residual: bool = False,
+    heatmaps,
+    k: int,
+    stride: float = 4,
+    nms_radius: int = 1,
+    refine: Refinement = "log_parabola",
+    offsets=None,
+    residual: bool = False,
 ) -> jax.Array:
     """The k peaks with the highest cell values in every channel, fixed shape, for jitted inference.
 

@@ -12,8 +12,9 @@ from fishjax.render.scene import to_pixels  # noqa: F401  (re-exported: geometry
 from fishjax.sim import kinematics as kin
 
 # Features fixed to the robot as (arc length from the snout, lateral offset), metres.
-_PECTORAL = np.array([[[0.115, 0.027], [0.150, 0.026], [0.175, 0.052]],
-                      [[0.115, -0.027], [0.150, -0.026], [0.175, -0.052]]])
+_PECTORAL = np.array(
+    [[[0.115, 0.027], [0.150, 0.026], [0.175, 0.052]], [[0.115, -0.027], [0.150, -0.026], [0.175, -0.052]]]
+)
 _HIGHLIGHT = np.array([[0.03, 0.006], [0.07, 0.010], [0.12, 0.010], [0.17, 0.008], [0.205, 0.006]])
 _SPOT = np.array([[0.085, 0.0]])  # the electronics' dark spot on the head
 
@@ -32,10 +33,14 @@ def geometry_m(pos, heading, joint_angles):
     core_slim, _ = kin.outline(pos, heading, joint_angles, width_scale=0.55, slim=True)
     pect = kin.body_points(pos, heading, joint_angles, _PECTORAL.reshape(-1, 2))
     return dict(
-        body=body, core=core, fin=fin, body_slim=body_slim, core_slim=core_slim, fin_taper=fin_taper,
+        body=body,
+        core=core,
+        fin=fin,
+        body_slim=body_slim,
+        core_slim=core_slim,
+        fin_taper=fin_taper,
         pectoral=pect.reshape(pect.shape[:-2] + (2, 3, 2)),
         highlight=kin.body_points(pos, heading, joint_angles, _HIGHLIGHT),
         eye=kin.body_points(pos, heading, joint_angles, _SPOT),
         keypoints=kin.keypoints(pos, heading, joint_angles),
     )
-

@@ -26,8 +26,7 @@ _PAD = 48  # caustic fields are larger than the frame so they can drift
 # Base robot colours (BGR): red, pink-red, orange, yellow, pale yellow, as on the platform.  The hulls
 # measured on ../shared/real (experiments/real/profiles.py) run from red (100, 65, 220) through pink
 # (135, 105, 250) to pale yellow (150, 235, 250), often near saturation.
-ROBOT_COLOURS = np.array([[105, 80, 235], [135, 105, 248], [60, 135, 245], [85, 200, 240], [145, 232, 250]],
-                         np.float32)
+ROBOT_COLOURS = np.array([[105, 80, 235], [135, 105, 248], [60, 135, 245], [85, 200, 240], [145, 232, 250]], np.float32)
 
 
 @dataclass
@@ -51,6 +50,7 @@ class RobotStyle:
 
 def random_style(rng: np.random.Generator, n_robots: int) -> RobotStyle:
     """Per-robot looks spanning the synthetic prototype and the real robots (experiments/real)."""
+
     def u(lo, hi):
         return rng.uniform(lo, hi, n_robots).astype(np.float32)
 
@@ -58,10 +58,16 @@ def random_style(rng: np.random.Generator, n_robots: int) -> RobotStyle:
         return np.where(rng.random(n_robots) < p, values, 0.0).astype(np.float32)
 
     return RobotStyle(
-        slim=u(0.0, 1.0), taper=u(0.0, 1.0), fin_alpha=u(0.45, 0.95),
-        pectoral_alpha=sometimes(0.35, u(0.15, 0.6)), spot_dark=1.0 - sometimes(0.8, u(0.1, 0.5)),
-        spot_r_px=u(0.9, 2.0), snout_white=sometimes(0.6, u(0.2, 0.8)), shine=u(0.0, 0.45),
-        edge_soft_px=u(0.0, 1.4), gain=u(0.9, 1.25),
+        slim=u(0.0, 1.0),
+        taper=u(0.0, 1.0),
+        fin_alpha=u(0.45, 0.95),
+        pectoral_alpha=sometimes(0.35, u(0.15, 0.6)),
+        spot_dark=1.0 - sometimes(0.8, u(0.1, 0.5)),
+        spot_r_px=u(0.9, 2.0),
+        snout_white=sometimes(0.6, u(0.2, 0.8)),
+        shine=u(0.0, 0.45),
+        edge_soft_px=u(0.0, 1.4),
+        gain=u(0.9, 1.25),
     )
 
 
@@ -95,7 +101,7 @@ def _smooth_noise(rng, h, w, cell):
     """Zero-mean, unit-std noise with features of ~`cell` pixels: (h, w) float32."""
     small = rng.standard_normal((h // cell + 3, w // cell + 3), dtype=np.float32)
     big = cv2.resize(small, ((w // cell + 3) * cell, (h // cell + 3) * cell), interpolation=cv2.INTER_CUBIC)
-    big = big[cell:cell + h, cell:cell + w]
+    big = big[cell : cell + h, cell : cell + w]
     return (big - big.mean()) / (big.std() + 1e-6)
 
 
@@ -105,7 +111,7 @@ def _pool_masks(camera: Camera, step: int = 1):
     a = camera.matrix()
     inv = cv2.invertAffineTransform(a.astype(np.float64))
     # Centres of step x step pixel blocks, in full-resolution pixel coordinates.
-    ys, xs = (np.mgrid[0:IMAGE_H // step, 0:IMAGE_W // step].astype(np.float32) * step + (step - 1) / 2)
+    ys, xs = np.mgrid[0 : IMAGE_H // step, 0 : IMAGE_W // step].astype(np.float32) * step + (step - 1) / 2
     inv = inv.astype(np.float32)
     xm = inv[0, 0] * xs + inv[0, 1] * ys + inv[0, 2]
     ym = inv[1, 0] * xs + inv[1, 1] * ys + inv[1, 2]
@@ -139,16 +145,16 @@ def make_scene(rng: np.random.Generator, n_robots: int, camera: Camera | None = 
     # Wall band: grey-green, brighter towards the rim, a dark seam where it meets the floor.
     wall_col = np.array([rng.uniform(150, 200), rng.uniform(150, 190), rng.uniform(125, 160)], np.float32)
     band = np.clip(1 - edge_m / WALL_BAND_M, 0, 1)[..., None]
-    wall = wall_col * (0.8 + 0.35 * band ** 2) + 8 * _smooth_noise(rng, H, W, 6)[..., None]
+    wall = wall_col * (0.8 + 0.35 * band**2) + 8 * _smooth_noise(rng, H, W, 6)[..., None]
     in_band = ((edge_m >= 0) & (edge_m < WALL_BAND_M))[..., None]
     img = np.where(in_band, wall, img)
-    seam = np.exp(-((edge_m - WALL_BAND_M) * px / 1.6) ** 2)[..., None]
+    seam = np.exp(-(((edge_m - WALL_BAND_M) * px / 1.6) ** 2))[..., None]
     img = img * (1 - 0.45 * seam)
 
     # Outside the water: cream rim and floor tiles with dark grout lines.
     rim_col = np.array([rng.uniform(175, 215), rng.uniform(185, 220), rng.uniform(185, 225)], np.float32)
     tile = rng.uniform(0.28, 0.4)
-    grout = ((np.abs(((xm + 0.05) / tile) % 1 - 0.5) > 0.49) | (np.abs(((ym + 0.05) / tile) % 1 - 0.5) > 0.49))
+    grout = (np.abs(((xm + 0.05) / tile) % 1 - 0.5) > 0.49) | (np.abs(((ym + 0.05) / tile) % 1 - 0.5) > 0.49)
     outside = rim_col * (0.9 + 0.05 * _smooth_noise(rng, H, W, 15)[..., None])
     outside = np.where(grout[..., None], outside * 0.75, outside)
     rim_line = (edge_m < 0) & (edge_m > -0.03)
@@ -161,8 +167,8 @@ def make_scene(rng: np.random.Generator, n_robots: int, camera: Camera | None = 
     on_floor = edge_m > WALL_BAND_M
     # In the real frames it is a ~8 px grey-green band, paler than the water, with darker edges.
     half_w = rng.uniform(1.5, 2.2)  # half-res px
-    div_band = np.exp(-(d / half_w) ** 4)[..., None] * on_floor[..., None]
-    div_edge = np.exp(-((d - half_w) / 0.6) ** 2)[..., None] * on_floor[..., None]
+    div_band = np.exp(-((d / half_w) ** 4))[..., None] * on_floor[..., None]
+    div_edge = np.exp(-(((d - half_w) / 0.6) ** 2))[..., None] * on_floor[..., None]
     div_col = np.array([rng.uniform(150, 180), rng.uniform(120, 150), rng.uniform(85, 110)], np.float32)
     img = img * (1 - 0.6 * div_band) + 0.6 * div_band * div_col
     img = img * (1 - 0.3 * div_edge)
@@ -186,8 +192,17 @@ def make_scene(rng: np.random.Generator, n_robots: int, camera: Camera | None = 
     for _ in range(int(rng.integers(40, 160))):
         c = (int(rng.integers(0, W)), int(rng.integers(0, H)))
         if edge_m[c[1], c[0]] > 0.02:
-            cv2.ellipse(specks, c, (int(rng.integers(1, 4)), int(rng.integers(1, 3))), float(rng.uniform(0, 180)),
-                        0, 360, speck_col, -1, cv2.LINE_AA)
+            cv2.ellipse(
+                specks,
+                c,
+                (int(rng.integers(1, 4)), int(rng.integers(1, 3))),
+                float(rng.uniform(0, 180)),
+                0,
+                360,
+                speck_col,
+                -1,
+                cv2.LINE_AA,
+            )
     background = cv2.addWeighted(specks, 0.55, background, 0.45, 0.0)
 
     # Caustic glints: zero crossings of a sum of two drifting noise fields make bright filaments;
@@ -220,17 +235,35 @@ def make_scene(rng: np.random.Generator, n_robots: int, camera: Camera | None = 
     resample = float(rng.uniform(1.0, 1.7)) if rng.random() < 0.5 else 1.0
     # Hull mottling and glare blotches (the real hulls are anything but flat): fine and coarse noise.
     tex_h, tex_w = H + 2 * _PAD, W + 2 * _PAD
-    hull_texture = (_smooth_noise(rng, tex_h, tex_w, 3) * rng.uniform(4, 14)
-                    + np.maximum(_smooth_noise(rng, tex_h, tex_w, 9) - 1.0, 0) * rng.uniform(20, 60)).astype(np.float32)
+    hull_texture = (
+        _smooth_noise(rng, tex_h, tex_w, 3) * rng.uniform(4, 14)
+        + np.maximum(_smooth_noise(rng, tex_h, tex_w, 9) - 1.0, 0) * rng.uniform(20, 60)
+    ).astype(np.float32)
 
     palette = rng.integers(0, len(ROBOT_COLOURS), n_robots)
     colours = ROBOT_COLOURS[palette] + rng.uniform(-18, 18, (n_robots, 3)).astype(np.float32)
     return Scene(
-        camera=cam, background=background, light=light, haze=haze, haze_colour=haze_col, caustic_a=ca.astype(np.float32), caustic_b=cb.astype(np.float32),
-        caustic_vel=vel, glint_mask=glint_mask, glint_colour=glint_colour, sparkle=sparkle,
-        glint_sharpness=float(rng.uniform(1.6, 3.0)), noise=noise, blur_sigma=float(rng.uniform(0.8, 1.5)),
-        resample=resample, hull_texture=hull_texture, jpeg_quality=int(rng.integers(45, 93)), timestamp=f"{int(rng.choice([40, 60, 80]))} ms",
-        robot_colours=np.clip(colours, 0, 255), z_order=rng.permutation(n_robots), seed=int(rng.integers(1 << 31)),
+        camera=cam,
+        background=background,
+        light=light,
+        haze=haze,
+        haze_colour=haze_col,
+        caustic_a=ca.astype(np.float32),
+        caustic_b=cb.astype(np.float32),
+        caustic_vel=vel,
+        glint_mask=glint_mask,
+        glint_colour=glint_colour,
+        sparkle=sparkle,
+        glint_sharpness=float(rng.uniform(1.6, 3.0)),
+        noise=noise,
+        blur_sigma=float(rng.uniform(0.8, 1.5)),
+        resample=resample,
+        hull_texture=hull_texture,
+        jpeg_quality=int(rng.integers(45, 93)),
+        timestamp=f"{int(rng.choice([40, 60, 80]))} ms",
+        robot_colours=np.clip(colours, 0, 255),
+        z_order=rng.permutation(n_robots),
+        seed=int(rng.integers(1 << 31)),
         style=random_style(np.random.default_rng(rng.integers(1 << 31)), n_robots),
     )
 
@@ -240,7 +273,7 @@ def _crop(field, offset):
     dx = int(np.floor(offset[0])) % (2 * _PAD)
     dy = int(np.floor(offset[1])) % (2 * _PAD)
     h, w = field.shape[0] - 2 * _PAD, field.shape[1] - 2 * _PAD
-    return field[dy:dy + h, dx:dx + w]
+    return field[dy : dy + h, dx : dx + w]
 
 
 def water(scene: Scene, t: int) -> np.ndarray:
@@ -320,8 +353,14 @@ def draw_robots(img: np.ndarray, scene: Scene, geom: RobotGeometry):
     haze = 0.7 * scene.haze[c[:, 1], c[:, 0]][:, None]
     col = np.clip(scene.robot_colours * gain, 0, 255) * (1 - haze) + haze * scene.haze_colour
     snout = col + st.snout_white[:, None] * (248.0 - col)
-    colours = {"col": col, "edge": col * 0.88, "lit": np.clip(col * 1.04 + 10, 0, 255),
-               "shine": col + st.shine[:, None] * (255 - col), "spot": col * st.spot_dark[:, None], "snout": snout}
+    colours = {
+        "col": col,
+        "edge": col * 0.88,
+        "lit": np.clip(col * 1.04 + 10, 0, 255),
+        "shine": col + st.shine[:, None] * (255 - col),
+        "spot": col * st.spot_dark[:, None],
+        "snout": snout,
+    }
     colours = {k: v.tolist() for k, v in colours.items()}
     body_i, core_i, fin_i = _ipts(body_px), _ipts(core_px), _ipts(fin_px)
     fixed = {k: _ipts(getattr(geom, k)) for k in ("pectoral", "highlight", "eye")}
@@ -341,24 +380,30 @@ def draw_robots(img: np.ndarray, scene: Scene, geom: RobotGeometry):
         if st.pectoral_alpha[k] > 0:
             over = layer.copy()
             cv2.fillPoly(over, list(fixed["pectoral"][k] - o), colours["col"][k], cv2.LINE_AA, _SHIFT)
-            cv2.addWeighted(over, float(st.pectoral_alpha[k]), layer, 1.0 - float(st.pectoral_alpha[k]), 0.0,
-                            dst=layer)
+            cv2.addWeighted(over, float(st.pectoral_alpha[k]), layer, 1.0 - float(st.pectoral_alpha[k]), 0.0, dst=layer)
         # Hull: slightly darker rim, lit core, a pale snout, a specular stripe on the back, the dark spot.
         cv2.fillPoly(layer, [body], colours["edge"][k], cv2.LINE_AA, _SHIFT)
         cv2.fillPoly(layer, [core], colours["lit"][k], cv2.LINE_AA, _SHIFT)
         if st.snout_white[k] > 0:
-            tip = np.concatenate([body[:_SNOUT_VERTICES], body[2 * n_half - _SNOUT_VERTICES:]])
+            tip = np.concatenate([body[:_SNOUT_VERTICES], body[2 * n_half - _SNOUT_VERTICES :]])
             cv2.fillPoly(layer, [tip], colours["snout"][k], cv2.LINE_AA, _SHIFT)
         cv2.polylines(layer, [fixed["highlight"][k] - o], False, colours["shine"][k], 1, cv2.LINE_AA, _SHIFT)
         if st.spot_dark[k] < 1:
-            cv2.circle(layer, tuple((fixed["eye"][k, 0] - o).tolist()), int(st.spot_r_px[k] * _S),
-                       colours["spot"][k], -1, cv2.LINE_AA, _SHIFT)
+            cv2.circle(
+                layer,
+                tuple((fixed["eye"][k, 0] - o).tolist()),
+                int(st.spot_r_px[k] * _S),
+                colours["spot"][k],
+                -1,
+                cv2.LINE_AA,
+                _SHIFT,
+            )
         # The robot's pixels replace the water's through a mask whose edge is as soft as its style says.
         mask = np.zeros(roi.shape[:2], np.float32)
         cv2.fillPoly(mask, [body, fin, *(fixed["pectoral"][k] - o)], 1.0, cv2.LINE_AA, _SHIFT)
         if st.edge_soft_px[k] > 0.3:
             mask = cv2.GaussianBlur(mask, (0, 0), float(st.edge_soft_px[k]))
-        tex = scene.hull_texture[_PAD + y0:_PAD + y1, _PAD + x0:_PAD + x1]
+        tex = scene.hull_texture[_PAD + y0 : _PAD + y1, _PAD + x0 : _PAD + x1]
         mask = mask[..., None]
         roi[:] = np.clip((layer + tex[..., None]) * mask + roi * (1.0 - mask) + 0.5, 0, 255).astype(np.uint8)
         # Label map: this robot now owns its hull and fin pixels.
@@ -372,10 +417,11 @@ def finish(img: np.ndarray, scene: Scene, t: int) -> np.ndarray:
     img = cv2.GaussianBlur(img, (5, 5), scene.blur_sigma)
     if scene.resample > 1.0:
         small = (round(IMAGE_W / scene.resample), round(IMAGE_H / scene.resample))
-        img = cv2.resize(cv2.resize(img, small, interpolation=cv2.INTER_AREA), (IMAGE_W, IMAGE_H),
-                         interpolation=cv2.INTER_LINEAR)
+        img = cv2.resize(
+            cv2.resize(img, small, interpolation=cv2.INTER_AREA), (IMAGE_W, IMAGE_H), interpolation=cv2.INTER_LINEAR
+        )
     # Per-frame offsets into the noise bank, from (seed, t): the same frame always gets the same noise.
     dx, dy = (np.random.SeedSequence([scene.seed, t]).generate_state(2) % (2 * _PAD)).tolist()
-    plus = scene.noise[0, dy:dy + IMAGE_H, dx:dx + IMAGE_W]
-    minus = scene.noise[1, dy:dy + IMAGE_H, dx:dx + IMAGE_W]
+    plus = scene.noise[0, dy : dy + IMAGE_H, dx : dx + IMAGE_W]
+    minus = scene.noise[1, dy : dy + IMAGE_H, dx : dx + IMAGE_W]
     return cv2.subtract(cv2.add(img, plus), minus)

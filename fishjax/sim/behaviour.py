@@ -68,13 +68,13 @@ def make_scripted_policy(bp: BehaviourParams = BehaviourParams()):
         change = u[:n] < dt / bp.mean_turn_interval_s
         new_heading = s.heading + bp.turn_sigma_rad * z
         lo, hi = bp.speed_range_mps
-        new_speed = lo + u[n:2 * n] * (hi - lo)
+        new_speed = lo + u[n : 2 * n] * (hi - lo)
         wander = jnp.where(change, new_heading, b.wander_heading)
         speed = jnp.where(change, new_speed, b.speed)
 
         # Gatherings: start at random, aim every robot at one point near the middle of the pool.
         start = (b.gather_left_s <= 0) & (u[2 * n] < dt * bp.gather_rate_hz)
-        point = jnp.array([params.pool_w_m, params.pool_h_m]) * (0.25 + 0.5 * u[2 * n + 1:2 * n + 3])
+        point = jnp.array([params.pool_w_m, params.pool_h_m]) * (0.25 + 0.5 * u[2 * n + 1 : 2 * n + 3])
         dur = bp.gather_duration_s[0] + u[2 * n + 3] * (bp.gather_duration_s[1] - bp.gather_duration_s[0])
         gather_point = jnp.where(start, point, b.gather_point)
         gather_left = jnp.where(start, dur, b.gather_left_s - dt)
@@ -103,8 +103,9 @@ def make_scripted_policy(bp: BehaviourParams = BehaviourParams()):
         err = _wrap(desired - s.heading)
         turn = bp.steer_gain * err
         action = command_to_action(speed, turn, params, amp_rad=b.amp[:, None].squeeze(-1))
-        return action, b.replace(wander_heading=wander, speed=speed, gather_point=gather_point,
-                                 gather_left_s=gather_left)
+        return action, b.replace(
+            wander_heading=wander, speed=speed, gather_point=gather_point, gather_left_s=gather_left
+        )
 
     return policy
 

@@ -37,22 +37,41 @@ SKELETON = ((1, 2), (2, 3))  # COCO 1-based: head-body, body-tail
 # to a thin peduncle), and `_BODY_HW_SLIM`, the width profile measured on the real frames
 # (experiments/real/profiles.py): widest at ~30 % of the length, 20-25 % slimmer behind it, a
 # peduncle as wide as the fin's root.
-_BODY_S = np.array([0.0, 0.006, 0.018, 0.035, 0.06, 0.09, 0.12, 0.15, 0.18, 0.21, 0.24, 0.27,
-                    0.30, 0.325, 0.35, 0.362])
-_BODY_HW = 0.75 * np.array([0.0, 0.016, 0.028, 0.038, 0.045, 0.049, 0.050, 0.048, 0.044, 0.039,
-                            0.033, 0.027, 0.020, 0.015, 0.011, 0.010])  # 7.5 cm at the widest
-_BODY_HW_SLIM = np.array([0.0, 0.011, 0.019, 0.024, 0.029, 0.034, 0.0365, 0.033, 0.028, 0.024,
-                          0.020, 0.0165, 0.0135, 0.0115, 0.010, 0.0095])
+_BODY_S = np.array([0.0, 0.006, 0.018, 0.035, 0.06, 0.09, 0.12, 0.15, 0.18, 0.21, 0.24, 0.27, 0.30, 0.325, 0.35, 0.362])
+_BODY_HW = 0.75 * np.array(
+    [0.0, 0.016, 0.028, 0.038, 0.045, 0.049, 0.050, 0.048, 0.044, 0.039, 0.033, 0.027, 0.020, 0.015, 0.011, 0.010]
+)  # 7.5 cm at the widest
+_BODY_HW_SLIM = np.array(
+    [0.0, 0.011, 0.019, 0.024, 0.029, 0.034, 0.0365, 0.033, 0.028, 0.024, 0.020, 0.0165, 0.0135, 0.0115, 0.010, 0.0095]
+)
 # Caudal fin polygons on link 3, as (arc length from snout, lateral offset), 7 points each so the
 # renderer can blend them.  Both end where the `tail` keypoint is (DESIGN.md: the rear end of the fin
 # as the camera sees it, the midpoint of the lobe tips where a fork shows): `_FIN_FORK` is a forked
 # fin whose lobe tips sit at S_TAIL_M; `_FIN_TAPER` is the real robots' thin translucent taper, no
 # visible fork, as wide at its root as the peduncle.  The physical fin reaches on to ROBOT_LENGTH_M
 # (its see-through rim is not seen by the camera); collisions and walls use the full length.
-_FIN_FORK = np.array([[0.345, -0.009], [0.380, -0.020], [S_TAIL_M, -0.034], [S_TAIL_M - 0.022, 0.0],
-                      [S_TAIL_M, 0.034], [0.380, 0.020], [0.345, 0.009]])
-_FIN_TAPER = np.array([[0.345, -0.0105], [0.372, -0.011], [S_TAIL_M - 0.004, -0.008], [S_TAIL_M + 0.001, 0.0],
-                       [S_TAIL_M - 0.004, 0.008], [0.372, 0.011], [0.345, 0.0105]])
+_FIN_FORK = np.array(
+    [
+        [0.345, -0.009],
+        [0.380, -0.020],
+        [S_TAIL_M, -0.034],
+        [S_TAIL_M - 0.022, 0.0],
+        [S_TAIL_M, 0.034],
+        [0.380, 0.020],
+        [0.345, 0.009],
+    ]
+)
+_FIN_TAPER = np.array(
+    [
+        [0.345, -0.0105],
+        [0.372, -0.011],
+        [S_TAIL_M - 0.004, -0.008],
+        [S_TAIL_M + 0.001, 0.0],
+        [S_TAIL_M - 0.004, 0.008],
+        [0.372, 0.011],
+        [0.345, 0.0105],
+    ]
+)
 # Collision discs along the midline: arc length (m) and radius (m).  The radii are ~75 % of the
 # half-width, so outlines touch and overlap a little in a collision, as in the real frames, while
 # the midlines never cross.

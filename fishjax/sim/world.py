@@ -94,14 +94,14 @@ def random_poses(key, n, params: EnvParams, margin_m=0.35):
     # A 6 x 4 grid of cells over the pool; robots take distinct cells, jittered inside them.
     gx, gy = 6, 4
     u = jax.random.uniform(key, (gx * gy + 3 * n,))
-    cells = jnp.argsort(u[:gx * gy])[:n]  # a random permutation, cheaper to compile than permutation()
+    cells = jnp.argsort(u[: gx * gy])[:n]  # a random permutation, cheaper to compile than permutation()
     cx = (cells % gx + 0.5) / gx
     cy = (cells // gx + 0.5) / gy
-    jit = 0.3 * u[gx * gy:gx * gy + 2 * n].reshape(n, 2) - 0.15
+    jit = 0.3 * u[gx * gy : gx * gy + 2 * n].reshape(n, 2) - 0.15
     w_in = params.pool_w_m - 2 * margin_m
     h_in = params.pool_h_m - 2 * margin_m
     pos = jnp.stack([margin_m + (cx + jit[:, 0] / gx) * w_in, margin_m + (cy + jit[:, 1] / gy) * h_in], -1)
-    heading = (2 * u[gx * gy + 2 * n:] - 1) * jnp.pi
+    heading = (2 * u[gx * gy + 2 * n :] - 1) * jnp.pi
     return pos, heading
 
 
@@ -189,18 +189,28 @@ def integrate(z, state: EnvState, action, params: EnvParams):
     turn_rate = state.turn_rate + (turn_star - state.turn_rate) * (dt / params.turn_tau_s)
 
     n = state.pos.shape[0]
-    current = state.current + (-state.current * dt / params.current_tau_s
-                               + params.current_sigma_mps * jnp.sqrt(2 * dt / params.current_tau_s) * z[:2])
-    v_noise = params.noise_speed_mps * z[2:2 + 2 * n].reshape(n, 2)
-    w_noise = params.noise_turn_radps * z[2 + 2 * n:]
+    current = state.current + (
+        -state.current * dt / params.current_tau_s
+        + params.current_sigma_mps * jnp.sqrt(2 * dt / params.current_tau_s) * z[:2]
+    )
+    v_noise = params.noise_speed_mps * z[2 : 2 + 2 * n].reshape(n, 2)
+    w_noise = params.noise_turn_radps * z[2 + 2 * n :]
 
     heading = state.heading + (turn_rate + w_noise) * dt
     heading = jnp.mod(heading + jnp.pi, 2 * jnp.pi) - jnp.pi
     u = kin.unit(heading)
     vel = speed[:, None] * u + current + v_noise
     pos = state.pos + vel * dt
-    new = state.replace(pos=pos, heading=heading, speed=speed, turn_rate=turn_rate, phase=phase, cpg=cpg,
-                        current=current, time_s=state.time_s + dt)
+    new = state.replace(
+        pos=pos,
+        heading=heading,
+        speed=speed,
+        turn_rate=turn_rate,
+        phase=phase,
+        cpg=cpg,
+        current=current,
+        time_s=state.time_s + dt,
+    )
     return new, u
 
 
@@ -247,4 +257,3 @@ def rollout(key, state: EnvState, policy, policy_state, params: EnvParams, n_ste
 
     (state, policy_state), states = jax.lax.scan(body, (state, policy_state), jax.random.split(key, n_steps))
     return (state, policy_state), states
-

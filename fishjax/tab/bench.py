@@ -29,14 +29,25 @@ def synthetic_jpegs(n: int = 20, seed: int = 9090) -> list[bytes]:
     from fishjax.data.synth import SynthConfig, write_dataset
 
     with tempfile.TemporaryDirectory() as tmp:
-        write_dataset(tmp, seed, SynthConfig(train_images=0, test_images=0, train_frames=0, test_frames=n, workers=1),
-                      progress=False)
+        write_dataset(
+            tmp,
+            seed,
+            SynthConfig(train_images=0, test_images=0, train_frames=0, test_frames=n, workers=1),
+            progress=False,
+        )
         files = sorted((Path(tmp) / "testing" / "testVideos").glob("*.jpg"))
         return [f.read_bytes() for f in files]
 
 
-def bench_tab(weights=None, n_frames: int = 20, reps: int = 3, frames: list[bytes] | None = None,
-              flip: bool = False, robot_length: float | None = None, refine=False) -> dict:
+def bench_tab(
+    weights=None,
+    n_frames: int = 20,
+    reps: int = 3,
+    frames: list[bytes] | None = None,
+    flip: bool = False,
+    robot_length: float | None = None,
+    refine=False,
+) -> dict:
     """Median ms per frame of each stage and of their sum; compile time apart.
 
     weights: a TAB weights file or training workdir (default: the bundled model).
@@ -89,9 +100,15 @@ def bench_tab(weights=None, n_frames: int = 20, reps: int = 3, frames: list[byte
         **med,
         "fps": round(1e3 / float(np.median(full)), 1),
         "compile_s": round(compile_s, 2),
-        "frames": len(frames), "reps": reps, "robots_found_median": float(np.median(found)),
-        "backbone": predictor.model_cfg.backbone, "flip": flip, "refine": bool(refine), "input_hw": list(predictor.model_cfg.input_hw),
-        "devices": len(jax.devices()), "cpu_count": os.cpu_count(),
+        "frames": len(frames),
+        "reps": reps,
+        "robots_found_median": float(np.median(found)),
+        "backbone": predictor.model_cfg.backbone,
+        "flip": flip,
+        "refine": bool(refine),
+        "input_hw": list(predictor.model_cfg.input_hw),
+        "devices": len(jax.devices()),
+        "cpu_count": os.cpu_count(),
         "load_avg_1min": round(os.getloadavg()[0], 2),
     }
 
@@ -99,7 +116,9 @@ def bench_tab(weights=None, n_frames: int = 20, reps: int = 3, frames: list[byte
 def format_bench(r: dict) -> str:
     flip = ", flip-averaged: batch 2" if r.get("flip") else ""
     refine = f" + refine {r['refine_ms']:.1f}" if r.get("refine") else ""
-    return (f"TAB ({r['backbone']}, input {r['input_hw'][1]}x{r['input_hw'][0]}{flip}) per 752x480 frame, median of "
-            f"{r['frames']} frames x {r['reps']}: {r['tab_full_ms']:.1f} ms ({r['fps']:.1f} fps) = decode "
-            f"{r['decode_ms']:.1f} + resize {r['resize_ms']:.1f} + network {r['network_ms']:.1f} + parse "
-            f"{r['parse_ms']:.1f}{refine} ms; compile {r['compile_s']:.1f} s; load average {r['load_avg_1min']}")
+    return (
+        f"TAB ({r['backbone']}, input {r['input_hw'][1]}x{r['input_hw'][0]}{flip}) per 752x480 frame, median of "
+        f"{r['frames']} frames x {r['reps']}: {r['tab_full_ms']:.1f} ms ({r['fps']:.1f} fps) = decode "
+        f"{r['decode_ms']:.1f} + resize {r['resize_ms']:.1f} + network {r['network_ms']:.1f} + parse "
+        f"{r['parse_ms']:.1f}{refine} ms; compile {r['compile_s']:.1f} s; load average {r['load_avg_1min']}"
+    )

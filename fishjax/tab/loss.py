@@ -83,7 +83,9 @@ def estimator_loss(heatmaps, pafs, keypoints, mask, stride, cfg: LossConfig, off
     if cfg.w_heatmap_contact:
         near = hm_ops.near_other_robots(keypoints, mask, cfg.contact_px)  # (B, R, K)
         kps_near = jnp.asarray(keypoints).at[..., 2].set(jnp.where(near, keypoints[..., 2], 0.0))
-        weight = weight + cfg.w_heatmap_contact * hm_ops.keypoint_heatmaps_jnp(kps_near, mask, (h, w), stride, cfg.heatmap_sigma_px)
+        weight = weight + cfg.w_heatmap_contact * hm_ops.keypoint_heatmaps_jnp(
+            kps_near, mask, (h, w), stride, cfg.heatmap_sigma_px
+        )
     l_hm = jnp.sum(weight * (heatmaps - t_hm) ** 2) / b
     l_paf = jnp.sum((pafs - t_paf) ** 2) / b
     loss, parts = cfg.w_heatmap * l_hm + cfg.w_paf * l_paf, {"heatmap": l_hm, "paf": l_paf}
@@ -120,12 +122,19 @@ def tab_loss(outputs: dict, batch: dict, model_cfg, cfg: LossConfig):
     loss, parts = 0.0, {}
     if "yolo" in outputs:
         gt = box_ops.xywh_to_xyxy(batch["boxes"])
-        l_det, p = yolo_loss(outputs["yolo"], batch["yolo"], gt, batch["mask"], model_cfg.anchors,
-                             box_ops.STRIDES, cfg)
+        l_det, p = yolo_loss(outputs["yolo"], batch["yolo"], gt, batch["mask"], model_cfg.anchors, box_ops.STRIDES, cfg)
         loss, parts = loss + l_det, {**parts, **p}
     if "heatmaps" in outputs:
-        l_est, p = estimator_loss(outputs["heatmaps"], outputs["pafs"], batch["keypoints"], batch["mask"],
-                                  model_cfg.heatmap_stride, cfg, outputs.get("offsets"), model_cfg.offset_residual)
+        l_est, p = estimator_loss(
+            outputs["heatmaps"],
+            outputs["pafs"],
+            batch["keypoints"],
+            batch["mask"],
+            model_cfg.heatmap_stride,
+            cfg,
+            outputs.get("offsets"),
+            model_cfg.offset_residual,
+        )
         loss, parts = loss + l_est, {**parts, **p}
         if "teacher" in batch:
             l_d, p = distill_loss(outputs["heatmaps"], outputs["pafs"], batch["teacher"], cfg)

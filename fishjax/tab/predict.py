@@ -57,9 +57,15 @@ class Predictor:
         self._forward = jax.jit(lambda v, x: net(v, x.astype("float32") / 255.0))
 
     @classmethod
-    def from_file(cls, path=None, parse: ParseConfig = ParseConfig(), flip: bool = False,
-                  robot_length: float | None = None, frame_wh: tuple[int, int] = (752, 480),
-                  refine=False) -> Predictor:
+    def from_file(
+        cls,
+        path=None,
+        parse: ParseConfig = ParseConfig(),
+        flip: bool = False,
+        robot_length: float | None = None,
+        frame_wh: tuple[int, int] = (752, 480),
+        refine=False,
+    ) -> Predictor:
         """Load weights written by `fishjax.tab.weights.export_weights` (default: the bundled ones).  robot_length: the
         robots' head-body-tail length in px of frames of size frame_wh, when they look larger or
         smaller than the weights were trained on (`at_robot_length`).  refine: False, True (the
@@ -105,15 +111,31 @@ class Predictor:
             raise ValueError("this TAB has no estimator (TAB-w/o-E): it finds boxes, not keypoints")
         hm, paf = outputs["heatmaps"][b], outputs["pafs"][b]
         off = outputs["offsets"][b] if pc.offsets and "offsets" in outputs else None
-        peaks = [hm_ops.find_peaks(hm[..., k], pc.peak_threshold, 1, mc.heatmap_stride,
-                                   offsets=None if off is None else off[..., 2 * k : 2 * k + 2],
-                                   residual=mc.offset_residual) for k in range(3)]
+        peaks = [
+            hm_ops.find_peaks(
+                hm[..., k],
+                pc.peak_threshold,
+                1,
+                mc.heatmap_stride,
+                offsets=None if off is None else off[..., 2 * k : 2 * k + 2],
+                residual=mc.offset_residual,
+            )
+            for k in range(3)
+        ]
         length = mc.robot_length_px
-        robots = group_robots(peaks, paf, boxes, mc.heatmap_stride, keep_unboxed="yolo" not in outputs,
-                              **limb_length_bounds(length))
+        robots = group_robots(
+            peaks, paf, boxes, mc.heatmap_stride, keep_unboxed="yolo" not in outputs, **limb_length_bounds(length)
+        )
         if pc.fill_missing:
-            robots = fill_missing_parts(robots, hm, paf, mc.heatmap_stride, robot_length=length, offsets=off,
-                                        offsets_residual=mc.offset_residual)
+            robots = fill_missing_parts(
+                robots,
+                hm,
+                paf,
+                mc.heatmap_stride,
+                robot_length=length,
+                offsets=off,
+                offsets_residual=mc.offset_residual,
+            )
         if pc.clip_head:
             robots = clip_head_length(robots, robot_length=length)
         out = []
@@ -126,8 +148,13 @@ class Predictor:
                 x1y1 = lb.to_native(boxes[r["box"], 2:4])
             else:
                 x0y0, x1y1 = kp[:, :2].min(0) - 5, kp[:, :2].max(0) + 5
-            out.append({"keypoints": kp, "score": float(r["score"]),
-                        "bbox": [float(x0y0[0]), float(x0y0[1]), float(x1y1[0] - x0y0[0]), float(x1y1[1] - x0y0[1])]})
+            out.append(
+                {
+                    "keypoints": kp,
+                    "score": float(r["score"]),
+                    "bbox": [float(x0y0[0]), float(x0y0[1]), float(x1y1[0] - x0y0[0]), float(x1y1[1] - x0y0[1])],
+                }
+            )
         return out
 
     def predict_images(self, images: list[np.ndarray]) -> list[list[dict]]:
@@ -173,7 +200,7 @@ class Predictor:
         bar = tqdm(total=len(items), unit="img", desc="predict", disable=not progress)
         for i0 in range(0, len(items), batch_size):
             ids, imgs = [], []
-            for image_id, read, name in items[i0:i0 + batch_size]:
+            for image_id, read, name in items[i0 : i0 + batch_size]:
                 try:
                     img = read()
                 except read_error as e:
@@ -189,7 +216,7 @@ class Predictor:
             if imgs:
                 for image_id, robots in zip(ids, self.predict_images(imgs)):
                     results.extend(to_coco_results(image_id, robots))
-            bar.update(len(items[i0:i0 + batch_size]))
+            bar.update(len(items[i0 : i0 + batch_size]))
         bar.close()
         return results
 
@@ -205,9 +232,16 @@ def native_keypoints(kp_net: np.ndarray, lb) -> np.ndarray:
 
 
 def to_coco_results(image_id, robots: list[dict]) -> list[dict]:
-    return [{"image_id": image_id, "category_id": 1,
-             "keypoints": [round(float(v), 2) for v in r["keypoints"].reshape(-1)],
-             "score": round(r["score"], 5), "bbox": [round(v, 2) for v in r["bbox"]]} for r in robots]
+    return [
+        {
+            "image_id": image_id,
+            "category_id": 1,
+            "keypoints": [round(float(v), 2) for v in r["keypoints"].reshape(-1)],
+            "score": round(r["score"], 5),
+            "bbox": [round(v, 2) for v in r["bbox"]],
+        }
+        for r in robots
+    ]
 
 
 def at_input_size(model_cfg, input_hw, native_wh: tuple[int, int] = (752, 480)):
@@ -226,11 +260,15 @@ def at_input_size(model_cfg, input_hw, native_wh: tuple[int, int] = (752, 480)):
     h, w = (int(v) for v in input_hw)
     if h % 32 or w % 32 or h <= 0 or w <= 0:
         raise ValueError(f"input size {h}x{w}: both must be positive multiples of 32 (the 1/32 feature map)")
-    zoom = (letterbox_params(native_wh, (w, h)).scale
-            / letterbox_params(native_wh, tuple(model_cfg.input_hw[::-1])).scale)
-    return dataclasses.replace(model_cfg, input_hw=(h, w),
-                               anchors=tuple(tuple(float(v) * zoom for v in a) for a in model_cfg.anchors),
-                               robot_length_px=float(model_cfg.robot_length_px) * zoom)
+    zoom = (
+        letterbox_params(native_wh, (w, h)).scale / letterbox_params(native_wh, tuple(model_cfg.input_hw[::-1])).scale
+    )
+    return dataclasses.replace(
+        model_cfg,
+        input_hw=(h, w),
+        anchors=tuple(tuple(float(v) * zoom for v in a) for a in model_cfg.anchors),
+        robot_length_px=float(model_cfg.robot_length_px) * zoom,
+    )
 
 
 def at_robot_length(model_cfg, robot_length_px: float, frame_wh: tuple[int, int] = (752, 480)):
@@ -252,20 +290,26 @@ def at_robot_length(model_cfg, robot_length_px: float, frame_wh: tuple[int, int]
     scale = letterbox_params(frame_wh, (w, h)).scale
     trained = model_cfg.robot_length_px / scale  # in frame px
     if not (math.isfinite(robot_length_px) and 0.25 <= robot_length_px / trained <= 4.0):
-        raise ValueError(f"robot length {robot_length_px!r} px: expected 0.25-4x the {trained:.0f} px these weights "
-                         f"were trained on in {frame_wh[0]}x{frame_wh[1]} frames (--robot-length)")
+        raise ValueError(
+            f"robot length {robot_length_px!r} px: expected 0.25-4x the {trained:.0f} px these weights "
+            f"were trained on in {frame_wh[0]}x{frame_wh[1]} frames (--robot-length)"
+        )
     want = scale * trained / robot_length_px  # the letterbox scale that shows the robots as trained
     # The side whose multiple of 32 comes nearest sets the scale; the other is the smallest that holds it.
     chosen = min((max(32, 32 * round(v * want / 32)) / v for v in frame_wh), key=lambda s: abs(s - want))
     hw = tuple(max(32, 32 * math.ceil(v * chosen / 32 - 1e-6)) for v in frame_wh[::-1])
     cfg = at_input_size(model_cfg, hw, frame_wh)  # robots of the trained length, measured at this input
     g = robot_length_px / trained  # ... and those of this camera
-    return dataclasses.replace(cfg, anchors=tuple(tuple(float(v) * g for v in a) for a in cfg.anchors),
-                               robot_length_px=float(cfg.robot_length_px) * g)
+    return dataclasses.replace(
+        cfg,
+        anchors=tuple(tuple(float(v) * g for v in a) for a in cfg.anchors),
+        robot_length_px=float(cfg.robot_length_px) * g,
+    )
 
 
-def estimate_robot_length(images, path=None, frames: int = 8, max_rounds: int = 4, tol: float = 0.01,
-                          min_robots: int = 3) -> tuple[float, list[dict]]:
+def estimate_robot_length(
+    images, path=None, frames: int = 8, max_rounds: int = 4, tol: float = 0.01, min_robots: int = 3
+) -> tuple[float, list[dict]]:
     """The robots' head-body-tail length (px) in `images` (a list of (H, W, 3) frames of one size),
     measured by the network itself, for `at_robot_length` (`--robot-length auto`).
 
@@ -309,8 +353,10 @@ def estimate_robot_length(images, path=None, frames: int = 8, max_rounds: int = 
         if n >= min_robots:
             break
     else:
-        raise ValueError(f"found fewer than {min_robots} robots with a sure head and body at any robot length "
-                         f"from 0.5x to 2x {trained:.0f} px: cannot measure it; pass --robot-length PX")
+        raise ValueError(
+            f"found fewer than {min_robots} robots with a sure head and body at any robot length "
+            f"from 0.5x to 2x {trained:.0f} px: cannot measure it; pass --robot-length PX"
+        )
     for _ in range(max_rounds - 1):
         if abs(est / (trained if guess is None else guess) - 1) < tol:
             break

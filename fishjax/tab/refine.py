@@ -32,8 +32,9 @@ def extract_patches(img: np.ndarray, centres: np.ndarray, size: int = PATCH, sca
             out[n] = cv2.getRectSubPix(img, (size, size), (float(x), float(y)))
         else:
             m = np.array([[scale, 0, x - scale * half], [0, scale, y - scale * half]], np.float64)
-            out[n] = cv2.warpAffine(img, m, (size, size), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                                    borderMode=cv2.BORDER_REPLICATE)
+            out[n] = cv2.warpAffine(
+                img, m, (size, size), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE
+            )
     return out
 
 
@@ -79,8 +80,11 @@ def sample_patches(samples, sampling: PatchSampling, seed: int, progress: bool =
         targets.append(-err)
     if not patches:
         raise ValueError("no visible labelled part in these images: nothing to train the refiner on")
-    return {"patches": np.concatenate(patches), "kind": np.concatenate(kinds).astype(np.int32),
-            "target": np.concatenate(targets).astype(np.float32)}
+    return {
+        "patches": np.concatenate(patches),
+        "kind": np.concatenate(kinds).astype(np.int32),
+        "target": np.concatenate(targets).astype(np.float32),
+    }
 
 
 def dihedral(patches: np.ndarray, target: np.ndarray, code: np.ndarray):
@@ -124,8 +128,14 @@ def refiner_loss(params, model, patches, kind, target):
     return jnp.abs(pred - target).sum(-1).mean()
 
 
-def train_refiner(data: dict, cfg: RefinerTrainConfig, workdir=None, progress: bool = True, ckpt_every: int = 250,
-                  until: int | None = None):
+def train_refiner(
+    data: dict,
+    cfg: RefinerTrainConfig,
+    workdir=None,
+    progress: bool = True,
+    ckpt_every: int = 250,
+    until: int | None = None,
+):
     """Train a KeypointRefiner on `sample_patches` output -> params.
 
     Batch i is drawn from a generator seeded with (cfg.seed, i), so the data order depends on the
@@ -210,8 +220,9 @@ def load_refiner(path):
         raise ValueError(f"{path}: not a keypoint refiner file ({type(e).__name__}: {e})") from None
     from fishjax.tab.weights import first_shape_mismatch
 
-    want = jax.eval_shape(KeypointRefiner().init, jax.random.key(0),
-                          refiner_input(jnp.zeros((1, PATCH, PATCH, 3), jnp.uint8)))["params"]
+    want = jax.eval_shape(
+        KeypointRefiner().init, jax.random.key(0), refiner_input(jnp.zeros((1, PATCH, PATCH, 3), jnp.uint8))
+    )["params"]
     problem = first_shape_mismatch(want, params)
     if problem:
         raise ValueError(f"{path}: not weights of this keypoint refiner ({problem})")

@@ -94,13 +94,23 @@ class _Batches:
         crop = (tw, th) if self.cfg.crop_hw else None
         epoch, start = divmod(step, self.per_epoch)
         while True:
-            for batch in make_batches(self.coco, self.cfg.batch_size, seed=self.cfg.seed, epoch=epoch,
-                                      max_robots=self.cfg.max_robots, out_wh=(w, h), augment=True,
-                                      start_batch=start, crop_wh=crop, scale_range=self.cfg.scale_range):
+            for batch in make_batches(
+                self.coco,
+                self.cfg.batch_size,
+                seed=self.cfg.seed,
+                epoch=epoch,
+                max_robots=self.cfg.max_robots,
+                out_wh=(w, h),
+                augment=True,
+                start_batch=start,
+                crop_wh=crop,
+                scale_range=self.cfg.scale_range,
+            ):
                 out = {k: batch[k] for k in ("image", "keypoints", "boxes", "mask")}
                 if self.model_cfg.detector:
-                    for s, t in enumerate(yolo_targets_batch(batch["boxes"], batch["mask"], self.model_cfg.anchors,
-                                                             STRIDES, grids)):
+                    for s, t in enumerate(
+                        yolo_targets_batch(batch["boxes"], batch["mask"], self.model_cfg.anchors, STRIDES, grids)
+                    ):
                         out[f"yolo{s}"] = t
                 yield out
             epoch, start = epoch + 1, 0
@@ -112,9 +122,12 @@ def lr_schedule(cfg: TrainConfig):
 
     warmup = max(cfg.warmup_steps, 1)
     return optax.join_schedules(
-        [optax.linear_schedule(cfg.lr * 0.01, cfg.lr, warmup),
-         optax.piecewise_constant_schedule(cfg.lr, {int(s) - warmup: cfg.decay_factor for s in cfg.decay_steps})],
-        [warmup])  # the step count lives in adam's state either way: checkpoints stay compatible
+        [
+            optax.linear_schedule(cfg.lr * 0.01, cfg.lr, warmup),
+            optax.piecewise_constant_schedule(cfg.lr, {int(s) - warmup: cfg.decay_factor for s in cfg.decay_steps}),
+        ],
+        [warmup],
+    )  # the step count lives in adam's state either way: checkpoints stay compatible
 
 
 def make_optimizer(cfg: TrainConfig, params):
@@ -125,10 +138,13 @@ def make_optimizer(cfg: TrainConfig, params):
     schedule = lr_schedule(cfg)
     adam = optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(schedule))
     if cfg.freeze:
-        labels = {k: jax_tree_labels(v, "frozen" if k in cfg.freeze else "train") for k, v in param_groups(params).items()}
+        labels = {
+            k: jax_tree_labels(v, "frozen" if k in cfg.freeze else "train") for k, v in param_groups(params).items()
+        }
         adam = optax.multi_transform({"train": adam, "frozen": optax.set_to_zero()}, labels)
-    plateau = optax.contrib.reduce_on_plateau(factor=0.5, patience=cfg.plateau_patience,
-                                              accumulation_size=cfg.plateau_every, rtol=1e-3, cooldown=1)
+    plateau = optax.contrib.reduce_on_plateau(
+        factor=0.5, patience=cfg.plateau_patience, accumulation_size=cfg.plateau_every, rtol=1e-3, cooldown=1
+    )
     return optax.chain(adam, plateau)
 
 
@@ -155,8 +171,10 @@ def make_state_and_step(cfg: TrainConfig, model_cfg: TABConfig):
 
         teacher_cfg, teacher_vars = load_weights(cfg.distill_from)
         if teacher_cfg.heatmap_stride != model_cfg.heatmap_stride or not teacher_cfg.estimator:
-            raise ValueError(f"distill_from {cfg.distill_from}: its maps (stride {teacher_cfg.heatmap_stride}, "
-                             f"estimator {teacher_cfg.estimator}) are not this model's (stride {model_cfg.heatmap_stride})")
+            raise ValueError(
+                f"distill_from {cfg.distill_from}: its maps (stride {teacher_cfg.heatmap_stride}, "
+                f"estimator {teacher_cfg.estimator}) are not this model's (stride {model_cfg.heatmap_stride})"
+            )
         teacher_net = make_tab(teacher_cfg)
 
         def teacher(x):  # (B, h, w, 3) -> the teacher's flip-averaged maps, no gradient
@@ -173,16 +191,24 @@ def make_state_and_step(cfg: TrainConfig, model_cfg: TABConfig):
     def init_state(key):
         variables = model.init(key, jnp.zeros((1, h, w, 3), jnp.float32))
         tx = make_optimizer(cfg, variables["params"])
-        return State(step=jnp.zeros((), jnp.int32), params=variables["params"],
-                     batch_stats=variables.get("batch_stats", {}), opt_state=tx.init(variables["params"]))
+        return State(
+            step=jnp.zeros((), jnp.int32),
+            params=variables["params"],
+            batch_stats=variables.get("batch_stats", {}),
+            opt_state=tx.init(variables["params"]),
+        )
 
     def train_step(state, batch):
         import optax
 
         tx = make_optimizer(cfg, state.params)
         x = batch["image"].astype(jnp.float32) / 255.0
-        targets = {"keypoints": batch["keypoints"], "boxes": batch["boxes"], "mask": batch["mask"],
-                   "yolo": [batch[f"yolo{s}"] for s in range(3)] if model_cfg.detector else None}
+        targets = {
+            "keypoints": batch["keypoints"],
+            "boxes": batch["boxes"],
+            "mask": batch["mask"],
+            "yolo": [batch[f"yolo{s}"] for s in range(3)] if model_cfg.detector else None,
+        }
         if teacher is not None:
             targets["teacher"] = teacher(x)
         key = jax.random.fold_in(jax.random.key(cfg.seed), state.step)
@@ -197,8 +223,12 @@ def make_state_and_step(cfg: TrainConfig, model_cfg: TABConfig):
         params = optax.apply_updates(state.params, updates)
         lr_scale = opt_state[-1].scale  # reduce_on_plateau is the last link of the chain
         metrics = {"loss": loss, "grad_norm": optax.tree.norm(grads), "lr_scale": lr_scale, **parts}
-        return State(step=state.step + 1, params=params, batch_stats=aux.get("batch_stats", state.batch_stats),
-                     opt_state=opt_state), metrics
+        return State(
+            step=state.step + 1,
+            params=params,
+            batch_stats=aux.get("batch_stats", state.batch_stats),
+            opt_state=opt_state,
+        ), metrics
 
     # init jitted: run op by op it took 27 s for the tiny test model (one compile: 6 s), same values.
     return jax.jit(init_state), jax.jit(train_step, donate_argnums=(0,)), model
@@ -251,8 +281,9 @@ def train_and_evaluate(cfg: TrainConfig, workdir, progress: bool = True) -> dict
         try:
             find_split(cfg.data, cfg.val_split)
         except DatasetError as e:  # found now, not at the first evaluation step
-            warnings.warn(f"no {cfg.val_split} split to evaluate on, so no evaluation during training ({e})",
-                          stacklevel=2)
+            warnings.warn(
+                f"no {cfg.val_split} split to evaluate on, so no evaluation during training ({e})", stacklevel=2
+            )
             cfg = cfg.replace(eval_every=0)
     model_cfg = _resolve_model_config(cfg, coco, workdir)
     init_state, train_step, model = make_state_and_step(cfg, model_cfg)
@@ -266,11 +297,18 @@ def train_and_evaluate(cfg: TrainConfig, workdir, progress: bool = True) -> dict
         state = parallel.replicate(state, mesh)
         start = 0
     else:
-        state, start = ckpt.restore_or(jax.tree.map(
-            lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=parallel.replicated(mesh)), abstract))
+        state, start = ckpt.restore_or(
+            jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=parallel.replicated(mesh)), abstract)
+        )
     log = RunLog(workdir)
-    log.write(kind="start", step=start, config=_jsonable(cfg.replace(model=model_cfg)), devices=len(jax.devices()),
-              train_images=len(coco.samples), skipped=len(coco.skipped))
+    log.write(
+        kind="start",
+        step=start,
+        config=_jsonable(cfg.replace(model=model_cfg)),
+        devices=len(jax.devices()),
+        train_images=len(coco.samples),
+        skipped=len(coco.skipped),
+    )
     batches = _Batches(coco, cfg, model_cfg).from_step(start)
     last, t_last, n_last = {}, time.perf_counter(), 0
     bar = progress_bar(cfg.steps, start, "train tab", disable=not progress)
@@ -287,7 +325,11 @@ def train_and_evaluate(cfg: TrainConfig, workdir, progress: bool = True) -> dict
                 t_last, n_last = now, 0
                 last = {"step": step + 1, **metrics, "images_per_s": rate}
                 log.write(kind="train", **last)
-                bar.set_postfix(loss=f"{metrics['loss']:.3f}", img_s=f"{rate:.1f}", lr=f"{float(schedule(step)) * metrics['lr_scale']:.1e}")
+                bar.set_postfix(
+                    loss=f"{metrics['loss']:.3f}",
+                    img_s=f"{rate:.1f}",
+                    lr=f"{float(schedule(step)) * metrics['lr_scale']:.1e}",
+                )
             bar.update(1)
             if ckpt.save(step + 1, state):
                 plot_curves(log, workdir / "loss.png", keys=("loss", "heatmap", "paf", "obj"), title="TAB")
@@ -314,20 +356,27 @@ def _resolve_model_config(cfg: TrainConfig, coco, workdir: Path) -> TABConfig:
         model_cfg = file_cfg
         run_cfg = file_cfg if cfg.model is None else cfg.model
         fitted = dict(anchors=None, robot_length_px=None)
-        if _grown(file_cfg, run_cfg):  # new skips, offsets, refinement and cascade start at zero, a wider head kernel with the old at its centre
+        if _grown(
+            file_cfg, run_cfg
+        ):  # new skips, offsets, refinement and cascade start at zero, a wider head kernel with the old at its centre
             model_cfg = dataclasses.replace(file_cfg, **{f: getattr(run_cfg, f) for f in _GROWN_FIELDS})
         mine, theirs = (dict(model_config_to_json(m), **fitted) for m in (run_cfg, model_cfg))
         if mine != theirs:
-            raise ValueError(f"init_from {cfg.init_from}: its model config differs from this run's beyond the "
-                             f"anchors, robot length, added estimator skips, head kernel, offsets, refinement and cascade stages:\n  file: {file_cfg}\n  run:  {run_cfg}")
+            raise ValueError(
+                f"init_from {cfg.init_from}: its model config differs from this run's beyond the "
+                f"anchors, robot length, added estimator skips, head kernel, offsets, refinement and cascade stages:\n  file: {file_cfg}\n  run:  {run_cfg}"
+            )
         if cfg.match_robot_length:
             model_cfg = _match_robot_length(coco, model_cfg)
     elif cfg.model is None or cfg.match_robot_length:
-        raise ValueError("model=None and match_robot_length work from the init_from weights: set init_from "
-                         "(a weights file, or 'bundled')")
+        raise ValueError(
+            "model=None and match_robot_length work from the init_from weights: set init_from "
+            "(a weights file, or 'bundled')"
+        )
     else:
-        model_cfg = _fit_to_labels(coco, cfg.model, anchors=cfg.fit_anchors and cfg.model.detector,
-                                   robot_length=cfg.fit_robot_length)
+        model_cfg = _fit_to_labels(
+            coco, cfg.model, anchors=cfg.fit_anchors and cfg.model.detector, robot_length=cfg.fit_robot_length
+        )
     path.write_text(json.dumps(model_config_to_json(model_cfg), indent=1))
     return model_cfg
 
@@ -353,8 +402,17 @@ def _match_robot_length(coco, model_cfg: TABConfig) -> TABConfig:
 
 
 # The model config fields a run may change from its init_from weights' (when `_grown` says it grows them).
-_GROWN_FIELDS = ("estimator_skips", "head_kernel", "keypoint_offsets", "offset_residual", "offset_kernel",
-                 "heatmap_stride", "estimator_features", "estimator_refine", "estimator_cascade")
+_GROWN_FIELDS = (
+    "estimator_skips",
+    "head_kernel",
+    "keypoint_offsets",
+    "offset_residual",
+    "offset_kernel",
+    "heatmap_stride",
+    "estimator_features",
+    "estimator_refine",
+    "estimator_cascade",
+)
 
 
 def _grown(file_cfg: TABConfig, run_cfg: TABConfig) -> bool:
@@ -370,9 +428,11 @@ def _grown(file_cfg: TABConfig, run_cfg: TABConfig) -> bool:
         return False
     if refined:  # the same stages, and one more at half the stride
         n = file_cfg.upsampling_stages
-        refined = (run_cfg.heatmap_stride * 2 == file_cfg.heatmap_stride
-                   and tuple(run_cfg.estimator_features[:n]) == file_cfg.estimator_widths
-                   and len(run_cfg.estimator_features) == n + 1)
+        refined = (
+            run_cfg.heatmap_stride * 2 == file_cfg.heatmap_stride
+            and tuple(run_cfg.estimator_features[:n]) == file_cfg.estimator_widths
+            and len(run_cfg.estimator_features) == n + 1
+        )
         if not refined:
             return False
     elif (run_cfg.heatmap_stride, run_cfg.estimator_refine) != (file_cfg.heatmap_stride, file_cfg.estimator_refine):
@@ -393,14 +453,18 @@ def _grow(loaded: dict, fresh: dict) -> dict:
     new = [k for k in flat if k not in flat_loaded]
     growable = ("skip", "offsets", "refine", "cascade")
     if any(k[0] not in ("params", "batch_stats") or k[1] != "estimator" or not k[2].startswith(growable) for k in new):
-        raise ValueError(f"cannot grow these weights: the run has parameters beyond the estimator skips, offsets, "
-                         f"refinement and cascade: {new}")
+        raise ValueError(
+            f"cannot grow these weights: the run has parameters beyond the estimator skips, offsets, "
+            f"refinement and cascade: {new}"
+        )
     for key, leaf in flat_loaded.items():
         target = flat.get(key)
         if target is None or np.shape(target) == np.shape(leaf):
             continue
         if key[:2] != ("params", "estimator") or key[2:] not in (("heatmaps", "kernel"), ("pafs", "kernel")):
-            raise ValueError(f"cannot grow these weights: {'/'.join(key)} is {np.shape(leaf)}, the run's {np.shape(target)}")
+            raise ValueError(
+                f"cannot grow these weights: {'/'.join(key)} is {np.shape(leaf)}, the run's {np.shape(target)}"
+            )
         (k, _, c, o), (kk, _, cc, oo) = np.shape(leaf), np.shape(target)
         if (c, o) != (cc, oo) or kk < k or (kk - k) % 2:
             raise ValueError(f"cannot grow {'/'.join(key)} from {np.shape(leaf)} to {np.shape(target)}")

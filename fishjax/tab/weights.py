@@ -49,8 +49,11 @@ def export_weights(state, model_cfg: TABConfig, path) -> Path:
     import jax
     from flax import serialization
 
-    payload = {"config": json.dumps(model_config_to_json(model_cfg)),
-               "params": jax.device_get(state.params), "batch_stats": jax.device_get(state.batch_stats)}
+    payload = {
+        "config": json.dumps(model_config_to_json(model_cfg)),
+        "params": jax.device_get(state.params),
+        "batch_stats": jax.device_get(state.batch_stats),
+    }
     path = Path(path)
     path.write_bytes(serialization.msgpack_serialize(payload))
     return path
@@ -90,8 +93,14 @@ def load_weights(path=None):
         else:
             path = path / "tab_weights.msgpack"
     if not path.is_file():
-        raise FileNotFoundError(f"no TAB weights at {path}" + (" (no bundled weights yet: train with "
-                                "`fishjax train tab` and pass --checkpoint)" if path == BUNDLED else ""))
+        raise FileNotFoundError(
+            f"no TAB weights at {path}"
+            + (
+                " (no bundled weights yet: train with `fishjax train tab` and pass --checkpoint)"
+                if path == BUNDLED
+                else ""
+            )
+        )
     try:
         payload = serialization.msgpack_restore(path.read_bytes())
         model_cfg = model_config_from_json(json.loads(payload["config"]))

@@ -27,8 +27,13 @@ def bench_video(frames: int = 200, robots: int = 5, seed: int = 101, root=None, 
     """testVideos.json of a synthetic video (rendered into the cache the first time)."""
     from fishjax.data.synth import SynthConfig, write_dataset
 
-    root = Path(root) if root else Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "fishjax" / \
-        f"bench_track_s{seed}_r{robots}_f{frames}"
+    root = (
+        Path(root)
+        if root
+        else Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
+        / "fishjax"
+        / f"bench_track_s{seed}_r{robots}_f{frames}"
+    )
     json_path = root / "testing" / "testVideos.json"
     if not json_path.is_file():
         cfg = SynthConfig(train_images=0, test_images=0, train_frames=0, test_frames=frames, robots=robots)
@@ -41,9 +46,18 @@ def _median_ms(values) -> float | None:
     return round(1e3 * float(np.median(values)), 3) if values else None
 
 
-def bench_track(checkpoint=None, data=None, frames: int = 200, robots: int = 5, seed: int = 101,
-                iol: str = "iol_t30", exactly_n: bool = True, warmup: int = 10, progress: bool = False,
-                cfg=None) -> dict:
+def bench_track(
+    checkpoint=None,
+    data=None,
+    frames: int = 200,
+    robots: int = 5,
+    seed: int = 101,
+    iol: str = "iol_t30",
+    exactly_n: bool = True,
+    warmup: int = 10,
+    progress: bool = False,
+    cfg=None,
+) -> dict:
     """Time the loop (module docstring) -> one flat dict (ms, fps, s, scores)."""
     from fishjax.data.coco import find_split
     from fishjax.track.evaluate import evaluate_tracks
@@ -75,16 +89,31 @@ def bench_track(checkpoint=None, data=None, frames: int = 200, robots: int = 5, 
         scores = evaluate_tracks(gt, out)
     per = summary["per_frame"][warmup:]
     paths = [p for _, p in summary["paths"]][warmup:]
-    total = [t.get("decode", 0) + t.get("prepare", 0) + t.get("tab_frame", 0) + t.get("tab_roi", 0)
-             + t.get("parse", 0) + t.get("refine", 0) + t.get("iol", 0) + t.get("assoc", 0) for t in per]
+    total = [
+        t.get("decode", 0)
+        + t.get("prepare", 0)
+        + t.get("tab_frame", 0)
+        + t.get("tab_roi", 0)
+        + t.get("parse", 0)
+        + t.get("refine", 0)
+        + t.get("iol", 0)
+        + t.get("assoc", 0)
+        for t in per
+    ]
     roi = [t for t, p in zip(per, paths) if p == "roi"]
     full = [t for t, p in zip(per, paths) if p == "full"]
     pipeline_ms = _median_ms(total)
     out = {
-        "frames": len(per) + warmup, "timed_frames": len(per), "robots": robots, "seed": seed,
-        "mode": "exactly-N" if cfg.robots else "N unknown", "iol": iol, "roi_slots": tracker.detector.slots,
+        "frames": len(per) + warmup,
+        "timed_frames": len(per),
+        "robots": robots,
+        "seed": seed,
+        "mode": "exactly-N" if cfg.robots else "N unknown",
+        "iol": iol,
+        "roi_slots": tracker.detector.slots,
         "crop_net_px": tracker.detector.crop,
-        "pipeline_ms": pipeline_ms, "pipeline_fps": round(1e3 / pipeline_ms, 2) if pipeline_ms else None,
+        "pipeline_ms": pipeline_ms,
+        "pipeline_fps": round(1e3 / pipeline_ms, 2) if pipeline_ms else None,
         "loop_ms": _median_ms(t["loop"] for t in per),
         "decode_ms": _median_ms(t.get("decode", 0) + t.get("prepare", 0) for t in per),
         "letterbox_ms": _median_ms(t.get("prepare", 0) for t in per),
@@ -102,23 +131,29 @@ def bench_track(checkpoint=None, data=None, frames: int = 200, robots: int = 5, 
         "mean_ms": round(1e3 * float(np.mean(total)), 3) if total else None,
         "roi_share": summary["roi_share"],
         "compile_s": {k: round(v, 2) for k, v in compile_s.items()},
-        "mota": round(scores["mota"], 4), "idf1": round(scores["idf1"], 4), "id_switches": scores["id_switches"],
-        "rmse_head": round(scores["rmse_head"], 3), "rmse_body": round(scores["rmse_body"], 3),
+        "mota": round(scores["mota"], 4),
+        "idf1": round(scores["idf1"], 4),
+        "id_switches": scores["id_switches"],
+        "rmse_head": round(scores["rmse_head"], 3),
+        "rmse_body": round(scores["rmse_body"], 3),
         "rmse_tail": round(scores["rmse_tail"], 3),
-        "cpu_count": os.cpu_count(), "load_avg_1min": round(os.getloadavg()[0], 2),
+        "cpu_count": os.cpu_count(),
+        "load_avg_1min": round(os.getloadavg()[0], 2),
     }
     return out
 
 
 def format_bench(r: dict) -> str:
-    return "\n".join([
-        f"{r['timed_frames']} frames timed ({r['robots']} robots, {r['mode']}, {r['roi_slots']} ROI slots of "
-        f"{r['crop_net_px']} net px, {100 * r['roi_share']:.1f} % ROI frames)",
-        f"pipeline {r['pipeline_ms']:.1f} ms per frame median = {r['pipeline_fps']:.1f} fps "
-        f"(ROI frames {r['roi_frame_ms']}, whole frames {r['full_frame_ms']} ms)",
-        f"  decode {r['decode_ms']}  TAB whole frame {r['tab_frame_ms']}  TAB ROI batch {r['roi_ms']}  "
-        f"parsing {r['parse_ms']}  IOL {r['iol_ms']} (step alone {r['iol_step_ms']})  association {r['assoc_ms']} (ms)",
-        f"compile {r['compile_s']}",
-        f"MOTA {r['mota']}  IDF1 {r['idf1']}  ID switches {r['id_switches']}  RMSE head/body/tail "
-        f"{r['rmse_head']}/{r['rmse_body']}/{r['rmse_tail']} px; load average {r['load_avg_1min']}",
-    ])
+    return "\n".join(
+        [
+            f"{r['timed_frames']} frames timed ({r['robots']} robots, {r['mode']}, {r['roi_slots']} ROI slots of "
+            f"{r['crop_net_px']} net px, {100 * r['roi_share']:.1f} % ROI frames)",
+            f"pipeline {r['pipeline_ms']:.1f} ms per frame median = {r['pipeline_fps']:.1f} fps "
+            f"(ROI frames {r['roi_frame_ms']}, whole frames {r['full_frame_ms']} ms)",
+            f"  decode {r['decode_ms']}  TAB whole frame {r['tab_frame_ms']}  TAB ROI batch {r['roi_ms']}  "
+            f"parsing {r['parse_ms']}  IOL {r['iol_ms']} (step alone {r['iol_step_ms']})  association {r['assoc_ms']} (ms)",
+            f"compile {r['compile_s']}",
+            f"MOTA {r['mota']}  IDF1 {r['idf1']}  ID switches {r['id_switches']}  RMSE head/body/tail "
+            f"{r['rmse_head']}/{r['rmse_body']}/{r['rmse_tail']} px; load average {r['load_avg_1min']}",
+        ]
+    )

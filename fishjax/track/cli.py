@@ -30,8 +30,7 @@ def _warnings_to_stderr() -> None:
 def _tracker_config(args):
     from fishjax.track.tracker import TrackerConfig
 
-    return TrackerConfig(robots=args.robots, full_every=args.full_every, crop=args.crop,
-                         max_tracks=args.max_tracks)
+    return TrackerConfig(robots=args.robots, full_every=args.full_every, crop=args.crop, max_tracks=args.max_tracks)
 
 
 def run_track(args) -> int:
@@ -40,13 +39,27 @@ def run_track(args) -> int:
     _warnings_to_stderr()
     if args.robots is not None and args.robots < 1:
         raise ValueError(f"--robots must be >= 1, got {args.robots}")
-    length, frame_wh = robot_length_for(args.robot_length, _first_frames(args) if args.robot_length else [],
-                                        args.checkpoint)
-    tracker = build_tracker(args.checkpoint, iol=args.iol, cfg=_tracker_config(args), robot_length=length,
-                            frame_wh=frame_wh, refine=args.refine)
+    length, frame_wh = robot_length_for(
+        args.robot_length, _first_frames(args) if args.robot_length else [], args.checkpoint
+    )
+    tracker = build_tracker(
+        args.checkpoint,
+        iol=args.iol,
+        cfg=_tracker_config(args),
+        robot_length=length,
+        frame_wh=frame_wh,
+        refine=args.refine,
+    )
     try:
-        summary = track_source(args.source, args.out, tracker, render=args.render, progress=not args.quiet,
-                               max_frames=args.max_frames, video=args.video)
+        summary = track_source(
+            args.source,
+            args.out,
+            tracker,
+            render=args.render,
+            progress=not args.quiet,
+            max_frames=args.max_frames,
+            video=args.video,
+        )
     except TrackingInterrupted as stop:  # Ctrl-C, how a camera run ends: what was tracked is written
         summary = stop.summary
         print(f"stopped (Ctrl-C) after {summary['frames']} frames", file=sys.stderr)
@@ -85,46 +98,87 @@ def run_bench_track(args) -> int:
     from fishjax.track.bench import bench_track, format_bench
 
     _warnings_to_stderr()
-    r = bench_track(checkpoint=args.checkpoint, data=args.data, frames=args.frames, robots=args.robots,
-                    seed=args.seed, iol=args.iol, exactly_n=not args.unknown_n, warmup=args.warmup,
-                    progress=not args.quiet and not args.json)
+    r = bench_track(
+        checkpoint=args.checkpoint,
+        data=args.data,
+        frames=args.frames,
+        robots=args.robots,
+        seed=args.seed,
+        iol=args.iol,
+        exactly_n=not args.unknown_n,
+        warmup=args.warmup,
+        progress=not args.quiet and not args.json,
+    )
     print(json.dumps(r) if args.json else format_bench(r))
     return 0
 
 
 def add_track_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
-        "track", help="track robots in a video: identities and keypoints -> tracks.csv",
+        "track",
+        help="track robots in a video: identities and keypoints -> tracks.csv",
         description="The TAB-IOL tracking loop (the paper's Fig. 5): TAB on the whole frame at the start, when a "
-                    "robot goes missing or a new one appears and every K frames; otherwise one crop per robot "
-                    "around its IOL-predicted body point, all crops through TAB in one batch; Hungarian matching "
-                    "gated by the predicted Gaussians; head/tail flips corrected by heading continuity. SOURCE is "
-                    "a video file, a folder of frames (sorted by name), a COCO video json (frames in frame_index "
-                    "order) or a camera index. Unreadable, truncated or wrongly sized frames are skipped with a "
-                    "warning and counted.")
+        "robot goes missing or a new one appears and every K frames; otherwise one crop per robot "
+        "around its IOL-predicted body point, all crops through TAB in one batch; Hungarian matching "
+        "gated by the predicted Gaussians; head/tail flips corrected by heading continuity. SOURCE is "
+        "a video file, a folder of frames (sorted by name), a COCO video json (frames in frame_index "
+        "order) or a camera index. Unreadable, truncated or wrongly sized frames are skipped with a "
+        "warning and counted.",
+    )
     p.add_argument("source", help="video file, folder of frames, COCO video json, or camera index (0, 1, ...)")
-    p.add_argument("--out", required=True, help="tracks.csv (frame, file_name, track_id, head_x, head_y, body_x, "
-                                                "body_y, tail_x, tail_y, score; native px); a <stem>.summary.json "
-                                                "goes beside it")
-    p.add_argument("--render", default=None, metavar="OVERLAY.mp4", help="write an overlay video (skeletons, ids, trails)")
-    p.add_argument("--robots", type=int, default=None, metavar="N",
-                   help="exactly-N mode: N robots are in the pool (ids 0..N-1, a lost id is re-found)")
+    p.add_argument(
+        "--out",
+        required=True,
+        help="tracks.csv (frame, file_name, track_id, head_x, head_y, body_x, "
+        "body_y, tail_x, tail_y, score; native px); a <stem>.summary.json "
+        "goes beside it",
+    )
+    p.add_argument(
+        "--render", default=None, metavar="OVERLAY.mp4", help="write an overlay video (skeletons, ids, trails)"
+    )
+    p.add_argument(
+        "--robots",
+        type=int,
+        default=None,
+        metavar="N",
+        help="exactly-N mode: N robots are in the pool (ids 0..N-1, a lost id is re-found)",
+    )
     p.add_argument("--checkpoint", default=None, help="TAB weights file or training workdir (default: bundled)")
-    p.add_argument("--robot-length", type=robot_length_arg, default=None, metavar="PX|auto",
-                   help="the robots' median head-body-tail length in the frames' px, when they look larger or "
-                        "smaller than ours (~96 px at 752x480; fishjax check prints it as 'robot length' for a labelled set): TAB's "
-                        "input is resized so they look as trained, and the tracker's gates follow them; 'auto' "
-                        "measures it on the first 8 frames")
-    p.add_argument("--refine", nargs="?", const=True, default=False, metavar="REFINER",
-                   help="move each detected part with the keypoint refiner (as `fishjax predict --refine`)")
-    p.add_argument("--iol", default="iol_t30",
-                   help="next-frame predictor: iol_t30 (default), iol_t10, an IOL weights file, or kalman")
-    p.add_argument("--full-every", type=int, default=25, metavar="K", help="whole frame at least every K frames (default 25)")
+    p.add_argument(
+        "--robot-length",
+        type=robot_length_arg,
+        default=None,
+        metavar="PX|auto",
+        help="the robots' median head-body-tail length in the frames' px, when they look larger or "
+        "smaller than ours (~96 px at 752x480; fishjax check prints it as 'robot length' for a labelled set): TAB's "
+        "input is resized so they look as trained, and the tracker's gates follow them; 'auto' "
+        "measures it on the first 8 frames",
+    )
+    p.add_argument(
+        "--refine",
+        nargs="?",
+        const=True,
+        default=False,
+        metavar="REFINER",
+        help="move each detected part with the keypoint refiner (as `fishjax predict --refine`)",
+    )
+    p.add_argument(
+        "--iol",
+        default="iol_t30",
+        help="next-frame predictor: iol_t30 (default), iol_t10, an IOL weights file, or kalman",
+    )
+    p.add_argument(
+        "--full-every", type=int, default=25, metavar="K", help="whole frame at least every K frames (default 25)"
+    )
     p.add_argument("--crop", type=int, default=96, help="ROI crop side in network px, a multiple of 32 (default 96)")
     p.add_argument("--max-tracks", type=int, default=8, help="track slots when --robots is not given (default 8)")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many source positions")
-    p.add_argument("--video", default=None, metavar="NAME",
-                   help="the video to track, when SOURCE is a COCO json holding several (their 'video' fields)")
+    p.add_argument(
+        "--video",
+        default=None,
+        metavar="NAME",
+        help="the video to track, when SOURCE is a COCO json holding several (their 'video' fields)",
+    )
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run_track)
@@ -133,36 +187,48 @@ def add_track_parser(subparsers) -> argparse.ArgumentParser:
 
 def add_eval_track_parser(eval_subparsers) -> argparse.ArgumentParser:
     q = eval_subparsers.add_parser(
-        "track", help="MOTA, IDF1, ID switches (body point, 20 px), RMSE of matched tracks, ROI share",
+        "track",
+        help="MOTA, IDF1, ID switches (body point, 20 px), RMSE of matched tracks, ROI share",
         description="CLEAR-MOT and identity metrics of point tracks with py-motmetrics: the body point matched "
-                    "within 20 px; per-keypoint RMSE of matched tracks; the share of frames served by the ROI path "
-                    "(read from the <stem>.summary.json that fishjax track writes).")
+        "within 20 px; per-keypoint RMSE of matched tracks; the share of frames served by the ROI path "
+        "(read from the <stem>.summary.json that fishjax track writes).",
+    )
     q.add_argument("--gt", required=True, help="COCO video json with track_id per annotation (e.g. testVideos.json)")
     q.add_argument("--tracks", required=True, help="tracks.csv written by fishjax track")
     q.add_argument("--radius", type=float, default=20.0, help=argparse.SUPPRESS)
-    q.add_argument("--json", action="store_true",
-                   help="print one JSON object (mota, idf1, id_switches, rmse_head, rmse_body, rmse_tail, roi_share, ...)")
+    q.add_argument(
+        "--json",
+        action="store_true",
+        help="print one JSON object (mota, idf1, id_switches, rmse_head, rmse_body, rmse_tail, roi_share, ...)",
+    )
     q.set_defaults(func=run_eval_track)
     return q
 
 
 def add_bench_track_parser(bench_subparsers) -> argparse.ArgumentParser:
     q = bench_subparsers.add_parser(
-        "track", help="speed of the tracking loop (200 frames, 5 robots), stage by stage",
+        "track",
+        help="speed of the tracking loop (200 frames, 5 robots), stage by stage",
         description="Run the tracking loop on a 200-frame, 5-robot synthetic video (seed 101, rendered once into "
-                    "~/.cache/fishjax) with the bundled weights: per-frame median ms of decode, TAB whole frame, "
-                    "TAB ROI batch, parsing, IOL and association after warm-up, compile time apart.")
+        "~/.cache/fishjax) with the bundled weights: per-frame median ms of decode, TAB whole frame, "
+        "TAB ROI batch, parsing, IOL and association after warm-up, compile time apart.",
+    )
     q.add_argument("--checkpoint", default=None, help="TAB weights (default: bundled)")
-    q.add_argument("--data", default=None, help="dataset root with testing/testVideos.json instead of the synthetic video")
+    q.add_argument(
+        "--data", default=None, help="dataset root with testing/testVideos.json instead of the synthetic video"
+    )
     q.add_argument("--frames", type=int, default=200)
     q.add_argument("--robots", type=int, default=5)
     q.add_argument("--seed", type=int, default=101, help="synthetic video seed (default 101: not a training seed)")
     q.add_argument("--iol", default="iol_t30", help="iol_t30 (default), iol_t10, a file, or kalman")
     q.add_argument("--unknown-n", action="store_true", help="track without telling the tracker N")
     q.add_argument("--warmup", type=int, default=10, help="frames left out of the medians (default 10)")
-    q.add_argument("--json", action="store_true",
-                   help="print one JSON object (pipeline_ms, pipeline_fps, decode_ms, tab_frame_ms, roi_ms, parse_ms, "
-                        "iol_ms, assoc_ms, compile_s, ...)")
+    q.add_argument(
+        "--json",
+        action="store_true",
+        help="print one JSON object (pipeline_ms, pipeline_fps, decode_ms, tab_frame_ms, roi_ms, parse_ms, "
+        "iol_ms, assoc_ms, compile_s, ...)",
+    )
     q.add_argument("--quiet", action="store_true", help="no progress bar")
     q.set_defaults(func=run_bench_track)
     return q

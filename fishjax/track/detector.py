@@ -67,8 +67,11 @@ class Detections:
         parts = [p for p in parts if len(p)]
         if not parts:
             return Detections.empty()
-        return Detections(np.concatenate([p.kps for p in parts]), np.concatenate([p.score for p in parts]),
-                          np.concatenate([p.truncated for p in parts]))
+        return Detections(
+            np.concatenate([p.kps for p in parts]),
+            np.concatenate([p.score for p in parts]),
+            np.concatenate([p.truncated for p in parts]),
+        )
 
 
 class Detector(Protocol):
@@ -131,7 +134,9 @@ REFERENCE_WH = (752, 480)  # the camera's frame size: the one every px figure of
 REFERENCE_ROBOT_PX = _ROBOT_LENGTH_PX * REFERENCE_WH[0] / 416
 
 
-def frame_scale(image_hw: tuple[int, int], input_hw: tuple[int, int], reference_wh: tuple[int, int] = REFERENCE_WH) -> float:
+def frame_scale(
+    image_hw: tuple[int, int], input_hw: tuple[int, int], reference_wh: tuple[int, int] = REFERENCE_WH
+) -> float:
     """Frame px per px of a `reference_wh` frame of the same view, for a network of input `input_hw`.
 
     Both frames are letterboxed into the network's input, where TAB sees robots at the size it was
@@ -165,15 +170,24 @@ def slot_groups(slots: int, group_size: int) -> list[tuple[int, int]]:
 class TABDetector:
     """TAB (a `fishjax.tab.predict.Predictor`) on whole frames and on `slots` ROI crops per call."""
 
-    def __init__(self, predictor, slots: int = 5, crop: int = 96, device_limbs: bool = True, bake: bool = True,
-                 group_size: int = 3):
+    def __init__(
+        self,
+        predictor,
+        slots: int = 5,
+        crop: int = 96,
+        device_limbs: bool = True,
+        bake: bool = True,
+        group_size: int = 3,
+    ):
         import jax
 
         if crop % 32:
             raise ValueError(f"crop must be a multiple of 32 (TAB's stride), got {crop}")
         if predictor.flip:
-            raise ValueError("the tracker runs TAB in one pass (its ROI crops are not flip-averaged): "
-                             "pass a Predictor built with flip=False")
+            raise ValueError(
+                "the tracker runs TAB in one pass (its ROI crops are not flip-averaged): "
+                "pass a Predictor built with flip=False"
+            )
         self.predictor = predictor
         self.slots, self.crop = int(slots), int(crop)
         self.groups = slot_groups(self.slots, group_size)
@@ -208,8 +222,7 @@ class TABDetector:
         if self.bake:
             consts = jax.tree.map(np.asarray, predictor.variables)
             self._roi_baked = jax.jit(lambda image_net, offsets: roi_forward(consts, image_net, offsets))
-            self._whole_baked = jax.jit(
-                lambda x: model.apply(consts, x.astype("float32") / 255.0, train=False)[0])
+            self._whole_baked = jax.jit(lambda x: model.apply(consts, x.astype("float32") / 255.0, train=False)[0])
 
     def _make_reduce(self, k_peaks: int = 6, k_boxes: int = 16):
         """Network outputs of a crop batch -> what parsing needs, computed inside the jitted call:
@@ -230,9 +243,12 @@ class TABDetector:
 
         def reduce(out):
             off = out.get("offsets") if self.predictor.parse_cfg.offsets else None
-            red = {"peaks": top_k_peaks(out["heatmaps"], k_peaks, mc.heatmap_stride, offsets=off,
-                                        residual=mc.offset_residual),
-                   "pafs": out["pafs"]}
+            red = {
+                "peaks": top_k_peaks(
+                    out["heatmaps"], k_peaks, mc.heatmap_stride, offsets=off, residual=mc.offset_residual
+                ),
+                "pafs": out["pafs"],
+            }
             if self.device_limbs:
                 red["limb_mean"], red["limb_frac"] = limb_stats(red["peaks"], out["pafs"], mc.heatmap_stride)
             if "yolo" in out:
@@ -241,8 +257,12 @@ class TABDetector:
                 red["boxes"] = jax.numpy.take_along_axis(dec, idx[..., None], axis=1)
                 if self.device_limbs:  # NMS of those boxes here too (same greedy rule as boxes.nms)
                     pc = self.predictor.parse_cfg
-                    nms = lambda b: box_ops.nms_fixed(b[:, :4], b[:, 4], pc.nms_iou,  # noqa: E731
-                                                      min(pc.max_boxes, k_boxes), score_threshold=pc.box_score)
+
+                    def nms(b, pc=pc):
+                        return box_ops.nms_fixed(
+                            b[:, :4], b[:, 4], pc.nms_iou, min(pc.max_boxes, k_boxes), score_threshold=pc.box_score
+                        )
+
                     red["nms_idx"], red["nms_valid"] = jax.vmap(nms)(red["boxes"])
             return red
 
@@ -264,15 +284,18 @@ class TABDetector:
             dec = dec[dec[:, 4] > pc.box_score]
             boxes = dec[box_ops.nms(dec[:, :4], dec[:, 4], pc.nms_iou, pc.max_boxes)] if len(dec) else dec
         # top_k_peaks sorts by score, so the peaks above threshold are a prefix of the k slots
-        peaks = [np.asarray(p, np.float64)[:int(np.sum(np.asarray(p)[:, 2] > pc.peak_threshold))]
-                 for p in red["peaks"][b]]
+        peaks = [
+            np.asarray(p, np.float64)[: int(np.sum(np.asarray(p)[:, 2] > pc.peak_threshold))] for p in red["peaks"][b]
+        ]
         bounds = limb_length_bounds(mc.robot_length_px)
         if "limb_mean" in red:
-            robots = group_scored(peaks, red["limb_mean"][b], red["limb_frac"][b], boxes,
-                                  keep_unboxed="boxes" not in red, **bounds)
+            robots = group_scored(
+                peaks, red["limb_mean"][b], red["limb_frac"][b], boxes, keep_unboxed="boxes" not in red, **bounds
+            )
         else:
-            robots = group_robots(peaks, red["pafs"][b], boxes, mc.heatmap_stride, keep_unboxed="boxes" not in red,
-                                  **bounds)
+            robots = group_robots(
+                peaks, red["pafs"][b], boxes, mc.heatmap_stride, keep_unboxed="boxes" not in red, **bounds
+            )
         if pc.clip_head:
             robots = clip_head_length(robots, robot_length=mc.robot_length_px)
         out = []
@@ -398,8 +421,12 @@ class TABDetector:
                 # an edge of the crop that is also the network image's edge cuts nothing new
                 cut_l, cut_t = ox > 0, oy > 0
                 cut_r, cut_b = ox + c < w, oy + c < h
-                near = ((cut_l & (xy[:, 0] < e)) | (cut_t & (xy[:, 1] < e))
-                        | (cut_r & (xy[:, 0] > c - 1 - e)) | (cut_b & (xy[:, 1] > c - 1 - e)))
+                near = (
+                    (cut_l & (xy[:, 0] < e))
+                    | (cut_t & (xy[:, 1] < e))
+                    | (cut_r & (xy[:, 0] > c - 1 - e))
+                    | (cut_b & (xy[:, 1] > c - 1 - e))
+                )
                 trunc.append(bool(near.any()))
             found += robots
             truncs += trunc
@@ -427,9 +454,19 @@ class LabelDetector:
     lower).  `merged_frames` counts the frames where that happened.
     """
 
-    def __init__(self, coco_set, noise_px: float = 0.0, flip_prob: float = 0.0, miss_prob: float = 0.0,
-                 seed: int = 0, crop_native_px: float = 96 / 0.5532, slots: int = 64, merge_px: float = 0.0,
-                 merge_pull: float = 0.3, merge_drift: float = 0.0):
+    def __init__(
+        self,
+        coco_set,
+        noise_px: float = 0.0,
+        flip_prob: float = 0.0,
+        miss_prob: float = 0.0,
+        seed: int = 0,
+        crop_native_px: float = 96 / 0.5532,
+        slots: int = 64,
+        merge_px: float = 0.0,
+        merge_pull: float = 0.3,
+        merge_drift: float = 0.0,
+    ):
         self.by_name = {s.file_name: s for s in coco_set.samples}
         self.by_name.update({str(s.path.name): s for s in coco_set.samples})
         self.noise_px, self.flip_prob, self.miss_prob = noise_px, flip_prob, miss_prob
@@ -459,7 +496,13 @@ class LabelDetector:
             return np.zeros((0, 3, 3)), np.zeros(0)
         kps = s.keypoints.astype(np.float64).copy()
         h, w = image.shape[:2]
-        vis = (kps[..., 2] > 0) & (kps[..., 0] >= 0) & (kps[..., 0] <= w - 1) & (kps[..., 1] >= 0) & (kps[..., 1] <= h - 1)
+        vis = (
+            (kps[..., 2] > 0)
+            & (kps[..., 0] >= 0)
+            & (kps[..., 0] <= w - 1)
+            & (kps[..., 1] >= 0)
+            & (kps[..., 1] <= h - 1)
+        )
         kps[..., 2] = vis.astype(np.float64)
         if self.merge_px > 0 and len(kps) > 1:
             body = kps[:, 1, :2]
@@ -536,8 +579,10 @@ class OracleTABDetector(TABDetector):
         kps = s.keypoints.astype(np.float64).copy()
         kps[..., :2] = self._lb.to_net(kps[..., :2]) - np.asarray(offset_xy, np.float64)
         mask = np.ones(len(kps), bool)
-        return {"heatmaps": hm_ops.keypoint_heatmaps(kps, mask, out_hw, stride, self.sigma_px),
-                "pafs": hm_ops.paf_targets(kps, mask, out_hw, stride)}
+        return {
+            "heatmaps": hm_ops.keypoint_heatmaps(kps, mask, out_hw, stride, self.sigma_px),
+            "pafs": hm_ops.paf_targets(kps, mask, out_hw, stride),
+        }
 
     @staticmethod
     def _stack(outs: list[dict]) -> dict:

@@ -35,8 +35,15 @@ def read_tracks(path) -> list[dict]:
         for i, r in enumerate(reader):
             try:
                 kps = np.array([[float(r[f"{k}_x"]), float(r[f"{k}_y"])] for k in KEYPOINTS])
-                rows.append({"frame": int(r["frame"]), "file_name": r["file_name"], "track_id": int(r["track_id"]),
-                             "kps": kps, "score": float(r.get("score") or 0.0)})
+                rows.append(
+                    {
+                        "frame": int(r["frame"]),
+                        "file_name": r["file_name"],
+                        "track_id": int(r["track_id"]),
+                        "kps": kps,
+                        "score": float(r.get("score") or 0.0),
+                    }
+                )
             except (TypeError, ValueError) as e:
                 raise ValueError(f"{path}: row {i + 2}: {e}") from None
     return rows
@@ -75,7 +82,7 @@ def evaluate_tracks(gt_json, tracks_csv, radius_px: float = 20.0) -> dict:
         h = hyp.get(i, [])
         h_ids = [r["track_id"] for r in h]
         h_body = np.array([r["kps"][1] for r in h]).reshape(-1, 2)
-        d2 = mm.distances.norm2squared_matrix(g_kps[:, 1, :2], h_body, max_d2=radius_px ** 2)
+        d2 = mm.distances.norm2squared_matrix(g_kps[:, 1, :2], h_body, max_d2=radius_px**2)
         acc.update(g_ids, h_ids, d2, frameid=i)
     ev = acc.mot_events
     gt_by = {(i, int(t)): s.keypoints[j] for i, s in enumerate(frames) for j, t in enumerate(s.track_ids)}
@@ -84,15 +91,36 @@ def evaluate_tracks(gt_json, tracks_csv, radius_px: float = 20.0) -> dict:
         pairs.append((gt_by[(fid, int(e.OId))], hyp_by[(fid, int(e.HId))]))
 
     mh = mm.metrics.create()
-    names_m = ["mota", "motp", "idf1", "idp", "idr", "num_switches", "num_misses", "num_false_positives",
-               "num_matches", "num_objects", "num_unique_objects", "mostly_tracked", "num_fragmentations",
-               "precision", "recall"]
+    names_m = [
+        "mota",
+        "motp",
+        "idf1",
+        "idp",
+        "idr",
+        "num_switches",
+        "num_misses",
+        "num_false_positives",
+        "num_matches",
+        "num_objects",
+        "num_unique_objects",
+        "mostly_tracked",
+        "num_fragmentations",
+        "precision",
+        "recall",
+    ]
     res = mh.compute(acc, metrics=names_m, name="tracks").iloc[0].to_dict()
     out = {k: (float(v) if not isinstance(v, (int, np.integer)) else int(v)) for k, v in res.items()}
     out["motp_px"] = float(np.sqrt(out.pop("motp"))) if np.isfinite(out.get("motp", np.nan)) else float("nan")
     out["id_switches"] = int(out.pop("num_switches"))
-    for k in ("num_misses", "num_false_positives", "num_matches", "num_objects", "num_unique_objects",
-              "mostly_tracked", "num_fragmentations"):
+    for k in (
+        "num_misses",
+        "num_false_positives",
+        "num_matches",
+        "num_objects",
+        "num_unique_objects",
+        "mostly_tracked",
+        "num_fragmentations",
+    ):
         out[k] = int(out[k])
     for k, name in enumerate(KEYPOINTS):
         err = [np.sum((g[k, :2] - p[k]) ** 2) for g, p in pairs if g[k, 2] > 0]
@@ -112,12 +140,14 @@ def evaluate_tracks(gt_json, tracks_csv, radius_px: float = 20.0) -> dict:
 
 def format_report(r: dict) -> str:
     roi = "n/a (no summary json)" if r.get("roi_share") is None else f"{100 * r['roi_share']:.1f} %"
-    return "\n".join([
-        f"MOTA {r['mota']:.4f}   IDF1 {r['idf1']:.4f}   ID switches {r['id_switches']}   (body point, {r['radius_px']:.0f} px radius)",
-        f"matches {r['num_matches']} of {r['num_objects']} GT, misses {r['num_misses']}, false positives "
-        f"{r['num_false_positives']}, fragmentations {r['num_fragmentations']}; precision {r['precision']:.4f}, "
-        f"recall {r['recall']:.4f}; {r['num_unique_objects']} GT robots, {r['hyp_ids']} track ids",
-        f"RMSE of matched tracks: head {r['rmse_head']:.2f} px, body {r['rmse_body']:.2f} px, tail {r['rmse_tail']:.2f} px; "
-        f"MOTP {r['motp_px']:.2f} px",
-        f"frames served by the ROI path: {roi} of {r['frames']} frames",
-    ])
+    return "\n".join(
+        [
+            f"MOTA {r['mota']:.4f}   IDF1 {r['idf1']:.4f}   ID switches {r['id_switches']}   (body point, {r['radius_px']:.0f} px radius)",
+            f"matches {r['num_matches']} of {r['num_objects']} GT, misses {r['num_misses']}, false positives "
+            f"{r['num_false_positives']}, fragmentations {r['num_fragmentations']}; precision {r['precision']:.4f}, "
+            f"recall {r['recall']:.4f}; {r['num_unique_objects']} GT robots, {r['hyp_ids']} track ids",
+            f"RMSE of matched tracks: head {r['rmse_head']:.2f} px, body {r['rmse_body']:.2f} px, tail {r['rmse_tail']:.2f} px; "
+            f"MOTP {r['motp_px']:.2f} px",
+            f"frames served by the ROI path: {roi} of {r['frames']} frames",
+        ]
+    )

@@ -43,7 +43,7 @@ def limb_stats(peaks, pafs, stride: float = 4, n_samples: int = 10, sample_thres
             y0 = jnp.minimum(jnp.floor(cy).astype(jnp.int32), max(hh - 2, 0))
             x1, y1 = jnp.minimum(x0 + 1, ww - 1), jnp.minimum(y0 + 1, hh - 1)
             fx, fy = (cx - x0)[..., None], (cy - y0)[..., None]
-            g = paf[..., 2 * li: 2 * li + 2]
+            g = paf[..., 2 * li : 2 * li + 2]
             top = g[y0, x0] * (1 - fx) + g[y0, x1] * fx
             bottom = g[y1, x0] * (1 - fx) + g[y1, x1] * fx
             val = top * (1 - fy) + bottom * fy  # (k, k, n, 2)
@@ -68,10 +68,24 @@ def _scores(mean, frac, a, b, max_length, min_length, min_fraction):
 
 
 def group_scored(
-    peaks, mean, frac, boxes, *, max_lengths=MAX_LIMB_PX, min_lengths=MIN_LIMB_PX, min_limb_score: float = 0.2,
-    min_fraction: float = 0.8, part_weight: float = 0.1, box_margin: float = 5.0, min_parts: int = 2,
-    keep_unboxed: bool = False, unboxed_score: float = 0.5, matching="greedy", complete_limbs: bool = True,
-    complete_fraction: float = 0.2, max_bend_deg: float = 75.0,
+    peaks,
+    mean,
+    frac,
+    boxes,
+    *,
+    max_lengths=MAX_LIMB_PX,
+    min_lengths=MIN_LIMB_PX,
+    min_limb_score: float = 0.2,
+    min_fraction: float = 0.8,
+    part_weight: float = 0.1,
+    box_margin: float = 5.0,
+    min_parts: int = 2,
+    keep_unboxed: bool = False,
+    unboxed_score: float = 0.5,
+    matching="greedy",
+    complete_limbs: bool = True,
+    complete_fraction: float = 0.2,
+    max_bend_deg: float = 75.0,
 ) -> list[dict]:
     """`group_robots` with the PAF sampling done: peaks = 3 arrays (N_k, 3) (each the first N_k
     of the k slots that `limb_stats` saw), mean / frac (2, k, k) from `limb_stats`, boxes (M, 5)
@@ -85,7 +99,20 @@ def group_scored(
         return _scores(m, f, pa[:, :2], pb[:, :2], max_lengths[l], min_lengths[l], fraction)
 
     return group_by_limb_scores(
-        parts, boxes, score, max_lengths=max_lengths, min_lengths=min_lengths, min_limb_score=min_limb_score,
-        min_fraction=min_fraction, part_weight=part_weight, box_margin=box_margin, min_parts=min_parts,
-        keep_unboxed=keep_unboxed, unboxed_score=unboxed_score, matching=matching, complete_limbs=complete_limbs,
-        complete_fraction=complete_fraction, max_bend_deg=max_bend_deg)
+        parts,
+        boxes,
+        score,
+        max_lengths=max_lengths,
+        min_lengths=min_lengths,
+        min_limb_score=min_limb_score,
+        min_fraction=min_fraction,
+        part_weight=part_weight,
+        box_margin=box_margin,
+        min_parts=min_parts,
+        keep_unboxed=keep_unboxed,
+        unboxed_score=unboxed_score,
+        matching=matching,
+        complete_limbs=complete_limbs,
+        complete_fraction=complete_fraction,
+        max_bend_deg=max_bend_deg,
+    )

@@ -38,8 +38,15 @@ def summary_path(tracks_csv) -> Path:
     return p.with_name(p.stem + ".summary.json")
 
 
-def build_tracker(checkpoint=None, iol: str = "iol_t30", cfg=None, detector=None, robot_length: float | None = None,
-                  frame_wh: tuple[int, int] = (752, 480), refine=False):
+def build_tracker(
+    checkpoint=None,
+    iol: str = "iol_t30",
+    cfg=None,
+    detector=None,
+    robot_length: float | None = None,
+    frame_wh: tuple[int, int] = (752, 480),
+    refine=False,
+):
     """A Tracker with TAB weights `checkpoint` (None = bundled) and IOL weights `iol` (a bundled
     name, a file, or "kalman").  robot_length: the robots' head-body-tail length in px of frames of
     size frame_wh, when they look larger or smaller than ours (`tab.predict.at_robot_length`): TAB's
@@ -53,9 +60,11 @@ def build_tracker(checkpoint=None, iol: str = "iol_t30", cfg=None, detector=None
     if detector is None:
         from fishjax.tab.predict import Predictor
 
-        detector = TABDetector(Predictor.from_file(checkpoint, robot_length=robot_length, frame_wh=frame_wh,
-                                                   refine=refine),
-                               slots=cfg.robots or cfg.max_tracks, crop=cfg.crop)
+        detector = TABDetector(
+            Predictor.from_file(checkpoint, robot_length=robot_length, frame_wh=frame_wh, refine=refine),
+            slots=cfg.robots or cfg.max_tracks,
+            crop=cfg.crop,
+        )
     predictor = KalmanPredictor() if iol == "kalman" else load_predictor(iol, mode="stream")
     return Tracker(detector, FusedIOL(predictor), cfg)
 
@@ -65,8 +74,16 @@ def _row(frame: int, name: str, tid: int, kp: np.ndarray, score: float) -> list:
     return [frame, name, tid, *xy, f"{score:.4f}"]
 
 
-def track_source(source, out_csv, tracker, render=None, progress: bool = True, max_frames: int | None = None,
-                 keep_times: bool = False, video: str | None = None) -> dict:
+def track_source(
+    source,
+    out_csv,
+    tracker,
+    render=None,
+    progress: bool = True,
+    max_frames: int | None = None,
+    keep_times: bool = False,
+    video: str | None = None,
+) -> dict:
     """Track every frame of `source` (a path / camera index, or a FrameSource) into `out_csv`.
 
     Returns the summary (also written to `<stem>.summary.json`): frames, skipped, roi_share,
@@ -108,7 +125,9 @@ def track_source(source, out_csv, tracker, render=None, progress: bool = True, m
                     if renderer is None:
                         from fishjax.track.render import OverlayWriter
 
-                        renderer = OverlayWriter(render, (frame.image.shape[1], frame.image.shape[0]), fps=src.fps or 25.0)
+                        renderer = OverlayWriter(
+                            render, (frame.image.shape[1], frame.image.shape[0]), fps=src.fps or 25.0
+                        )
                     renderer.write(frame.image, res)
                 if progress:
                     bar.update(1)
@@ -125,11 +144,17 @@ def track_source(source, out_csv, tracker, render=None, progress: bool = True, m
         kind = reason.split(":", 1)[0]
         reasons[kind] = reasons.get(kind, 0) + 1
     summary = {
-        "source": str(src.name), "frames": stats["frames"], "rows": n_rows, "skipped": len(src.skipped),
-        "skipped_reasons": reasons, "skipped_frames": [[i, n, r] for i, n, r in src.skipped[:100]],
+        "source": str(src.name),
+        "frames": stats["frames"],
+        "rows": n_rows,
+        "skipped": len(src.skipped),
+        "skipped_reasons": reasons,
+        "skipped_frames": [[i, n, r] for i, n, r in src.skipped[:100]],
         **{k: v for k, v in stats.items() if k != "frames"},
-        "median_ms": stage_medians(per_frame), "wall_s": round(wall_s, 2),
-        "fps_wall": round(stats["frames"] / max(wall_s, 1e-9), 2), "paths": paths,
+        "median_ms": stage_medians(per_frame),
+        "wall_s": round(wall_s, 2),
+        "fps_wall": round(stats["frames"] / max(wall_s, 1e-9), 2),
+        "paths": paths,
     }
     if interrupted:
         summary["interrupted"] = True
@@ -155,14 +180,16 @@ def stage_medians(per_frame: list[dict]) -> dict:
 
 def format_summary(summary: dict, out_csv) -> str:
     m = summary.get("median_ms", {})
-    lines = [f"{summary['frames']} frames tracked ({summary['full_frames']} whole, {summary['roi_frames']} ROI: "
-             f"{100 * summary['roi_share']:.1f} % ROI), {summary['identities']} identities, {summary['rows']} rows "
-             f"-> {out_csv}",
-             f"skipped {summary['skipped']} frames" + (f": {summary['skipped_reasons']}" if summary['skipped'] else ""),
-             f"head/tail flips corrected {summary['flips_corrected']}, rejected {summary['flips_rejected']}; "
-             f"lost {summary['lost_events']} times, reacquired {summary['reacquired']}",
-             f"median ms per frame {m.get('total', float('nan')):.1f} ({', '.join(f'{k} {v:.1f}' for k, v in m.items() if k != 'total')}); "
-             f"{summary['fps_wall']:.1f} frames/s wall (compile included)"]
+    lines = [
+        f"{summary['frames']} frames tracked ({summary['full_frames']} whole, {summary['roi_frames']} ROI: "
+        f"{100 * summary['roi_share']:.1f} % ROI), {summary['identities']} identities, {summary['rows']} rows "
+        f"-> {out_csv}",
+        f"skipped {summary['skipped']} frames" + (f": {summary['skipped_reasons']}" if summary["skipped"] else ""),
+        f"head/tail flips corrected {summary['flips_corrected']}, rejected {summary['flips_rejected']}; "
+        f"lost {summary['lost_events']} times, reacquired {summary['reacquired']}",
+        f"median ms per frame {m.get('total', float('nan')):.1f} ({', '.join(f'{k} {v:.1f}' for k, v in m.items() if k != 'total')}); "
+        f"{summary['fps_wall']:.1f} frames/s wall (compile included)",
+    ]
     return "\n".join(lines)
 
 

@@ -9,8 +9,18 @@ import numpy as np
 
 TRAIL = 15  # frames of body-point trail
 # distinct BGR colours; id k gets PALETTE[k % len]
-PALETTE = [(255, 255, 255), (0, 255, 0), (255, 0, 255), (0, 255, 255), (255, 128, 0), (0, 128, 255),
-           (128, 255, 128), (255, 0, 0), (128, 0, 255), (0, 0, 255)]
+PALETTE = [
+    (255, 255, 255),
+    (0, 255, 0),
+    (255, 0, 255),
+    (0, 255, 255),
+    (255, 128, 0),
+    (0, 128, 255),
+    (128, 255, 128),
+    (255, 0, 0),
+    (128, 0, 255),
+    (0, 0, 255),
+]
 
 
 def draw_tracks(img: np.ndarray, result, trails: dict | None = None) -> np.ndarray:
@@ -31,8 +41,9 @@ def draw_tracks(img: np.ndarray, result, trails: dict | None = None) -> np.ndarr
         for k, p in enumerate(pts):
             filled = -1 if kp[k, 2] > 0 else 1  # a predicted (unseen) part: an open circle
             cv2.circle(out, p, 4 if k == 0 else 3, (0, 0, 255) if k == 0 else col, filled, cv2.LINE_AA)
-        cv2.putText(out, str(int(tid)), (pts[1][0] + 6, pts[1][1] - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.6, col, 2,
-                    cv2.LINE_AA)
+        cv2.putText(
+            out, str(int(tid)), (pts[1][0] + 6, pts[1][1] - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.6, col, 2, cv2.LINE_AA
+        )
     label = f"{result.index}  {result.path}"
     cv2.putText(out, label, (8, img.shape[0] - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
     return out

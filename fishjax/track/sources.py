@@ -83,8 +83,9 @@ class FolderSource(FrameSource):
 
     def __init__(self, folder, **kw):
         super().__init__(str(folder), **kw)
-        self.files = sorted((p for p in Path(folder).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES),
-                            key=lambda p: natural_key(p.name))
+        self.files = sorted(
+            (p for p in Path(folder).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES), key=lambda p: natural_key(p.name)
+        )
         if not self.files:
             raise ValueError(f"{folder}: no images ({', '.join(IMAGE_SUFFIXES)}) in the folder")
         self.total = len(self.files)

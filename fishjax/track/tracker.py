@@ -133,7 +133,7 @@ def association_cost(det_xy, det_vis, mean, cov, ready, ref_dir, ref_ok, cfg: Tr
     in the chosen orientation).
     """
     trusted = np.ones(mean.shape[:2], bool) if trusted is None else np.asarray(trusted, bool)
-    floor = cfg.floor_px ** 2 * np.eye(2)
+    floor = cfg.floor_px**2 * np.eye(2)
     loose = (cfg.max_jump_px / 2) ** 2 * np.eye(2)
     cov_eff = np.where(ready[:, None, None, None], cov, loose) + floor  # (T, 3, 2, 2)
     inv = np.linalg.inv(cov_eff)
@@ -286,25 +286,55 @@ class TrackerState:
     stats: dict  # counters (`Tracker.summary`)
     next_id: int = 0  # the identity a new track gets
     frames: int = 0  # frames stepped
-    last_full: int = -10**9  # the last whole-frame pass
+    last_full: int = -(10**9)  # the last whole-frame pass
     need_full: bool = True  # the next frame must go through TAB whole
 
     @classmethod
     def init(cls, capacity: int, cfg: TrackerConfig) -> TrackerState:
         c, f = capacity, cfg.back_frames + 1
-        stats = {"frames": 0, "full_frames": 0, "roi_frames": 0, "flips_corrected": 0, "flips_rejected": 0,
-                 "track_flips": 0, "parts_dropped": 0, "parts_hidden": 0, "new_tracks": 0, "reacquired": 0,
-                 "lost_events": 0, "expired": 0, "merged_frames": 0, "merge_events": 0}
-        return cls(track_id=np.full(c, -1), missed=np.zeros(c, int), merged=np.zeros(c, int),
-                   last=np.zeros((c, 3, 3)), mean=np.zeros((c, 3, 2)), cov=np.tile(np.eye(2) * 1e8, (c, 3, 1, 1)),
-                   hist=np.zeros((c, f, 2)), hist_t=np.zeros((c, f), int), hist_n=np.zeros(c, int),
-                   backwards=np.zeros(c, int), part_gap=np.zeros((c, 3), int), part_ref=np.zeros((c, 3, 4)),
-                   stats=stats)
+        stats = {
+            "frames": 0,
+            "full_frames": 0,
+            "roi_frames": 0,
+            "flips_corrected": 0,
+            "flips_rejected": 0,
+            "track_flips": 0,
+            "parts_dropped": 0,
+            "parts_hidden": 0,
+            "new_tracks": 0,
+            "reacquired": 0,
+            "lost_events": 0,
+            "expired": 0,
+            "merged_frames": 0,
+            "merge_events": 0,
+        }
+        return cls(
+            track_id=np.full(c, -1),
+            missed=np.zeros(c, int),
+            merged=np.zeros(c, int),
+            last=np.zeros((c, 3, 3)),
+            mean=np.zeros((c, 3, 2)),
+            cov=np.tile(np.eye(2) * 1e8, (c, 3, 1, 1)),
+            hist=np.zeros((c, f, 2)),
+            hist_t=np.zeros((c, f), int),
+            hist_n=np.zeros(c, int),
+            backwards=np.zeros(c, int),
+            part_gap=np.zeros((c, 3), int),
+            part_ref=np.zeros((c, 3, 4)),
+            stats=stats,
+        )
 
     def copy(self) -> TrackerState:
         """A state that shares no array (or counter) with this one."""
-        return dataclasses.replace(self, **{f.name: np.copy(getattr(self, f.name)) for f in dataclasses.fields(self)
-                                            if isinstance(getattr(self, f.name), np.ndarray)}, stats=dict(self.stats))
+        return dataclasses.replace(
+            self,
+            **{
+                f.name: np.copy(getattr(self, f.name))
+                for f in dataclasses.fields(self)
+                if isinstance(getattr(self, f.name), np.ndarray)
+            },
+            stats=dict(self.stats),
+        )
 
     @property
     def alive(self) -> np.ndarray:
@@ -329,7 +359,7 @@ class StepUpdate:
 
 
 def choose_path(s: TrackerState, cfg: TrackerConfig, slots: int) -> str:
-    """"full" (the whole frame through TAB) or "roi" (one crop per track, `slots` of them)."""
+    """ "full" (the whole frame through TAB) or "roi" (one crop per track, `slots` of them)."""
     seen = s.alive & (s.missed == 0)
     if s.frames == 0 or s.need_full or not seen.any():
         return "full"
@@ -352,8 +382,9 @@ def roi_centres(s: TrackerState, cfg: TrackerConfig, slots: int) -> np.ndarray:
     return s.mean[np.array(order[:slots], int), 1]
 
 
-def track_step(state: TrackerState, det: Detections, path: str, frame_wh: tuple[float, float],
-               cfg: TrackerConfig) -> tuple[TrackerState, StepUpdate]:
+def track_step(
+    state: TrackerState, det: Detections, path: str, frame_wh: tuple[float, float], cfg: TrackerConfig
+) -> tuple[TrackerState, StepUpdate]:
     """One frame of steps 2-4 of the module docstring: detections (in 752x480-frame px) found by
     `path` in a frame of frame_wh (w, h) such px -> (the next state, `StepUpdate`).  Neither
     `state` nor `det` is modified.  The next state's mean / cov are still this frame's: the
@@ -459,9 +490,17 @@ def _associate(s: TrackerState, det: Detections, path: str, cfg: TrackerConfig):
         last_dir, last_ok = _direction(s.last[seen, :, :2], s.last[seen, :, 2] > 0)
         ref_dir = np.where(ref_ok[:, None], ref_dir, last_dir)
         ref_ok = ref_ok | last_ok
-        cost, swap, keep = association_cost(det_xy, det_vis, s.mean[seen], s.cov[seen],
-                                            s.ready()[seen], ref_dir, ref_ok, cfg,
-                                            trusted=s.part_gap[seen] == 0)
+        cost, swap, keep = association_cost(
+            det_xy,
+            det_vis,
+            s.mean[seen],
+            s.cov[seen],
+            s.ready()[seen],
+            ref_dir,
+            ref_ok,
+            cfg,
+            trusted=s.part_gap[seen] == 0,
+        )
         for d, j in hungarian(cost):
             kept = keep[d, j]
             dropped = det_vis[d][SWAP if swap[d, j] else slice(None)] & ~kept
@@ -531,7 +570,7 @@ def _associate(s: TrackerState, det: Detections, path: str, cfg: TrackerConfig):
 def _fits_in_merge(s: TrackerState, slot: int, kp: np.ndarray, inside: list[int], cfg: TrackerConfig) -> np.ndarray:
     """(3,) bool: parts of detection kp (3, 3) that track `slot`, which holds a merged
     detection with the tracks `inside` coasting in it, may take (module docstring, merge)."""
-    cov = s.cov[slot] + cfg.floor_px ** 2 * np.eye(2)  # (3, 2, 2)
+    cov = s.cov[slot] + cfg.floor_px**2 * np.eye(2)  # (3, 2, 2)
     diff = kp[:, :2] - s.mean[slot]  # (3, 2)
     d2 = np.einsum("ki,kij,kj->k", diff, np.linalg.inv(cov), diff)
     own = np.linalg.norm(diff, axis=-1)  # (3,)
@@ -576,8 +615,9 @@ def _complete_parts(s: TrackerState, slot: int, kp: np.ndarray, v: np.ndarray, i
     return fill, fed
 
 
-def _moving_backwards(s: TrackerState, slot: int, xy: np.ndarray, body_seen: bool, is_new: bool,
-                  cfg: TrackerConfig) -> bool:
+def _moving_backwards(
+    s: TrackerState, slot: int, xy: np.ndarray, body_seen: bool, is_new: bool, cfg: TrackerConfig
+) -> bool:
     """Record the body point of a matched track; True when the track moves tail first.
 
     xy (3, 2): the track's pose this frame (seen parts, the others as completed): its
@@ -704,9 +744,15 @@ class Tracker:
         order = np.argsort(up.track_ids) if up.track_ids else np.zeros(0, int)
         kps_frame = np.asarray(up.kps, np.float64).reshape(-1, 3, 3)[order]
         kps_frame[..., :2] *= scale  # back to this frame's px
-        return FrameResult(index=index, file_name=file_name, path=path,
-                           track_ids=np.asarray(up.track_ids, int)[order], kps=kps_frame,
-                           scores=np.asarray(up.scores)[order], times=times)
+        return FrameResult(
+            index=index,
+            file_name=file_name,
+            path=path,
+            track_ids=np.asarray(up.track_ids, int)[order],
+            kps=kps_frame,
+            scores=np.asarray(up.scores)[order],
+            times=times,
+        )
 
     def summary(self) -> dict:
         s = dict(self.stats)

@@ -36,8 +36,9 @@ def plot_curves(log: RunLog, out_png, keys=("loss",), title: str = "") -> Path |
     train, evals = log.records("train"), log.records("eval")
     if not train:
         return None
-    eval_keys = sorted({k for r in evals for k, v in r.items()
-                        if k not in ("kind", "step", "time") and isinstance(v, (int, float))})
+    eval_keys = sorted(
+        {k for r in evals for k, v in r.items() if k not in ("kind", "step", "time") and isinstance(v, (int, float))}
+    )
     fig, axes = plt.subplots(1, 2 if eval_keys else 1, figsize=(11 if eval_keys else 7, 4), squeeze=False)
     ax = axes[0, 0]
     for key in keys:
@@ -66,5 +67,4 @@ def progress(total: int, initial: int, desc: str, unit: str = "step", disable: b
     """A tqdm bar that starts at `initial` (resumed runs) and shows rate and ETA."""
     from tqdm import tqdm
 
-    return tqdm(total=total, initial=initial, desc=desc, unit=unit, disable=disable, dynamic_ncols=True,
-                smoothing=0.1)
+    return tqdm(total=total, initial=initial, desc=desc, unit=unit, disable=disable, dynamic_ncols=True, smoothing=0.1)
