@@ -17,16 +17,18 @@ from fishjax.data.coco import CocoSet, read_image, video_frames
 
 
 def robot_coloured(bgr_pixels: np.ndarray) -> np.ndarray:
-    """Whether pixels look like a robot: red, orange or yellow, saturated and lit.
+    """Whether pixels look like a robot: red, pink, orange or yellow, coloured and brightly lit.
 
-    bgr_pixels: (..., 3) uint8 -> (...,) bool.  OpenCV hue 0..180: red wraps at 0/180, yellow ~30.
+    bgr_pixels: (..., 3) uint8 -> (...,) bool.  OpenCV hue 0..180: red wraps at 0/180 (pink-red hulls
+    from 150), yellow ~30.  Saturation from 30: pale yellow hulls under glare keep little colour; the
+    brightness floor (150) keeps out the pool floor's dull warm patches.
     """
     import cv2
 
     px = np.asarray(bgr_pixels, np.uint8).reshape(-1, 1, 3)
     hsv = cv2.cvtColor(px, cv2.COLOR_BGR2HSV).reshape(-1, 3).astype(int)
     h, s, v = hsv[:, 0], hsv[:, 1], hsv[:, 2]
-    ok = ((h <= 35) | (h >= 160)) & (s >= 70) & (v >= 90)
+    ok = ((h <= 40) | (h >= 150)) & (s >= 30) & (v >= 150)
     return ok.reshape(np.shape(bgr_pixels)[:-1])
 
 
