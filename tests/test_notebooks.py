@@ -1,4 +1,5 @@
-"""The notebooks run as they are (code cells executed in order, figures to a non-GUI backend)."""
+"""The notebooks run as they are (code cells executed in order, figures to a non-GUI backend) and
+assert their key results: robots in the pool, every robot found, part error, MOTA, formations held."""
 
 import json
 from pathlib import Path
