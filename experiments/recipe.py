@@ -37,6 +37,7 @@ class Step:
     after: list[str] = field(default_factory=list)  # names of the steps this one needs (for --jobs)
     finished: Callable[[Path], bool] | None = None
     log: Path | None = None  # the command's output goes here instead of the terminal
+    here: bool = False  # run with this checkout's fishjax even when the recipe runs with another's (`--code`)
 
     def done(self) -> bool:
         return self.output.exists() and (self.finished is None or self.finished(self.output))
@@ -108,7 +109,8 @@ def run(steps: list[Step], dry_run: bool, until: str | None = None, jobs: int = 
         if env is not None:
             print(f"(every command below runs with PYTHONPATH={env['PYTHONPATH']})")
         for s in steps:
-            print(f"[{'done' if s.done() else 'todo'}] {s.name}: {s.shown()}")
+            here = " (this checkout's fishjax)" if env is not None and s.here else ""
+            print(f"[{'done' if s.done() else 'todo'}] {s.name}{here}: {s.shown()}")
             if s.cmd is not None and s.what:
                 print(f"       {s.what}")
             print(f"       -> {_short(str(s.output))}")
@@ -136,10 +138,15 @@ def run(steps: list[Step], dry_run: bool, until: str | None = None, jobs: int = 
                     s.log.parent.mkdir(parents=True, exist_ok=True)
                     out = open(s.log, "a")
                     print(f"       output: {s.log}", flush=True)
+                step_env = None if s.here else env
                 running[s.name] = (
                     s,
                     subprocess.Popen(
-                        s.cmd, cwd=(env or {}).get("FISHJAX_RECIPE_CWD", ROOT), stdout=out, stderr=out, env=env
+                        s.cmd,
+                        cwd=(step_env or {}).get("FISHJAX_RECIPE_CWD", ROOT),
+                        stdout=out,
+                        stderr=out,
+                        env=step_env,
                     ),
                     time.time(),
                 )

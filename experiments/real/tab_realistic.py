@@ -6,9 +6,9 @@ draws robots as the real ones measure.
     fishjax train tab --config experiments/real/tab_realistic.py --workdir experiments/real/runs/tab_realistic
     python experiments/real/diagnose.py --weights experiments/real/runs/tab_realistic/tab_weights.msgpack --name tab_realistic
 
-Stage 13 is the TAB bundled at commit 5d2a7d7 (the first line takes it from git); from nothing it is
-`python experiments/tab/bundled.py --workdir W --code DIR` with DIR a checkout of that commit (stages
-1-13 were trained on its renderer, ~9 h), then this config with `--set init_from=W/tab.msgpack`.  89 min here beside other jobs.  Result (experiments/real/README.md):
+Stage 13 is the TAB bundled at commit 5d2a7d7 (the first line takes it from git).  This is stage 14 of
+the bundled recipe, which makes all of it from nothing: `python experiments/tab/bundled.py --workdir W
+--code DIR` with DIR a checkout of 5d2a7d7 (stages 1-13 were trained on its renderer, ~9 h).  89 min here beside other jobs.  Result (experiments/real/README.md):
 real samples AP 0.588, AP50 0.942, PCK@5 0.908; the current renderer's seed-7 stills AP 0.796.
 
 Starts from stage 13's weights (`init_from`) and keeps their network, input size (448x288) and

@@ -16,7 +16,9 @@ The steps (STAGES below holds every stage's settings; `--dry-run` prints the com
 4. Stage 9: the estimator reads the backbone's 1/16, 1/8 and 1/4 maps too (`estimator_skips`,
    zero-initialised projections, so its step 0 computes stage 5's maps); stages 10-13: the same
    2000-step schedule again from the previous stage, each in a data order of its own.
-5. W/tab.msgpack = stage 13's weights; the recipe says whether its bytes equal the bundled file's.
+5. Stage 14: stage 13 on 4000 stills of the renderer that draws robots as the real ones measure
+   (W/data/synth_real200, seed 200, with 150 validation stills; experiments/real/tab_realistic.py).
+6. W/tab.msgpack = stage 14's weights; the recipe says whether its bytes equal the bundled file's.
 (Stages 6-8 were measured and not bundled, hence the numbering; experiments/tab/README.md.)
 
 Every stage is a `fishjax.tab.train.train_and_evaluate` run in W/runs/stageNN, which checkpoints
@@ -28,10 +30,10 @@ most of it compiling each stage's step).
 
 Time here (2-core CPU; from the training logs in experiments/tab/results/logs/cpu_*.jsonl, which
 ran under these configs' former names): stage 1 2 h 00 min, 2 1 h 36, 3 1 h 14, 4 1 h 15, 5 46 min,
-9 27 min, 10-13 28-29 min each: ~9 h 10 min of training, most of it beside other jobs.
-Result (experiments/tab/README.md; results/eval_cpu_skips4_more4.json, eval_val_cpu_skips4_more4.json):
-on the 300 unseen stills of seed 7, AP 0.962, AP50 0.990, touching frames 0.923, apart 0.989; with the
-bundled refiner (`fishjax predict`'s default) AP 0.974, touching 0.947 (results/eval_tab_refiner.json).
+9 27 min, 10-13 28-29 min each, 14 89 min: ~10 h 40 min of training, most of it beside other jobs.
+Result (experiments/real/README.md): on the four real samples AP 0.588, AP50 0.942, PCK@5 0.908; on
+300 unseen stills of seed 7 of the current renderer AP 0.796.  Stage 13, on the stills of its own
+renderer (experiments/tab/README.md; results/eval_cpu_skips4_more4.json): AP 0.962, AP50 0.990.
 
 Two things differ from the runs as they were made, neither in what was trained: stage 1 was run in
 four pieces as its schedule was extended (its log's start records); the lr schedule, data order and
@@ -42,14 +44,16 @@ Regenerated with the current code, seed 100's 3000 stills give stage 1's nine an
 (results/logs/cpu_synth_model_config.json), and seed 100 + the touching stills of 103 give stage 2's
 4158 stills, 2347 of them touching, as its log counted (both at commit 5d2a7d7).
 
-The datasets are what `fishjax synth` makes with the code that runs the recipe. The bundled files
-were trained on the renderer and camera of commit 5d2a7d7 and before; commit 442c37d changed both
-(robots drawn as the real ones measure, camera scale 0.85-1.06x instead of 0.97-1.03x), so with that
-code this recipe trains on other stills. `--code DIR` runs every step with the fishjax of another
-checkout, e.g. the one the bundled files were made with:
+The datasets are what `fishjax synth` makes with the code that runs the recipe.  Stages 1-13 were
+trained on the renderer and camera of commit 5d2a7d7; commit 442c37d changed both (robots drawn as
+the real ones measure, camera scale 0.85-1.06x instead of 0.97-1.03x), and stage 14 was trained on
+that.  `--code DIR` runs the steps of stages 1-13 with the fishjax of another checkout (stage 14 and
+its set always run with this one's, `REALISTIC`), so this rebuilds the bundled recipe as it was made:
 
     mkdir ../fishjax-5d2a7d7 && git archive 5d2a7d7 fishjax | tar -x -C ../fishjax-5d2a7d7
     python experiments/tab/bundled.py --workdir W --code ../fishjax-5d2a7d7
+
+Without `--code`, stages 1-13 train on the current renderer's stills: another model, the same recipe.
 """
 
 from __future__ import annotations
@@ -74,6 +78,7 @@ SYNTH = {
     "synth_tab105": (105, 3000, 0),
     "synth_tab106": (106, 3000, 0),
     "synth_tab107": (107, 3000, 0),
+    "synth_real200": (200, 4000, 150),
 }
 # name -> the datasets whose touching stills are added to all of synth_tab's
 TOUCHING = {
@@ -154,8 +159,12 @@ STAGES = {
     "stage11": dict(_LATE, init="stage10", seed=11),
     "stage12": dict(_LATE, init="stage11", seed=12),
     "stage13": dict(_LATE, init="stage12", seed=13),
+    # The robots drawn as the real ones measure (commit 442c37d); experiments/real/tab_realistic.py.
+    "stage14": dict(_LATE, data="synth_real200", init="stage13", seed=27),
 }
-FINAL = "stage13"
+FINAL = "stage14"
+# Made with this checkout's renderer even under `--code` (stages 1-13 were trained on 5d2a7d7's).
+REALISTIC = {"synth_real200", "stage14"}
 TINY = dict(images=24, test_images=8, steps=2)  # --tiny: a check of the recipe, not a model
 
 
@@ -229,6 +238,7 @@ def dataset_steps(workdir: Path, names, tiny: bool = False) -> list[Step]:
                         "0",
                     ],
                     what=f"seed {seed}: {n_train} training stills, {n_test} test stills",
+                    here=d in REALISTIC,
                 )
             )
         else:
@@ -283,6 +293,7 @@ def steps_for(workdir: Path, tiny: bool = False) -> list[Step]:
                 cmd=[*PY, str(Path(__file__).resolve()), "--workdir", str(workdir), "--stage", name, *flag],
                 what=f"data {s['data']}, from {s['init'] or 'random weights (cpu preset)'}: "
                 + ", ".join(extra + [f"{k}={v}" for k, v in diff.items()]),
+                here=name in REALISTIC,
             )
         )
         if name == "stage05":
