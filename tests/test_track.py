@@ -79,6 +79,27 @@ def test_association_drops_an_end_found_at_the_tracks_other_end_even_when_untrus
     assert keep2[0, 0].tolist() == [True, True, False]
 
 
+def test_heading_swaps_counts_rows_runs_and_late_swaps():
+    """One track reversed on frames 30-32 (and 5), one never: 4 swapped rows, a run of 3, 3 late."""
+    from fishjax.track.evaluate import heading_swaps
+
+    g = np.c_[_robot(100, 100), np.full(3, 2.0)]
+    pairs, matched = [], []
+    for fid in range(40):
+        for tid in (1, 2):
+            h = _robot(100, 100)
+            if tid == 1 and (fid in (5, 30, 31, 32)):
+                h = h[::-1]
+            pairs.append((g, h))
+            matched.append((fid, tid))
+    r = heading_swaps(pairs, matched, {1: 0, 2: 0})
+    assert r["swapped_rows"] == 4 and r["longest_swapped_run"] == 3 and r["swapped_rows_after_1s"] == 3
+    assert r["swapped_share"] == pytest.approx(4 / 80)
+    hidden_tail = np.array(g)
+    hidden_tail[2, 2] = 0  # unlabelled tail: the row is not judged
+    assert heading_swaps([(hidden_tail, _robot(0, 0)[::-1])], [(0, 1)], {1: 0})["swapped_rows"] == 0
+
+
 def test_sanitize_hides_impossible_parts():
     from fishjax.track.tracker import sanitize
 

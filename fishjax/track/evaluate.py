@@ -7,6 +7,11 @@ matching is py-motmetrics' on the body point with a 20 px radius (squared distan
 400).  Reported: MOTA, MOTP (px), IDF1, ID switches, misses, false positives, precision / recall,
 per-keypoint RMSE (px) over matched pairs (labelled parts only), and the share of frames served
 by the ROI path (from `<stem>.summary.json`, when `fishjax track` wrote one).
+
+Heading (`heading_swaps`): a matched row is swapped when its head is nearer the true tail than the
+true head (both labelled).  Reported: swapped rows, their share, the longest run of consecutive
+swapped frames of one track, and the swapped rows after a track's first second (25 frames), when
+a flip has had the time to be seen and undone.
 """
 
 from __future__ import annotations
@@ -49,6 +54,31 @@ def read_tracks(path) -> list[dict]:
     return rows
 
 
+def heading_swaps(pairs, matched, first_frame: dict, settle_frames: int = 25) -> dict:
+    """Rows whose head and tail are swapped (module docstring).
+
+    pairs: [(gt kps (3, 3), hyp kps (3, 2))]; matched: [(frame, hyp track id)] of each pair;
+    first_frame: hyp track id -> the first frame it was reported in.
+    """
+    swapped = {}  # (hyp id, frame) -> swapped?
+    for (g, h), key in zip(pairs, matched):
+        if g[0, 2] > 0 and g[2, 2] > 0:
+            swapped[key[1], key[0]] = bool(np.linalg.norm(h[0] - g[2, :2]) < np.linalg.norm(h[0] - g[0, :2]))
+    longest, run, prev = 0, 0, None
+    for (tid, fid), sw in sorted(swapped.items()):
+        run = run + 1 if sw and prev == (tid, fid - 1) else int(sw)
+        prev = (tid, fid) if sw else None
+        longest = max(longest, run)
+    n_sw = sum(swapped.values())
+    late = sum(sw for (tid, fid), sw in swapped.items() if fid >= first_frame.get(tid, 0) + settle_frames)
+    return {
+        "swapped_rows": int(n_sw),
+        "swapped_share": n_sw / max(len(swapped), 1),
+        "longest_swapped_run": int(longest),
+        "swapped_rows_after_1s": int(late),
+    }
+
+
 def evaluate_tracks(gt_json, tracks_csv, radius_px: float = 20.0) -> dict:
     """Score tracks.csv against a COCO video json -> flat dict of metrics (module docstring)."""
     import motmetrics as mm
@@ -87,8 +117,10 @@ def evaluate_tracks(gt_json, tracks_csv, radius_px: float = 20.0) -> dict:
     ev = acc.mot_events
     gt_by = {(i, int(t)): s.keypoints[j] for i, s in enumerate(frames) for j, t in enumerate(s.track_ids)}
     hyp_by = {(i, r["track_id"]): r["kps"] for i, rs in hyp.items() for r in rs}
+    matched = []  # (frame, hyp id) of each pair
     for (fid, _), e in ev[ev.Type.isin(["MATCH", "SWITCH"])].iterrows():
         pairs.append((gt_by[(fid, int(e.OId))], hyp_by[(fid, int(e.HId))]))
+        matched.append((int(fid), int(e.HId)))
 
     mh = mm.metrics.create()
     names_m = [
@@ -125,6 +157,11 @@ def evaluate_tracks(gt_json, tracks_csv, radius_px: float = 20.0) -> dict:
     for k, name in enumerate(KEYPOINTS):
         err = [np.sum((g[k, :2] - p[k]) ** 2) for g, p in pairs if g[k, 2] > 0]
         out[f"rmse_{name}"] = float(np.sqrt(np.mean(err))) if err else float("nan")
+    first = {}
+    for i, rs in sorted(hyp.items()):
+        for r in rs:
+            first.setdefault(r["track_id"], i)
+    out.update(heading_swaps(pairs, matched, first))
     out["frames"] = len(frames)
     out["hyp_ids"] = len({r["track_id"] for r in rows})
     out["rows_outside_gt"] = unmatched_rows
