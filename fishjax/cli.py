@@ -16,6 +16,7 @@ from fishjax.cli_args import (
     positive_float,
     robot_length_arg,
     robot_length_for,
+    warnings_to_stderr,
 )
 
 
@@ -43,26 +44,14 @@ def _synth(args) -> int:
 def _check(args) -> int:
     import json
 
-    from fishjax.data.check import check_dataset
+    from fishjax.data.check import check_dataset, format_check, unusable_splits
 
     report = check_dataset(args.dataset, args.max_images)
-    if args.json:
-        print(json.dumps(report, indent=1, default=str))
-        return 0
-    for name, r in report.items():
-        print(f"{name}: {r['summary']}")
-        for record, reason in r["skipped"][:10]:
-            print(f"    skipped {record}: {reason}")
-        line = (
-            f"    {r['robots']} robots; sizes {r['sizes']}; body points on robot colour "
-            f"{100 * r['body_on_robot_colour']:.1f} % of {r['visible_body_points']}; "
-            f"median head-body-tail {r['median_length_px']:.1f} px; robot length {r['robot_length_px']:.1f} px "
-            f"(for --robot-length)"
-        )
-        if "track_ids" in r:
-            line += f"; {r['track_ids']} track ids, largest body jump {r['max_body_jump_px']:.1f} px"
-        print(line)
-    return 0
+    print(json.dumps(report, indent=1, default=str) if args.json else format_check(report))
+    bad = unusable_splits(report)
+    if bad:  # a script must see a split it cannot use
+        print(f"fishjax check: error: no usable image in {', '.join(bad)}", file=sys.stderr)
+    return 1 if bad else 0
 
 
 def _eval_pose(args) -> int:
@@ -79,6 +68,7 @@ def _train_tab(args) -> int:
     from fishjax.config import load_config
     from fishjax.tab.train import train_and_evaluate
 
+    warnings_to_stderr()
     cfg = load_config(args.config, args.set)
     last = train_and_evaluate(cfg, args.workdir, progress=not args.quiet)
     print(
@@ -147,18 +137,23 @@ def _predict(args) -> int:
     import json
     from pathlib import Path
 
-    from fishjax.tab.predict import IMAGE_SUFFIXES, Predictor
+    from fishjax.data.inputs import folder_images, output_path
+    from fishjax.tab.predict import Predictor
 
+    warnings_to_stderr()
+    out = output_path(args.out)  # before any work: a path that cannot be written loses nothing
     source = Path(args.source)
     if source.is_dir():
-        files = sorted(p for p in source.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
-    elif source.suffix == ".json":
+        files = folder_images(source)[0]
+    elif source.suffix.lower() == ".json":
         from fishjax.data import load_coco
 
-        coco = load_coco(source, on_error="skip")
-        for record, reason in coco.skipped:
-            print(f"warning: skipped {record}: {reason}", file=sys.stderr)
+        coco = load_coco(source, on_error="skip", labels=False)  # prediction needs no labels
+        for line in coco.skips.lines():
+            print(f"warning: {line}", file=sys.stderr)
         files = [s.path for s in coco.samples]
+    elif not source.exists():
+        raise FileNotFoundError(f"{source}: no such file or folder")
     else:
         raise ValueError(f"{source}: expected a COCO json or a folder of images")
     length, frame_wh = robot_length_for(
@@ -169,15 +164,13 @@ def _predict(args) -> int:
     )
     if source.is_dir():
         results = predictor.predict_folder(source, progress=not args.quiet)
-        n = len([p for p in source.iterdir()])
     else:
         results = predictor.predict_coco(coco, progress=not args.quiet)
-        predictor.skipped += coco.skipped
-        n = len(coco.samples) + len(coco.skipped)
-    Path(args.out).write_text(json.dumps(results))
-    print(
-        f"{len(results)} robots in {n - len(predictor.skipped)} images -> {args.out} ({len(predictor.skipped)} skipped)"
-    )
+    if out is None:  # "-": the results are stdout, the summary goes to stderr
+        print(json.dumps(results))
+    else:
+        out.write_text(json.dumps(results))
+    print(predictor.report(results, args.out if out else "stdout"), file=sys.stderr if out is None else sys.stdout)
     return 0
 
 
@@ -261,8 +254,12 @@ def build_parser() -> argparse.ArgumentParser:
         "named like it: trainImages.json -> trainImages/) or a folder of images "
         "(image_id = file stem). Writes COCO keypoint results in native pixels.",
     )
-    p.add_argument("source")
-    p.add_argument("--out", required=True, help="results json")
+    p.add_argument("source", help="a COCO keypoint json (its labels are not read) or a folder of images")
+    p.add_argument(
+        "--out",
+        required=True,
+        help="results json (its folder is created; checked before any image is read); - writes them to stdout",
+    )
     p.add_argument("--checkpoint", default=None, help="weights file or training workdir (default: bundled)")
     p.add_argument(
         "--flip",
@@ -336,6 +333,8 @@ def build_parser() -> argparse.ArgumentParser:
         nargs="*",
         default=["iol_t30", "iol_t10", "il", "ol", "kalman"],
         choices=["iol_t30", "iol_t10", "il", "ol", "kalman"],
+        metavar="MODEL",
+        help="the predictors to score, any of iol_t30 iol_t10 il ol kalman (default: all five)",
     )
     q.add_argument("--weights", nargs="*", default=[], metavar="NAME=FILE", help="weights instead of the bundled ones")
     q.add_argument(
@@ -403,14 +402,17 @@ def main(argv=None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 0
-    from fishjax.runtime import enable_compilation_cache
-
-    enable_compilation_cache()
     try:
+        from fishjax.runtime import enable_compilation_cache
+
+        enable_compilation_cache()
         return args.func(args)
     except (ValueError, FileNotFoundError) as e:  # bad input (DatasetError too): a message, not a traceback
         print(f"fishjax {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C outside the loops that handle it (start-up, the last lines): no traceback
+        print(f"fishjax {args.command}: stopped (Ctrl-C)", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

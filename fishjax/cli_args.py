@@ -5,9 +5,16 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from pathlib import Path
 
-from fishjax.data.coco import decode_image
+from fishjax.data.inputs import decode_image
+
+
+def warnings_to_stderr() -> None:
+    """Warnings (skipped images and frames, truncated video, ...) as one 'warning: ...' line each on stderr."""
+    warnings.simplefilter("always")
+    warnings.showwarning = lambda msg, cat, *a, **k: print(f"warning: {msg}", file=sys.stderr)
 
 
 def default_refine(args):
@@ -26,15 +33,39 @@ REFINE_HELP = (
 
 def positive_float(text: str) -> float:
     """argparse type: a float > 0."""
-    x = float(text)
+    try:
+        x = float(text)
+    except ValueError:
+        x = float("nan")
     if not (x > 0 and x < float("inf")):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
     return x
 
 
 def robot_length_arg(text: str):
     """argparse type of --robot-length: a length in px (> 0) or "auto"."""
-    return "auto" if text == "auto" else positive_float(text)
+    if text == "auto":
+        return "auto"
+    try:
+        return positive_float(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"expected a length in px (a number > 0) or 'auto', got {text!r}") from None
+
+
+def int_at_least(low: int):
+    """argparse type: an integer >= low (its name in argparse's messages: 'int >= low')."""
+
+    def parse(text: str) -> int:
+        try:
+            x = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {text!r}") from None
+        if x < low:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {low}, got {x}")
+        return x
+
+    parse.__name__ = f"int >= {low}"
+    return parse
 
 
 def robot_length_for(arg, images, checkpoint=None) -> tuple[float | None, tuple[int, int]]:

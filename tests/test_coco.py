@@ -93,7 +93,7 @@ def test_real_like_loads_and_matches_pycocotools(tmp_path):
     path, data = real_like(tmp_path)
     cs = load_coco(path)
     assert isinstance(cs, CocoSet) and len(cs) == 3 and cs.skipped == []
-    assert cs.summary() == "loaded 3 images, 0 skipped"
+    assert cs.summary() == "loaded 3 images; nothing skipped"
     assert cs.image_dir == path.parent / "trainImages"
     s = cs.samples[0]
     assert isinstance(s, Sample) and s.image_id == "00089" and s.file_name == "00089.jpg"
@@ -231,7 +231,8 @@ def test_bad_input_raises_then_skips(tmp_path, mutate, record, reason):
     cs = load_coco(path, on_error="skip")
     assert len(cs.skipped) == 1 and record in cs.skipped[0][0] and reason in cs.skipped[0][1]
     kind = reason.split(":")[0]
-    assert cs.summary().endswith(f"1 skipped: 1 {kind}")
+    what = "annotation" if mutate is _unknown_image else "image"  # one count per kind of record
+    assert cs.summary().endswith(f"1 {what} skipped (1 {kind})")
     if mutate is _unknown_image:
         # The annotation is dropped; its (wrong) image is unknown, so every image stays.
         assert len(cs) == 3 and cs.samples[1].num_robots == 1
@@ -247,7 +248,7 @@ def test_skip_counts_several_problems(tmp_path):
     path.write_text(json.dumps(data))
     cs = load_coco(path, on_error="skip")
     assert [s.image_id for s in cs.samples] == ["00089", "00093"]
-    assert cs.summary() == "loaded 2 images, 3 skipped: 2 missing image, 1 bad keypoints"
+    assert cs.summary() == "loaded 2 images; 3 images skipped (2 missing image, 1 bad keypoints)"
 
 
 @pytest.mark.parametrize(
@@ -331,4 +332,7 @@ def test_duplicate_image_id(tmp_path):
     with pytest.raises(DatasetError, match="image id='00089' .*duplicate image id"):
         load_coco(path)
     cs = load_coco(path, on_error="skip")
-    assert [s.image_id for s in cs.samples] == ["00090"] and cs.summary().endswith("1 duplicate image id")
+    assert [s.image_id for s in cs.samples] == ["00090"]
+    # both records are images dropped, and the annotations of the id are no skip of their own
+    assert cs.summary() == "loaded 1 images; 2 images skipped (2 duplicate image id)"
+    assert cs.skips.counts()["skipped_images"] == 2 and cs.skips.counts()["skipped_annotations"] == 0

@@ -39,7 +39,7 @@ def write_gt(tmp_path, images, *, area=1000.0, name="gt"):
     imgs, anns = [], []
     for k, (iid, robots) in enumerate(images.items()):
         fn = f"img{k}.png"
-        assert cv2.imwrite(str(folder / fn), np.zeros((8, 8, 3), np.uint8))
+        assert cv2.imwrite(str(folder / fn), np.zeros((480, 752, 3), np.uint8))  # the size the json says
         imgs.append({"id": iid, "file_name": fn, "width": 752, "height": 480})
         for kps in robots:
             x = kps[0::3]

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fishjax.data.coco import CocoSet, read_image, video_frames
+from fishjax.data.coco import CocoSet, DatasetError, read_image, video_frames
 
 
 def robot_coloured(bgr_pixels: np.ndarray) -> np.ndarray:
@@ -39,11 +39,18 @@ def polyline_lengths(keypoints: np.ndarray) -> np.ndarray:
 
 
 def check_split(coco: CocoSet, max_images: int | None = None) -> dict:
-    """Statistics of one split (see module docstring).  Reads the images (up to max_images)."""
+    """Statistics of one split (see module docstring).  Reads the images (up to max_images); one
+    that cannot be decoded after all is listed in "unreadable" [[record, reason]] and left out."""
     sizes, on_colour, n_body, lengths, heads = set(), 0, 0, [], []
     samples = coco.samples[:max_images] if max_images else coco.samples
+    unreadable, read = [], []
     for s in samples:
-        img = read_image(s)
+        try:
+            img = read_image(s)
+        except DatasetError as e:
+            unreadable.append([e.record, e.reason])
+            continue
+        read.append(s)
         sizes.add((img.shape[1], img.shape[0]))
         if len(s.keypoints) == 0:
             continue
@@ -58,8 +65,10 @@ def check_split(coco: CocoSet, max_images: int | None = None) -> dict:
         all_vis = (s.keypoints[:, :, 2] > 0).all(axis=1)
         lengths.extend(polyline_lengths(s.keypoints[all_vis]).tolist())
         heads.append(s.keypoints[(s.keypoints[:, 0, 2] > 0) & (s.keypoints[:, 1, 2] > 0)])
+    samples = read
     report = {
         "images": len(samples),
+        "unreadable": unreadable,
         "robots": int(sum(len(s.keypoints) for s in samples)),
         "sizes": sorted(sizes),
         "body_on_robot_colour": on_colour / max(n_body, 1),
@@ -113,10 +122,12 @@ def track_report(samples) -> dict:
 def check_dataset(root, max_images: int | None = None) -> dict:
     """Load every split present under a dataset root (skipping bad images) and measure each.
 
-    Returns {split: {"summary": str, "skipped": [(record, reason)], **check_split(...)}}.
+    Returns {split: {"summary": str, "skipped": [(record, reason)], **Skips.counts(), **check_split(...)}},
+    or {split: {"error": str}} for a split whose file cannot be used at all (not JSON, bad
+    categories, ...): every split is reported, whatever another one holds.
     Raises DatasetError when no split is found.
     """
-    from fishjax.data.coco import SPLITS, DatasetError, find_split, load_coco
+    from fishjax.data.coco import SPLITS, find_split, load_coco
 
     out = {}
     for name in SPLITS:
@@ -124,12 +135,46 @@ def check_dataset(root, max_images: int | None = None) -> dict:
             path = find_split(root, name)
         except DatasetError:
             continue
-        coco = load_coco(path, on_error="skip")
+        try:
+            coco = load_coco(path, on_error="skip")
+        except DatasetError as e:
+            out[name] = {"error": str(e), "images": 0}
+            continue
         out[name] = {
             "summary": coco.summary(),
             "skipped": [list(map(str, s)) for s in coco.skipped],
+            **coco.skips.counts(),
             **check_split(coco, max_images),
         }
     if not out:
         find_split(root, "trainImages")  # raises with what was looked for and what exists
     return out
+
+
+def unusable_splits(report: dict) -> list[str]:
+    """The splits of a `check_dataset` report with no usable image (a file refused, or every
+    image skipped): what makes `fishjax check` exit 1."""
+    return [name for name, r in report.items() if "error" in r or r["images"] == 0]
+
+
+def format_check(report: dict, limit: int = 10) -> str:
+    """The text `fishjax check` prints: per split its load summary, the first `limit` skipped
+    records with why, and the label statistics."""
+    lines = []
+    for name, r in report.items():
+        if "error" in r:
+            lines.append(f"{name}: cannot be used: {r['error']}")
+            continue
+        lines.append(f"{name}: {r['summary']}")
+        for record, reason in [*r["skipped"], *r["unreadable"]][:limit]:
+            lines.append(f"    skipped {record}: {reason}")
+        line = (
+            f"    {r['images']} images read, {r['robots']} robots; sizes {r['sizes']}; body points on robot colour "
+            f"{100 * r['body_on_robot_colour']:.1f} % of {r['visible_body_points']}; "
+            f"median head-body-tail {r['median_length_px']:.1f} px; robot length {r['robot_length_px']:.1f} px "
+            f"(for --robot-length)"
+        )
+        if "track_ids" in r:
+            line += f"; {r['track_ids']} track ids, largest body jump {r['max_body_jump_px']:.1f} px"
+        lines.append(line)
+    return "\n".join(lines)

@@ -20,14 +20,15 @@ from __future__ import annotations
 
 import json
 import math
-import re
-from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
+
+from fishjax.data.inputs import Skips, decode_image, image_size, natural_key
+from fishjax.data.inputs import sniff_image as _sniff_image
 
 __all__ = [
     "KEYPOINT_NAMES",
@@ -41,6 +42,8 @@ __all__ = [
     "find_split",
     "load_split",
     "video_frames",
+    "decode_image",
+    "natural_key",
 ]
 
 KEYPOINT_NAMES = ("head", "body", "tail")
@@ -120,6 +123,8 @@ class CocoSet:
       samples: one :class:`Sample` per usable image, in the file's order.
       categories: the file's category records.
       skipped: (record, reason) of every image / annotation dropped with ``on_error="skip"``.
+      skipped_images: how many of `skipped` are images dropped (the rest are annotations dropped
+        on their own, their image kept or unknown): see :attr:`skips`.
     """
 
     json_path: Path
@@ -127,6 +132,7 @@ class CocoSet:
     samples: list[Sample]
     categories: list[dict]
     skipped: list[tuple[str, str]] = field(default_factory=list)
+    skipped_kind: list[str] = field(default_factory=list)  # "image" | "annotation", one per `skipped` entry
 
     def __len__(self) -> int:
         return len(self.samples)
@@ -141,14 +147,18 @@ class CocoSet:
     def num_robots(self) -> int:
         return sum(s.num_robots for s in self.samples)
 
+    @property
+    def skips(self) -> Skips:
+        """`skipped` split into images and annotations (`fishjax.data.inputs.Skips`): an annotation
+        that made its image unusable counts as that image skipped."""
+        out = Skips()
+        for item, kind in zip(self.skipped, self.skipped_kind or ["image"] * len(self.skipped)):
+            (out.images if kind == "image" else out.annotations).append(item)
+        return out
+
     def summary(self) -> str:
-        """E.g. ``"loaded 798 images, 3 skipped: 2 missing image, 1 bad keypoints"``."""
-        text = f"loaded {len(self.samples)} images, {len(self.skipped)} skipped"
-        if self.skipped:
-            # A reason is "<kind>: <detail>"; count by kind so the line stays short.
-            kinds = Counter(reason.split(":", 1)[0] for _, reason in self.skipped)
-            text += ": " + ", ".join(f"{n} {kind}" for kind, n in kinds.most_common())
-        return text
+        """E.g. ``"loaded 798 images; 3 images skipped (2 missing image, 1 bad keypoints)"``."""
+        return f"loaded {len(self.samples)} images; {self.skips.summary()}"
 
 
 # ----------------------------------------------------------------------------------------------
@@ -181,11 +191,6 @@ def default_area(keypoints: np.ndarray) -> np.ndarray:
     chord = np.linalg.norm(kps[:, 2, :2] - kps[:, 0, :2], axis=-1)
     length = np.where(only_ends, chord, length)
     return AREA_PER_LENGTH2 * length**2
-
-
-def natural_key(text: str) -> tuple:
-    """Sort key under which "f2.jpg" < "f10.jpg"."""
-    return tuple(int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", text))
 
 
 def _is_number(x: Any) -> bool:
@@ -234,56 +239,6 @@ def _resolve_image(file_name: str, image_dir: Path, json_dir: Path) -> Path:
         if c.is_file():
             return c.resolve()
     return candidates[0].resolve()
-
-
-_JPEG_SUFFIXES = (".jpg", ".jpeg", ".jpe", ".jfif")
-
-
-def _sniff_image(path: Path) -> str | None:
-    """Reason why ``path`` is not a readable image judging by its first and last bytes, else None.
-
-    Cheap (reads ~1 KB): catches missing files, empty files, garbage bytes and truncated JPEGs
-    (no end-of-image marker; libjpeg would decode those with grey rows and only a warning).
-    """
-    kind = "JPEG" if path.suffix.lower() in _JPEG_SUFFIXES else "image"
-    try:
-        size = path.stat().st_size
-        with path.open("rb") as f:
-            head = f.read(16)
-            f.seek(max(0, size - 1024))
-            tail = f.read()
-    except FileNotFoundError:
-        return "missing image"
-    except OSError as e:
-        return f"unreadable {kind}: {e.strerror or e}"
-    if size == 0:
-        return f"unreadable {kind}: empty file"
-    if head.startswith(b"\xff\xd8\xff"):
-        # Entropy-coded data stuffs every 0xFF with 0x00, so 0xFFD9 near the end is the EOI marker.
-        return None if b"\xff\xd9" in tail else f"unreadable {kind}: truncated (no end-of-image marker)"
-    if head.startswith(b"\x89PNG\r\n\x1a\n") or head.startswith(b"BM"):
-        return None
-    import cv2  # lazy: keeps `import fishjax.data` cheap
-
-    if cv2.haveImageReader(str(path)):
-        return None
-    return f"unreadable {kind}: not an image file (first bytes {head[:8]!r})"
-
-
-def decode_image(path: Path) -> np.ndarray | str:
-    """BGR uint8 (H, W, 3) pixels of ``path``, or the reason (a str) they cannot be had: missing,
-    empty, not an image, or a truncated JPEG (which OpenCV would half-decode with only a warning)."""
-    reason = _sniff_image(path)
-    if reason is not None:
-        return reason
-    import cv2
-
-    buf = np.fromfile(str(path), np.uint8)  # fromfile + imdecode: also works for non-ASCII paths
-    img = cv2.imdecode(buf, cv2.IMREAD_COLOR) if buf.size else None
-    if img is None:
-        kind = "JPEG" if path.suffix.lower() in _JPEG_SUFFIXES else "image"
-        return f"unreadable {kind}: OpenCV cannot decode it"
-    return img
 
 
 # ----------------------------------------------------------------------------------------------
@@ -365,6 +320,10 @@ def _parse_image(img: Any, index: int, image_dir: Path, json_dir: Path, check_im
     reason = _sniff_image(path) if check_images or None in size else None
     if reason is not None:
         return f"{reason}: {path}" if reason == "missing image" else reason
+    if check_images and None not in size:
+        found = image_size(path)
+        if found is not None and tuple(found) != tuple(size):
+            return f"wrong size: the file is {found[0]}x{found[1]}, the json says {size[0]}x{size[1]}"
     if None in size:
         # Some labelling tools omit the size; the pixels know it (costs a decode, only then).
         pixels = decode_image(path)
@@ -436,6 +395,7 @@ def load_coco(
     on_error: Literal["raise", "skip"] = "raise",
     area: Literal["auto", "file", "length"] = "auto",
     check_images: bool = True,
+    labels: bool = True,
 ) -> CocoSet:
     """Load and validate one COCO keypoint file.
 
@@ -457,6 +417,10 @@ def load_coco(
         0.10 * L^2 default; "file": the file's area when > 0; "length": always the default.
       check_images: False for labels only (e.g. scoring predictions against a GT json whose images
         are elsewhere): image files are not looked at, unless the json lacks an image's size.
+        True: each file must exist, look like an image, and (JPEG, PNG, BMP headers) be of the size
+        the json gives it, so that an image of another size is dropped here, not met mid-training.
+      labels: False for images only (prediction, tracking): annotations are not read, every
+        usable image record is kept with n = 0 robots, and a label problem drops nothing.
     Returns:
       a :class:`CocoSet`; images without annotations are kept (n = 0).
     Raises:
@@ -470,22 +434,29 @@ def load_coco(
     image_dir = (json_path.parent / json_path.stem) if image_dir is None else Path(image_dir).expanduser()
     image_dir = image_dir.resolve()
     data = _load_json(json_path)
-    cat_ids = _check_categories(json_path, data["categories"])
+    cat_ids = _check_categories(json_path, data["categories"]) if labels else set()
     skipped: list[tuple[str, str]] = []
 
-    def problem(record: str, reason: str) -> None:
+    kinds: list[str] = []
+
+    def problem(record: str, reason: str, kind: str = "image") -> None:
         if on_error == "raise":
             raise DatasetError(json_path, record, reason)
         skipped.append((record, reason))
+        kinds.append(kind)
 
     images: dict[Any, dict] = {}  # image id -> parsed record, in file order
+    records: dict[Any, str] = {}  # image id -> its record's name, to list a duplicate's first record
     bad_ids: set = set()  # ids of images already dropped
     for i, img in enumerate(data["images"]):
         record = _image_record(img, i)
         parsed = _parse_image(img, i, image_dir, json_path.parent, check_images)
-        if isinstance(parsed, dict) and (parsed["image_id"] in images or parsed["image_id"] in bad_ids):
+        iid = img.get("id") if isinstance(img, dict) else None
+        if isinstance(iid, (str, int)) and (iid in images or iid in bad_ids):
             # Annotations could belong to either record, so neither is trustworthy.
-            images.pop(parsed["image_id"], None)
+            if iid in images:
+                images.pop(iid)
+                problem(records[iid], "duplicate image id: both records dropped")
             parsed = "duplicate image id: both records dropped"
         if isinstance(parsed, str):
             problem(record, parsed)
@@ -493,11 +464,12 @@ def load_coco(
                 bad_ids.add(img["id"])
             continue
         images[parsed["image_id"]] = parsed
+        records[parsed["image_id"]] = record
     # Some converters write image ids as ints in one list and strings in the other.
     by_str = {str(k): k for k in [*images, *bad_ids]}
 
     per_image: dict[Any, list[dict]] = {k: [] for k in images}
-    for i, ann in enumerate(data["annotations"]):
+    for i, ann in enumerate(data["annotations"] if labels else []):
         record = _ann_record(ann, i)
         iid = ann.get("image_id") if isinstance(ann, dict) else None
         if isinstance(iid, (str, int)) and not isinstance(iid, bool):
@@ -507,10 +479,10 @@ def load_coco(
         if iid in bad_ids:
             continue  # its image is already dropped (and counted)
         if not isinstance(ann, dict) or "image_id" not in ann:
-            problem(record, "bad annotation: no 'image_id'")
+            problem(record, "bad annotation: no 'image_id'", "annotation")
             continue
         if iid is None or iid not in images:
-            problem(record, f"unknown image: no image with id {ann['image_id']!r}")
+            problem(record, f"unknown image: no image with id {ann['image_id']!r}", "annotation")
             continue
         parsed = _parse_annotation(ann, cat_ids, area)
         if isinstance(parsed, str):
@@ -535,7 +507,12 @@ def load_coco(
             )
         )
     return CocoSet(
-        json_path=json_path, image_dir=image_dir, samples=samples, categories=list(data["categories"]), skipped=skipped
+        json_path=json_path,
+        image_dir=image_dir,
+        samples=samples,
+        categories=list(data["categories"]),
+        skipped=skipped,
+        skipped_kind=kinds,
     )
 
 

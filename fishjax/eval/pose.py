@@ -27,6 +27,7 @@ import contextlib
 import io
 import json
 import math
+from collections import Counter
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -235,6 +236,14 @@ def _ap(precision: np.ndarray, t: slice | int) -> float | None:
     return float(np.mean(p)) if p.size else None
 
 
+def _file_name_index(coco: CocoSet) -> dict:
+    """{file stem: sample index} of the GT images whose stems are unique (what `fishjax predict
+    FOLDER` uses as image_id)."""
+    stems = [Path(s.file_name.replace("\\", "/")).stem for s in coco.samples]
+    counts = Counter(stems)
+    return {k: j for j, k in enumerate(stems) if counts[k] == 1}
+
+
 def evaluate_pose(
     gt: str | Path | CocoSet,
     pred: str | Path | Iterable[dict],
@@ -266,7 +275,9 @@ def evaluate_pose(
       with a matched prediction within 2 / 5 / 10 px), rmse_head, rmse_body, rmse_tail (px, over
       matched robots whose keypoint is visible), n_images, n_gt (robots), n_pred (predictions on the
       scored images), n_matched (matched robots), n_visible (visible GT keypoints) and the settings
-      (sigmas, max_dets, match_px, gt, pred). A value with nothing to average is None: AP when no
+      (sigmas, max_dets, match_px, gt, pred), and matched_by: "image_id", or "file_name" when the
+      predictions' ids are not the GT's but each is the stem of a GT file name (as `fishjax predict
+      FOLDER` writes them), unambiguously. A value with nothing to average is None: AP when no
       scored robot has a visible keypoint, PCK likewise, RMSE when no robot is matched.
     Raises:
       ValueError (``fishjax.data.DatasetError`` for the GT file): naming the file and the problem:
@@ -285,6 +296,14 @@ def evaluate_pose(
     def lookup(iid) -> int | None:
         return index.get(iid, by_str.get(str(iid)))
 
+    checked = [_check_prediction(source, i, rec, cat_ids) for i, rec in enumerate(records)]
+    by_name = _file_name_index(coco)
+    match_by = "image_id"
+    if any(lookup(iid) is None for iid, _, _ in checked) and all(str(iid) in by_name for iid, _, _ in checked):
+        # `fishjax predict FOLDER` names its images by file stem, the json numbers them: the same images
+        match_by = "file_name"
+        lookup = by_name.get  # noqa: F811
+
     if image_ids is None:
         chosen = list(range(len(coco.samples)))
     else:
@@ -298,16 +317,16 @@ def evaluate_pose(
     scored = set(chosen)
 
     preds: dict[int, list[tuple[float, np.ndarray]]] = {j: [] for j in chosen}
-    for i, rec in enumerate(records):
-        iid, kps, score = _check_prediction(source, i, rec, cat_ids)
-        j = lookup(iid)
+    for i, (rec, (iid, kps, score)) in enumerate(zip(records, checked)):
+        j = lookup(str(iid)) if match_by == "file_name" else lookup(iid)
         if j is None:
             some = ", ".join(repr(s.image_id) for s in coco.samples[:3])
             raise _bad(
                 source,
                 i,
                 rec,
-                f"image_id {iid!r} is not in the GT file {gt_source} ({len(coco.samples)} images, ids like {some})",
+                f"image_id {iid!r} is not in the GT file {gt_source} ({len(coco.samples)} images, ids like {some}), "
+                "nor the stem of one of its file names",
             )
         if j in scored:
             preds[j].append((score, kps))
@@ -388,6 +407,7 @@ def evaluate_pose(
         match_px=float(match_px),
         gt=gt_source,
         pred=source,
+        matched_by=match_by,
     )
     return out
 
@@ -402,7 +422,8 @@ def format_report(result: dict) -> str:
     sig_text = f"{sig[0]:g}" if len(set(sig)) == 1 else "/".join(f"{s:g}" for s in sig)
     lines = [
         f"pose: {result['n_images']} images, {result['n_gt']} GT robots, {result['n_pred']} predictions"
-        + ("  (no predictions: AP = 0)" if result["n_pred"] == 0 and result["n_gt"] else ""),
+        + ("  (no predictions: AP = 0)" if result["n_pred"] == 0 and result["n_gt"] else "")
+        + ("  (matched by file name: the ids differ)" if result.get("matched_by") == "file_name" else ""),
         f"  OKS AP {f(result['AP'])}   AP50 {f(result['AP50'])}   AP75 {f(result['AP75'])}"
         f"   (sigma {sig_text}, area range all, maxDets {result.get('max_dets', MAX_DETS)})",
         "  PCK "

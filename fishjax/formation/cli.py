@@ -215,7 +215,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     q.add_argument("--controller", nargs="+", default=["policy", "baseline"], choices=["policy", "baseline"])
     q.add_argument("--noise", nargs="+", default=["none", "full"], choices=["none", "full"])
     q.add_argument("--starts", type=int, default=64, help="random starts per row (default 64)")
-    q.add_argument("--seed", type=int, default=0)
+    q.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="random seed the starts are drawn from (default 0; --vision: the starts are seeds SEED..SEED+STARTS-1)",
+    )
     q.add_argument("--weights", default=None, help="policy weights .msgpack or a training workdir (default: bundled)")
     q.add_argument("--chunk", type=int, default=64, help="worlds simulated at once")
     q.add_argument("--out", default=None, help="also write the rows to this JSON file")
@@ -249,7 +254,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     q.add_argument("--out", required=True, help="mp4 path")
     q.add_argument("--controller", default="policy", choices=["policy", "baseline"])
     q.add_argument("--noise", default="none", choices=["none", "full"])
-    q.add_argument("--seed", type=int, default=0)
+    q.add_argument("--seed", type=int, default=0, help="the start's random seed (default 0)")
     q.add_argument("--weights", default=None, help="policy weights (default: bundled)")
     q.add_argument("--frame-step", type=int, default=1, help="render every n-th control step (default 1: 25 fps)")
     q.add_argument("--safety", action="store_true", help="pass the actions through the safety layer (as eval --safety)")

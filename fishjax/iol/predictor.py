@@ -206,10 +206,29 @@ def load_weights(path) -> tuple[dict, dict]:
 
     from fishjax.models.iol import fuse_lstm_params
 
-    tree = serialization.msgpack_restore(Path(path).read_bytes())
-    meta, params = (tree["meta"], tree["params"]) if "meta" in tree else ({}, tree)
-    params = fuse_lstm_params(jax.tree.map(lambda a: np.asarray(a, np.float32), params))
+    try:
+        tree = serialization.msgpack_restore(Path(path).read_bytes())
+        if not isinstance(tree, dict):
+            raise TypeError(f"its content is a {type(tree).__name__}, not a tree of arrays")
+        if "config" in tree and "batch_stats" in tree:
+            raise TypeError("it holds TAB weights (those go to --checkpoint)")
+        meta, params = (tree["meta"], tree["params"]) if "meta" in tree else ({}, tree)
+        params = fuse_lstm_params(jax.tree.map(lambda a: np.asarray(a, np.float32), params))
+    except Exception as e:  # msgpack's, numpy's and flax's errors alike: the file is not one of ours
+        detail = str(e) if len(str(e)) <= 120 else str(e)[:117] + "..."
+        raise ValueError(f"{path}: not a fishjax IOL weights file ({type(e).__name__}: {detail})") from None
     return jax.tree.map(jnp.asarray, params), dict(meta)
+
+
+def check_iol_params(model, params, path) -> None:
+    """Raise ValueError, naming `path`, when `params` do not fit `model` (a `fishjax.models.iol.IOL`):
+    a TAB or formation weights file, or an IOL file of another size."""
+    from fishjax.tab.weights import first_shape_mismatch
+
+    x = {"xy": jnp.zeros((1, 1, 3, 2)), "visible": jnp.zeros((1, 1, 3), bool)}
+    problem = first_shape_mismatch(jax.eval_shape(model.init, jax.random.key(0), x), params)
+    if problem:
+        raise ValueError(f"{path}: not a fishjax IOL weights file for model {model.variant!r} ({problem})")
 
 
 def load_predictor(path_or_name="iol_t30", mode: str = "stream", window: int | None = None) -> IOLPredictor:
@@ -227,5 +246,6 @@ def load_predictor(path_or_name="iol_t30", mode: str = "stream", window: int | N
         raise FileNotFoundError(f"no IOL weights at {path}")
     params, meta = load_weights(path)
     model = make_model(meta.get("model", "iol"))
+    check_iol_params(model, params, path)
     window = window or int(meta.get("window", 30))
     return IOLPredictor(model=model, params=params, mode=mode, window=window, name=meta.get("name", path.stem))

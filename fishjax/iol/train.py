@@ -280,6 +280,7 @@ def train_iol(config: IOLConfig, workdir, progress: bool = True, tracks=None, va
     # Restored arrays come back committed to a device, fresh ones are not; jit keys its cache on
     # that, so without this a resumed run would compile the train step twice.
     state = jax.tree.map(lambda a: jax.numpy.asarray(np.asarray(a)), state) if start else state
+    dropped = log.drop_after(start)  # steps logged after the last checkpoint are run (and logged) again
     if start == 0:
         log.write(
             kind="start",
@@ -289,7 +290,7 @@ def train_iol(config: IOLConfig, workdir, progress: bool = True, tracks=None, va
             init_from=cfg.init_from,
         )
     else:
-        log.write(kind="resume", step=start)
+        log.write(kind="resume", step=start, dropped_records=dropped)
 
     bar = progress_bar(cfg.steps, start, desc=cfg.name, disable=not progress)
     acc, n_acc, t_last = None, 0, time.perf_counter()

@@ -7,13 +7,11 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
+from fishjax.data.inputs import IMAGE_SUFFIXES, Skips  # noqa: F401  (IMAGE_SUFFIXES: re-exported)
 from fishjax.tab.weights import check_variables, load_weights
-
-IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp")
 
 
 @dataclass(frozen=True)
@@ -52,6 +50,7 @@ class Predictor:
         self.parse_cfg = parse
         self.flip = flip
         self.refiner = refiner
+        self.skips, self.skipped, self.without_robots, self.images_read = Skips(), [], [], 0  # of the last run
         apply = lambda v, x: self.model.apply(v, x, train=False)[0]  # noqa: E731
         net = (lambda v, x: flip_averaged(apply, v, x)) if flip else apply
         self._forward = jax.jit(lambda v, x: net(v, x.astype("float32") / 255.0))
@@ -169,18 +168,25 @@ class Predictor:
     # -- datasets -----------------------------------------------------------------------------
     def predict_coco(self, coco, batch_size: int = 4, progress: bool = True) -> list[dict]:
         """COCO keypoint results for every readable image of a CocoSet; unreadable ones are
-        skipped with a warning (counted in self.skipped)."""
+        skipped with a warning.  After it, `self.skips` holds what the json's loading and the
+        reading passed over (`fishjax.data.inputs.Skips`), `self.skipped` the images unread and
+        `self.without_robots` the names of the images read in which no robot was found."""
         from fishjax.data import DatasetError, read_image
 
         items = []
         for s in coco.samples:
             items.append((s.image_id, lambda s=s: read_image(s), str(s.path)))
-        return self._predict_items(items, batch_size, progress, DatasetError)
+        results = self._predict_items(items, batch_size, progress, DatasetError)
+        self.skips = coco.skips
+        self.skips.images += self.skipped
+        return results
 
     def predict_folder(self, folder, batch_size: int = 4, progress: bool = True) -> list[dict]:
-        """Results for the images of a folder (sorted by name); image_id = file stem.  Unreadable
-        ones (truncated JPEGs too, which OpenCV would half-decode) are skipped as in predict_coco."""
-        from fishjax.data import decode_image
+        """Results for the images of a folder (`fishjax.data.inputs.folder_images`: natural name
+        order; other entries are no images and listed in `self.skips.others`); image_id = file
+        stem.  Unreadable ones (truncated JPEGs too, which OpenCV would half-decode) are skipped
+        as in predict_coco."""
+        from fishjax.data.inputs import decode_image, folder_images
 
         def read(p):
             img = decode_image(p)
@@ -188,18 +194,26 @@ class Predictor:
                 raise OSError(img)
             return img
 
-        files = sorted(p for p in Path(folder).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        files, skips = folder_images(folder)
+        if skips.others:
+            names = ", ".join(n for n, _ in skips.others[:5]) + (", ..." if len(skips.others) > 5 else "")
+            warnings.warn(f"{folder}: {len(skips.others)} entries are not images, passed over: {names}", stacklevel=2)
         items = [(p.stem, lambda p=p: read(p), str(p)) for p in files]
-        return self._predict_items(items, batch_size, progress, OSError)
+        results = self._predict_items(items, batch_size, progress, OSError)
+        skips.images += self.skipped
+        self.skips = skips
+        return results
 
     def _predict_items(self, items, batch_size, progress, read_error) -> list[dict]:
         from tqdm import tqdm
 
-        self.skipped = []
+        from fishjax.data.inputs import colour_problem
+
+        self.skipped, self.without_robots, self.images_read = [], [], 0
         results = []
         bar = tqdm(total=len(items), unit="img", desc="predict", disable=not progress)
         for i0 in range(0, len(items), batch_size):
-            ids, imgs = [], []
+            ids, imgs, names = [], [], []
             for image_id, read, name in items[i0 : i0 + batch_size]:
                 try:
                     img = read()
@@ -211,14 +225,29 @@ class Predictor:
                     warnings.warn(f"skipping {name}: {reason}", stacklevel=2)
                     self.skipped.append((name, reason))
                     continue
+                problem = colour_problem(img)
+                if problem:
+                    warnings.warn(f"{name}: {problem}: expect no robot found there", stacklevel=2)
                 ids.append(image_id)
                 imgs.append(img)
+                names.append(name)
             if imgs:
-                for image_id, robots in zip(ids, self.predict_images(imgs)):
+                for image_id, name, robots in zip(ids, names, self.predict_images(imgs)):
                     results.extend(to_coco_results(image_id, robots))
+                    if not robots:
+                        self.without_robots.append(name)
+                self.images_read += len(imgs)
             bar.update(len(items[i0 : i0 + batch_size]))
         bar.close()
         return results
+
+    def report(self, results: list[dict], out) -> str:
+        """The line `fishjax predict` ends with: robots, images read, what was skipped and why,
+        images without any robot (after predict_coco / predict_folder)."""
+        text = f"{len(results)} robots in {self.images_read} images -> {out} ({self.skips.summary()})"
+        if self.without_robots:
+            text += f"; {len(self.without_robots)} of the {self.images_read} images without any robot"
+        return text
 
 
 def native_keypoints(kp_net: np.ndarray, lb) -> np.ndarray:

@@ -271,10 +271,11 @@ def train_and_evaluate(cfg: TrainConfig, workdir, progress: bool = True) -> dict
     from fishjax.training.metrics import progress as progress_bar
 
     workdir = Path(workdir)
-    workdir.mkdir(parents=True, exist_ok=True)
-    coco = load_split(cfg.data, cfg.train_split, on_error="skip")
+    coco = load_split(cfg.data, cfg.train_split, on_error="skip")  # refused data leaves no workdir behind
     if len(coco.samples) < cfg.batch_size:
         raise ValueError(f"{coco.json_path}: {len(coco.samples)} usable images, fewer than batch_size {cfg.batch_size}")
+    _warn_skipped(coco)
+    workdir.mkdir(parents=True, exist_ok=True)
     if cfg.val_split and cfg.eval_every:
         from fishjax.data.coco import DatasetError, find_split
 
@@ -301,13 +302,18 @@ def train_and_evaluate(cfg: TrainConfig, workdir, progress: bool = True) -> dict
             jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=parallel.replicated(mesh)), abstract)
         )
     log = RunLog(workdir)
+    dropped = log.drop_after(start)  # steps a killed run logged after its last checkpoint: run again below
+    skips = coco.skips
     log.write(
         kind="start",
         step=start,
         config=_jsonable(cfg.replace(model=model_cfg)),
         devices=len(jax.devices()),
         train_images=len(coco.samples),
-        skipped=len(coco.skipped),
+        skipped=len(skips.images),
+        skipped_images=[[str(r), why] for r, why in skips.images],
+        skipped_annotations=[[str(r), why] for r, why in skips.annotations],
+        dropped_records=dropped,
     )
     batches = _Batches(coco, cfg, model_cfg).from_step(start)
     last, t_last, n_last = {}, time.perf_counter(), 0
@@ -344,6 +350,20 @@ def train_and_evaluate(cfg: TrainConfig, workdir, progress: bool = True) -> dict
     plot_curves(log, workdir / "loss.png", keys=("loss", "heatmap", "paf", "obj"), title="TAB")
     ckpt.close()
     return last
+
+
+def _warn_skipped(coco, limit: int = 5) -> None:
+    """One warning before step 0 naming the training images (and annotations) left out, and why."""
+    skips = coco.skips
+    if not skips.images and not skips.annotations:
+        return
+    items = [*skips.images, *skips.annotations]
+    named = "; ".join(f"{r}: {why}" for r, why in items[:limit]) + ("; ..." if len(items) > limit else "")
+    warnings.warn(
+        f"{coco.json_path}: training on {len(coco.samples)} images; {skips.summary()}: {named} "
+        "(all of them in log.jsonl)",
+        stacklevel=3,
+    )
 
 
 def _resolve_model_config(cfg: TrainConfig, coco, workdir: Path) -> TABConfig:

@@ -16,15 +16,8 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import warnings
 
-from fishjax.cli_args import robot_length_arg, robot_length_for
-
-
-def _warnings_to_stderr() -> None:
-    """Warnings (skipped frames, truncated video) as one 'warning: ...' line each on stderr."""
-    warnings.simplefilter("always")
-    warnings.showwarning = lambda msg, cat, *a, **k: print(f"warning: {msg}", file=sys.stderr)
+from fishjax.cli_args import int_at_least, robot_length_arg, robot_length_for, warnings_to_stderr
 
 
 def _tracker_config(args):
@@ -33,12 +26,18 @@ def _tracker_config(args):
     return TrackerConfig(robots=args.robots, full_every=args.full_every, crop=args.crop, max_tracks=args.max_tracks)
 
 
+def crop_arg(text: str) -> int:
+    """argparse type of --crop: a positive multiple of 32 (the network's coarsest stride)."""
+    x = int_at_least(32)(text)
+    if x % 32:
+        raise argparse.ArgumentTypeError(f"must be a multiple of 32, got {x}")
+    return x
+
+
 def run_track(args) -> int:
     from fishjax.track.pipeline import TrackingInterrupted, build_tracker, format_summary, summary_path, track_source
 
-    _warnings_to_stderr()
-    if args.robots is not None and args.robots < 1:
-        raise ValueError(f"--robots must be >= 1, got {args.robots}")
+    warnings_to_stderr()
     length, frame_wh = robot_length_for(
         args.robot_length, _first_frames(args) if args.robot_length else [], args.checkpoint
     )
@@ -97,7 +96,7 @@ def run_eval_track(args) -> int:
 def run_bench_track(args) -> int:
     from fishjax.track.bench import bench_track, format_bench
 
-    _warnings_to_stderr()
+    warnings_to_stderr()
     r = bench_track(
         checkpoint=args.checkpoint,
         data=args.data,
@@ -138,7 +137,7 @@ def add_track_parser(subparsers) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--robots",
-        type=int,
+        type=int_at_least(1),
         default=None,
         metavar="N",
         help="exactly-N mode: N robots are in the pool (ids 0..N-1, a lost id is re-found)",
@@ -168,11 +167,22 @@ def add_track_parser(subparsers) -> argparse.ArgumentParser:
         help="next-frame predictor: iol_t30 (default), iol_t10, an IOL weights file, or kalman",
     )
     p.add_argument(
-        "--full-every", type=int, default=25, metavar="K", help="whole frame at least every K frames (default 25)"
+        "--full-every",
+        type=int_at_least(0),
+        default=25,
+        metavar="K",
+        help="whole frame at least every K frames (default 25); 0: only when needed (the first frame, a robot "
+        "missing or a new one seen, fewer robots than --robots); negative values are refused",
     )
-    p.add_argument("--crop", type=int, default=96, help="ROI crop side in network px, a multiple of 32 (default 96)")
-    p.add_argument("--max-tracks", type=int, default=8, help="track slots when --robots is not given (default 8)")
-    p.add_argument("--max-frames", type=int, default=None, help="stop after this many source positions")
+    p.add_argument(
+        "--crop", type=crop_arg, default=96, help="ROI crop side in network px, a multiple of 32 (default 96)"
+    )
+    p.add_argument(
+        "--max-tracks", type=int_at_least(1), default=8, help="track slots when --robots is not given (default 8)"
+    )
+    p.add_argument(
+        "--max-frames", type=int_at_least(1), default=None, metavar="N", help="stop after this many source positions"
+    )
     p.add_argument(
         "--video",
         default=None,
@@ -217,8 +227,18 @@ def add_bench_track_parser(bench_subparsers) -> argparse.ArgumentParser:
     q.add_argument(
         "--data", default=None, help="dataset root with testing/testVideos.json instead of the synthetic video"
     )
-    q.add_argument("--frames", type=int, default=200)
-    q.add_argument("--robots", type=int, default=5)
+    q.add_argument(
+        "--frames",
+        type=int_at_least(1),
+        default=200,
+        help="frames of the synthetic video, or the first of --data's (default 200)",
+    )
+    q.add_argument(
+        "--robots",
+        type=int_at_least(1),
+        default=5,
+        help="robots in the synthetic video, and the N the tracker is told unless --unknown-n (default 5)",
+    )
     q.add_argument("--seed", type=int, default=101, help="synthetic video seed (default 101: not a training seed)")
     q.add_argument("--iol", default="iol_t30", help="iol_t30 (default), iol_t10, a file, or kalman")
     q.add_argument("--unknown-n", action="store_true", help="track without telling the tracker N")
@@ -248,14 +268,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    from fishjax.runtime import enable_compilation_cache
-
-    enable_compilation_cache()
     try:
+        from fishjax.runtime import enable_compilation_cache
+
+        enable_compilation_cache()
         return args.func(args)
     except (ValueError, FileNotFoundError) as e:
         print(f"fishjax {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C outside the loops that handle it (start-up, the last lines): no traceback
+        print(f"fishjax {args.command}: stopped (Ctrl-C)", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

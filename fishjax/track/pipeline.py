@@ -12,9 +12,12 @@ path ("full" / "roi") of every frame, which `fishjax eval track` reads for the R
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -102,7 +105,8 @@ def track_source(
     paths, per_frame = [], []
     bar = progress_bar(src.total or 0, 0, "track", unit="frame", disable=not progress)
     t_start = time.perf_counter()
-    n_rows = 0
+    n_rows, no_robot = 0, 0
+    stats = tracker.summary()  # the counts of the frames written so far (a frame cut short is not one)
     interrupted = False
     with out_csv.open("w", newline="") as f:
         writer = csv.writer(f)
@@ -111,16 +115,24 @@ def track_source(
         try:
             for frame in src:
                 res = tracker.step(frame.image, frame.index, frame.file_name)
-                for tid, kp, sc in zip(res.track_ids, res.kps, res.scores):
-                    writer.writerow(_row(frame.index, frame.file_name, int(tid), kp, float(sc)))
-                    n_rows += 1
-                times = dict(res.times)
-                times["decode"] = frame.decode_s
-                now = time.perf_counter()
-                times["loop"] = now - t_loop  # wall time since the previous frame's end: reading and writing included
-                t_loop = now
-                per_frame.append(times)
-                paths.append([frame.index, res.path])
+                rows = [
+                    _row(frame.index, frame.file_name, int(tid), kp, float(sc))
+                    for tid, kp, sc in zip(res.track_ids, res.kps, res.scores)
+                ]
+                with _deferred_sigint():  # a frame is written whole, with its counts, or not at all
+                    writer.writerows(rows)
+                    n_rows += len(rows)
+                    no_robot += int(not any(sc > 0 for sc in res.scores))
+                    times = dict(res.times)
+                    times["decode"] = frame.decode_s
+                    now = time.perf_counter()
+                    times["loop"] = (
+                        now - t_loop
+                    )  # wall time since the previous frame's end: reading and writing included
+                    t_loop = now
+                    per_frame.append(times)
+                    paths.append([frame.index, res.path])
+                    stats = tracker.summary()
                 if render:
                     if renderer is None:
                         from fishjax.track.render import OverlayWriter
@@ -134,22 +146,37 @@ def track_source(
                     bar.set_postfix_str(f"{res.path} {len(res.track_ids)} robots")
         except KeyboardInterrupt:
             interrupted = True
+    with _deferred_sigint(
+        reraise=False
+    ) as late:  # Ctrl-C while the files are closed and written: they are still written
+        summary = _finish(src, out_csv, stats, paths, per_frame, n_rows, no_robot, bar, renderer, t_start, interrupted)
+    if interrupted or late:
+        summary["interrupted"] = True
+        summary_path(out_csv).write_text(json.dumps(summary))
+        raise TrackingInterrupted(summary)
+    if keep_times:
+        summary["per_frame"] = per_frame
+    return summary
+
+
+def _finish(src, out_csv, stats, paths, per_frame, n_rows, no_robot, bar, renderer, t_start, interrupted) -> dict:
+    """Close the bar and the overlay, write `<stem>.summary.json` and return the summary: the
+    counts of the frames written (`stats`: the tracker's after the last of them)."""
     bar.close()
     if renderer is not None:
         renderer.close()
     wall_s = time.perf_counter() - t_start
-    stats = tracker.summary()
-    reasons: dict[str, int] = {}
-    for _, _, reason in src.skipped:
-        kind = reason.split(":", 1)[0]
-        reasons[kind] = reasons.get(kind, 0) + 1
+    skips = src.skips
     summary = {
         "source": str(src.name),
         "frames": stats["frames"],
         "rows": n_rows,
+        "frames_without_robots": no_robot,
+        "colourless_frames": len(src.colourless),
         "skipped": len(src.skipped),
-        "skipped_reasons": reasons,
+        "skipped_reasons": skips.counts()["image_reasons"],
         "skipped_frames": [[i, n, r] for i, n, r in src.skipped[:100]],
+        "other_files": len(src.others),
         **{k: v for k, v in stats.items() if k != "frames"},
         "median_ms": stage_medians(per_frame),
         "wall_s": round(wall_s, 2),
@@ -159,11 +186,25 @@ def track_source(
     if interrupted:
         summary["interrupted"] = True
     summary_path(out_csv).write_text(json.dumps(summary))
-    if interrupted:
-        raise TrackingInterrupted(summary)
-    if keep_times:
-        summary["per_frame"] = per_frame
     return summary
+
+
+@contextlib.contextmanager
+def _deferred_sigint(reraise: bool = True):
+    """Hold a Ctrl-C (SIGINT) until the block is done, then raise KeyboardInterrupt (reraise) or
+    not; yields a list that is non-empty after the block if one came.  Outside the main thread (no
+    signal handlers there) it holds nothing."""
+    got: list = []
+    if threading.current_thread() is not threading.main_thread():
+        yield got
+        return
+    previous = signal.signal(signal.SIGINT, lambda *_: got.append(True))
+    try:
+        yield got
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if got and reraise:
+        raise KeyboardInterrupt
 
 
 def stage_medians(per_frame: list[dict]) -> dict:
@@ -184,12 +225,28 @@ def format_summary(summary: dict, out_csv) -> str:
         f"{summary['frames']} frames tracked ({summary['full_frames']} whole, {summary['roi_frames']} ROI: "
         f"{100 * summary['roi_share']:.1f} % ROI), {summary['identities']} identities, {summary['rows']} rows "
         f"-> {out_csv}",
-        f"skipped {summary['skipped']} frames" + (f": {summary['skipped_reasons']}" if summary["skipped"] else ""),
+        f"skipped {summary['skipped']} frames"
+        + (f": {summary['skipped_reasons']}" if summary["skipped"] else "")
+        + (f"; {summary['other_files']} other files (not images)" if summary.get("other_files") else ""),
         f"head/tail flips corrected {summary['flips_corrected']}, rejected {summary['flips_rejected']}; "
         f"lost {summary['lost_events']} times, reacquired {summary['reacquired']}",
-        f"median ms per frame {m.get('total', float('nan')):.1f} ({', '.join(f'{k} {v:.1f}' for k, v in m.items() if k != 'total')}); "
-        f"{summary['fps_wall']:.1f} frames/s wall (compile included)",
     ]
+    if summary.get("frames_without_robots"):
+        lines.append(
+            f"{summary['frames_without_robots']} of the {summary['frames']} frames without any robot seen"
+            + (
+                f" ({summary['colourless_frames']} without colour, or blank)"
+                if summary.get("colourless_frames")
+                else ""
+            )
+        )
+    if m:
+        lines.append(
+            f"median ms per frame {m['total']:.1f} ({', '.join(f'{k} {v:.1f}' for k, v in m.items() if k != 'total')}); "
+            f"{summary['fps_wall']:.1f} frames/s wall (compile included)"
+        )
+    else:
+        lines.append("no frame tracked, so no times")
     return "\n".join(lines)
 
 

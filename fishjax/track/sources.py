@@ -22,9 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from fishjax.data.coco import decode_image, natural_key
+from fishjax.data.inputs import IMAGE_SUFFIXES, Skips, colour_problem, decode_image, folder_images
 
-IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp")
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".mpg", ".mpeg", ".wmv")
 
 
@@ -48,6 +47,8 @@ class FrameSource:
         self.skipped: list[tuple[int, str, str]] = []
         self.total: int | None = None  # frames the source announces, when it knows
         self.fps: float | None = None  # frames per second, when the source says (a video file's header)
+        self.others: list[tuple[str, str]] = []  # folder entries that are not images, and why
+        self.colourless: list[tuple[int, str, str]] = []  # frames tracked that TAB will likely find empty
 
     def _raw(self) -> Iterator[tuple[int, str, object, float]]:
         raise NotImplementedError
@@ -72,7 +73,25 @@ class FrameSource:
             elif wh != self.expect_wh:
                 self._skip(index, name, f"size {wh[0]}x{wh[1]}, expected {self.expect_wh[0]}x{self.expect_wh[1]}")
                 continue
+            self._check_colour(index, name, img)
             yield Frame(index, name, img, dt)
+
+    def _check_colour(self, index: int, name: str, img: np.ndarray, warn_first: int = 3) -> None:
+        """Note a frame in which TAB will likely find nothing (`colour_problem`); the first few are
+        warned about, all are counted."""
+        problem = colour_problem(img)
+        if problem is None:
+            return
+        self.colourless.append((index, name, problem))
+        if len(self.colourless) <= warn_first:
+            more = "; further such frames are counted, not warned about" if len(self.colourless) == warn_first else ""
+            warnings.warn(f"frame {index} ({name}): {problem}: expect no robot found there{more}", stacklevel=3)
+
+    @property
+    def skips(self) -> Skips:
+        """The frames skipped as `fishjax.data.inputs.Skips` (images: (name, reason)) and the
+        folder entries that are not images: the counts `fishjax predict` gives for the same input."""
+        return Skips(images=[(n, r) for _, n, r in self.skipped], others=list(self.others))
 
     def summary(self) -> str:
         return f"{self.kind} {self.name}: {len(self.skipped)} frames skipped"
@@ -83,11 +102,13 @@ class FolderSource(FrameSource):
 
     def __init__(self, folder, **kw):
         super().__init__(str(folder), **kw)
-        self.files = sorted(
-            (p for p in Path(folder).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES), key=lambda p: natural_key(p.name)
-        )
+        self.files, skips = folder_images(folder)
+        self.others = skips.others
         if not self.files:
             raise ValueError(f"{folder}: no images ({', '.join(IMAGE_SUFFIXES)}) in the folder")
+        if self.others:
+            names = ", ".join(n for n, _ in self.others[:5]) + (", ..." if len(self.others) > 5 else "")
+            warnings.warn(f"{folder}: {len(self.others)} entries are not images, passed over: {names}", stacklevel=2)
         self.total = len(self.files)
 
     def _raw(self):
@@ -109,7 +130,7 @@ class CocoVideoSource(FrameSource):
         from fishjax.data.coco import load_coco, video_frames
 
         super().__init__(str(json_path), **kw)
-        self.coco = load_coco(json_path, on_error="skip")
+        self.coco = load_coco(json_path, on_error="skip", labels=False)  # tracking needs no labels
         for record, reason in self.coco.skipped:
             warnings.warn(f"{json_path}: skipped {record}: {reason}", stacklevel=2)
             self.skipped.append((-1, str(record), reason))

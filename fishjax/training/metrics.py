@@ -19,6 +19,20 @@ class RunLog:
         with self.path.open("a") as f:
             f.write(json.dumps(record, sort_keys=True) + "\n")
 
+    def drop_after(self, step: int) -> int:
+        """Drop the records of steps after `step` (those a killed run logged after its last
+        checkpoint, which a resumed run logs again); returns how many.  Written to a new file
+        that replaces the old one, so a kill meanwhile leaves one or the other."""
+        if not self.path.exists():
+            return 0
+        lines = [line for line in self.path.read_text().splitlines() if line.strip()]
+        keep = [line for line in lines if not (json.loads(line).get("step") or 0) > step]
+        if len(keep) < len(lines):
+            tmp = self.path.with_name(self.path.name + ".tmp")
+            tmp.write_text("".join(line + "\n" for line in keep))
+            tmp.replace(self.path)
+        return len(lines) - len(keep)
+
     def records(self, kind: str | None = None) -> list[dict]:
         if not self.path.exists():
             return []
