@@ -402,7 +402,12 @@ def main(argv=None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 0
+    from fishjax.runtime import catch_ctrl_c, stop_requested
+
+    catch_ctrl_c()
     try:
+        if stop_requested():  # pressed while Python was importing, and dropped there
+            raise KeyboardInterrupt
         from fishjax.runtime import enable_compilation_cache
 
         enable_compilation_cache()

@@ -49,3 +49,39 @@ def configure_cpu(devices: int | None = None, ynn_fusion: bool = False) -> bool:
     if add:
         os.environ["XLA_FLAGS"] = " ".join([flags, *add]).strip()
     return True
+
+
+_stop = {"requested": False}
+
+
+def catch_ctrl_c() -> None:
+    """Make Ctrl-C (SIGINT) dependable for a command: it raises KeyboardInterrupt as usual, and is
+    also remembered (`stop_requested`), because Python drops the exception, with a traceback on
+    stderr, when the signal lands in a garbage-collector callback (JAX registers one) or a
+    `__del__`.  Such a dropped interrupt is kept quiet here; the loops that can stop cleanly (the
+    tracking loop, prediction) look at `stop_requested` and stop at their next frame or batch."""
+    import signal
+    import sys
+
+    def on_sigint(signum, frame):
+        _stop["requested"] = True
+        raise KeyboardInterrupt
+
+    previous_hook = sys.unraisablehook
+
+    def unraisable(info):
+        if not (isinstance(info.exc_value, KeyboardInterrupt) and _stop["requested"]):
+            previous_hook(info)
+
+    signal.signal(signal.SIGINT, on_sigint)
+    sys.unraisablehook = unraisable
+
+
+def stop_requested() -> bool:
+    """Whether Ctrl-C was pressed since `catch_ctrl_c` (even if its KeyboardInterrupt was dropped)."""
+    return _stop["requested"]
+
+
+def clear_stop() -> None:
+    """Forget a Ctrl-C (a command run in-process after one that was stopped: the tests)."""
+    _stop["requested"] = False

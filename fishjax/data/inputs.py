@@ -245,6 +245,9 @@ def output_path(path, flag: str = "--out") -> Path | None:
     p = Path(path)
     if p.is_dir():
         raise ValueError(f"{flag} {path}: is a folder; give a file name")
+    blocking = next((a for a in p.parents if a.exists() and not a.is_dir()), None)
+    if blocking is not None:
+        raise ValueError(f"{flag} {path}: cannot create its folder {blocking}: a file is in the way")
     try:
         p.parent.mkdir(parents=True, exist_ok=True)
     except OSError as e:

@@ -208,11 +208,14 @@ class Predictor:
         from tqdm import tqdm
 
         from fishjax.data.inputs import colour_problem
+        from fishjax.runtime import stop_requested
 
         self.skipped, self.without_robots, self.images_read = [], [], 0
         results = []
         bar = tqdm(total=len(items), unit="img", desc="predict", disable=not progress)
         for i0 in range(0, len(items), batch_size):
+            if stop_requested():  # a Ctrl-C Python dropped (it landed in a gc callback) still stops
+                raise KeyboardInterrupt
             ids, imgs, names = [], [], []
             for image_id, read, name in items[i0 : i0 + batch_size]:
                 try:

@@ -35,6 +35,7 @@ def crop_arg(text: str) -> int:
 
 
 def run_track(args) -> int:
+    from fishjax.runtime import stop_requested
     from fishjax.track.pipeline import TrackingInterrupted, build_tracker, format_summary, summary_path, track_source
 
     warnings_to_stderr()
@@ -49,6 +50,8 @@ def run_track(args) -> int:
         frame_wh=frame_wh,
         refine=args.refine,
     )
+    if stop_requested():  # a Ctrl-C during start-up that Python dropped: nothing is written
+        raise KeyboardInterrupt
     try:
         summary = track_source(
             args.source,
@@ -268,7 +271,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    from fishjax.runtime import catch_ctrl_c, stop_requested
+
+    catch_ctrl_c()
     try:
+        if stop_requested():  # pressed while Python was importing, and dropped there
+            raise KeyboardInterrupt
         from fishjax.runtime import enable_compilation_cache
 
         enable_compilation_cache()

@@ -95,6 +95,7 @@ def track_source(
     and writes the summary of the frames tracked, with "interrupted": true, then re-raises.
     `video` picks one video of a COCO json that holds several.
     """
+    from fishjax.runtime import stop_requested
     from fishjax.track.sources import FrameSource, open_source
     from fishjax.training.metrics import progress as progress_bar
 
@@ -114,6 +115,8 @@ def track_source(
         t_loop = time.perf_counter()
         try:
             for frame in src:
+                if stop_requested():  # a Ctrl-C Python dropped (it landed in a gc callback) still stops
+                    raise KeyboardInterrupt
                 res = tracker.step(frame.image, frame.index, frame.file_name)
                 rows = [
                     _row(frame.index, frame.file_name, int(tid), kp, float(sc))
