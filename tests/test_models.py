@@ -180,30 +180,48 @@ def test_estimator_skips_start_at_zero_so_grown_weights_compute_the_same(full, x
     assert model_config_from_json(model_config_to_json(cfg)) == cfg
 
 
-def test_a_wider_head_kernel_grows_from_1x1_weights_and_computes_the_same(full, x):
-    from fishjax.tab.train import _grow
+def test_growth_takes_added_estimator_skips_only(full, x):
+    from fishjax.tab.train import _grow, _grown
 
-    tab, variables = full
-    grown_tab = tiny(drop_path_rate=0.5, head_kernel=3, estimator_skips=(8,))  # both growths at once
-    fresh = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), jax.eval_shape(grown_tab.init, jax.random.key(1), x))
-    assert fresh["params"]["estimator"]["heatmaps"]["kernel"].shape[:2] == (3, 3)
-    grown = _grow(variables, fresh)
-    k1 = variables["params"]["estimator"]["pafs"]["kernel"]
-    k3 = grown["params"]["estimator"]["pafs"]["kernel"]
-    np.testing.assert_array_equal(k3[1:2, 1:2], k1)  # the old kernel at the centre, zeros around it
-    assert not np.any(k3[0]) and not np.any(k3[:, 2])
-    before, after = tab.apply(variables, x)[0], grown_tab.apply(grown, x)[0]
-    np.testing.assert_allclose(after["heatmaps"], before["heatmaps"], atol=1e-6)
-    np.testing.assert_allclose(after["pafs"], before["pafs"], atol=1e-6)
-    # an off-centre tap does reach the heatmaps: the head sees its neighbouring cells
-    kernel = np.array(grown["params"]["estimator"]["heatmaps"]["kernel"])
-    kernel[0, 0] = 1.0
-    grown["params"]["estimator"]["heatmaps"]["kernel"] = kernel
-    assert not np.allclose(grown_tab.apply(grown, x)[0]["heatmaps"], before["heatmaps"], atol=1e-3)
-    with pytest.raises(ValueError, match="cannot grow"):  # narrower, or another leaf of another shape
-        _grow(grown, jax.tree.map(np.asarray, variables))
-    with pytest.raises(ValueError, match="head_kernel must be"):
-        TABConfig(head_kernel=2)
+    _, variables = full
+    other = tiny(estimator_features=(16, 8, 4), estimator_skips=(8,))  # a skip, and a narrower last stage
+    fresh = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), jax.eval_shape(other.init, jax.random.key(1), x))
+    with pytest.raises(ValueError, match=r"cannot grow these weights: .*estimator.* is \("):
+        _grow(variables, fresh)
+    base, skips = TABConfig(backbone="tiny"), TABConfig(backbone="tiny", estimator_skips=(16, 8))
+    assert _grown(base, skips) and not _grown(skips, base) and not _grown(skips, skips)
+    assert not _grown(skips, TABConfig(backbone="tiny", estimator_skips=(8, 4)))  # drops 16: another model
+
+
+def test_weights_configs_naming_removed_options_load_when_off_and_are_refused_when_on(tmp_path):
+    """Files written before `head_kernel` .. `estimator_cascade` were deleted name them with their
+    values: those that were off load as the same model, any that was on is refused, by name, with the
+    commit that still has it, also through `load_weights` (with the file's path)."""
+    import json
+
+    from flax import serialization
+
+    from fishjax.tab.weights import (
+        REMOVED_AT,
+        REMOVED_OPTIONS,
+        load_weights,
+        model_config_from_json,
+        model_config_to_json,
+    )
+
+    cfg = TABConfig(backbone="tiny", estimator_skips=(8,))
+    old = dict(model_config_to_json(cfg), **REMOVED_OPTIONS)
+    assert set(REMOVED_OPTIONS).isdisjoint(model_config_to_json(cfg))  # new files no longer name them
+    assert model_config_from_json(old) == cfg
+    on = dict(head_kernel=3, keypoint_offsets=True, offset_residual=True, offset_kernel=3, estimator_refine=True)
+    for name, value in dict(on, estimator_cascade=2).items():
+        with pytest.raises(ValueError, match=rf"{name}={json.dumps(value)}: .*commit {REMOVED_AT} still has it"):
+            model_config_from_json(dict(old, **{name: value}))
+    path = tmp_path / "old.msgpack"
+    payload = {"config": json.dumps(dict(old, keypoint_offsets=True)), "params": {}, "batch_stats": {}}
+    path.write_bytes(serialization.msgpack_serialize(payload))
+    with pytest.raises(ValueError, match=rf"old.msgpack: .*keypoint_offsets=true.*{REMOVED_AT}"):
+        load_weights(path)
 
 
 def test_rejects_bad_inputs_and_configs(full):
@@ -294,113 +312,3 @@ def test_fit_anchors_recovers_clusters():
     np.testing.assert_array_equal(anchors, fit_anchors(boxes, k=9, seed=0))
     with pytest.raises(ValueError):
         fit_anchors(boxes[:5])
-
-
-def test_an_offset_head_grows_from_weights_without_it_and_starts_at_zero(full, x):
-    from fishjax.tab.train import _grow, _grown
-
-    tab, variables = full
-    grown_tab = tiny(drop_path_rate=0.5, keypoint_offsets=True)
-    fresh = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), jax.eval_shape(grown_tab.init, jax.random.key(1), x))
-    assert fresh["params"]["estimator"]["offsets"]["kernel"].shape[-1] == 6  # (dx, dy) x 3 keypoints
-    grown = _grow(variables, fresh)
-    before, after = tab.apply(variables, x)[0], grown_tab.apply(grown, x)[0]
-    assert after["offsets"].shape == before["heatmaps"].shape[:3] + (6,) and not np.any(after["offsets"])
-    np.testing.assert_allclose(after["heatmaps"], before["heatmaps"], atol=1e-6)
-    # a fresh init is zero too, and a trained kernel does reach the offsets
-    init = grown_tab.init(jax.random.key(2), x)
-    assert not np.any(grown_tab.apply(init, x)[0]["offsets"])
-    grown["params"]["estimator"]["offsets"]["kernel"] = normal(
-        4, fresh["params"]["estimator"]["offsets"]["kernel"].shape
-    )
-    assert np.abs(grown_tab.apply(grown, x)[0]["offsets"]).max() > 1e-3
-    # growing adds the head; a run without it is another model, not a shrink
-    base, offs = TABConfig(backbone="tiny"), TABConfig(backbone="tiny", keypoint_offsets=True)
-    assert _grown(base, offs) and not _grown(offs, base) and not _grown(offs, offs)
-    with pytest.raises(ValueError, match="keypoint_offsets need the estimator"):
-        TABConfig(keypoint_offsets=True, estimator=False)
-    with pytest.raises(ValueError, match="offset_residual needs keypoint_offsets"):
-        TABConfig(offset_residual=True)
-    with pytest.raises(ValueError, match="offset_kernel must be"):
-        TABConfig(keypoint_offsets=True, offset_kernel=2)
-    wide = jax.eval_shape(tiny(keypoint_offsets=True, offset_kernel=3).init, jax.random.key(1), x)
-    assert wide["params"]["estimator"]["offsets"]["kernel"].shape[:2] == (3, 3)
-    assert wide["params"]["estimator"]["heatmaps"]["kernel"].shape[:2] == (1, 1)  # the other heads keep theirs
-
-
-def test_upsampling_and_sub_pixel_folds():
-    from fishjax.models.tab import depth_to_space2, space_to_depth2, upsample2_linear
-
-    x = normal(5, (2, 5, 7, 3))
-    np.testing.assert_allclose(upsample2_linear(x), jax.image.resize(x, (2, 10, 14, 3), "linear"), atol=1e-6)
-    np.testing.assert_array_equal(depth_to_space2(space_to_depth2(upsample2_linear(x))), upsample2_linear(x))
-    # the fold is of 2x2 blocks: a block's four cells land on one cell's channels
-    y = np.zeros((1, 4, 4, 1), np.float32)
-    y[0, 2:4, 0:2, 0] = [[1, 2], [3, 4]]
-    folded = np.asarray(space_to_depth2(jnp.asarray(y)))
-    np.testing.assert_array_equal(folded[0, 1, 0], [1, 2, 3, 4])
-    assert not folded[0, 0].any() and not folded[0, :, 1].any()
-
-
-def test_a_refinement_stage_grows_from_weights_at_twice_the_stride_and_starts_at_their_maps(full, x):
-    from fishjax.models.tab import upsample2_linear
-    from fishjax.tab.train import _grow, _grown
-
-    tab, variables = full
-    kw = dict(heatmap_stride=2, estimator_features=(16, 8, 8, 8), estimator_skips=(2,), estimator_refine=True)
-    grown_tab = tiny(drop_path_rate=0.5, **kw)
-    fresh = jax.tree.map(np.asarray, jax.jit(grown_tab.init)(jax.random.key(2), x))
-    grown = _grow(variables, fresh)
-    before, after = tab.apply(variables, x)[0], grown_tab.apply(grown, x)[0]
-    assert after["heatmaps"].shape == (2, H // 2, W // 2, 3) and after["pafs"].shape == (2, H // 2, W // 2, 4)
-    np.testing.assert_allclose(after["heatmaps"], upsample2_linear(before["heatmaps"]), atol=1e-6)
-    np.testing.assert_allclose(after["pafs"], upsample2_linear(before["pafs"]), atol=1e-6)
-    # a trained correction does reach each sub-cell, and the backbone's 1/2 map reaches it
-    est = grown["params"]["estimator"]
-    est["refine"]["kernel"] = normal(6, est["refine"]["kernel"].shape)
-    corrected = grown_tab.apply(grown, x)[0]["heatmaps"]
-    assert np.abs(corrected - after["heatmaps"]).max() > 1e-3
-    est["skip2"]["kernel"] = 2 * np.asarray(est["skip2"]["kernel"])
-    assert np.abs(grown_tab.apply(grown, x)[0]["heatmaps"] - corrected).max() > 1e-3
-    # growth: from the same stages at twice the stride only
-    base = TABConfig(backbone="tiny", estimator_features=(16, 8, 8))
-    refined = TABConfig(backbone="tiny", **kw)
-    assert _grown(base, refined) and not _grown(refined, base) and not _grown(refined, refined)
-    assert not _grown(base, TABConfig(backbone="tiny", **{**kw, "estimator_features": (16, 8, 4, 8)}))
-    assert not _grown(base, TABConfig(backbone="tiny", heatmap_stride=2, estimator_features=(16, 8, 8, 8)))
-    with pytest.raises(ValueError, match="estimator_refine needs"):
-        TABConfig(heatmap_stride=16, estimator_refine=True)
-    with pytest.raises(ValueError, match="do not combine"):
-        TABConfig(heatmap_stride=2, estimator_refine=True, keypoint_offsets=True)
-
-
-def test_a_cascade_stage_grows_from_weights_without_it_and_starts_at_their_maps(full, x):
-    from fishjax.tab.train import _grow, _grown
-
-    tab, variables = full
-    grown_tab = tiny(drop_path_rate=0.5, estimator_cascade=2)
-    fresh = jax.tree.map(np.asarray, jax.jit(grown_tab.init)(jax.random.key(2), x))
-    est = fresh["params"]["estimator"]
-    assert est["cascade0"]["kernel"].shape == (3, 3, 8 + 3 + 4, 8)  # features and the first maps in
-    grown = _grow(variables, fresh)
-    before, after = tab.apply(variables, x)[0], grown_tab.apply(grown, x)[0]
-    np.testing.assert_allclose(after["heatmaps"], before["heatmaps"], atol=1e-6)
-    np.testing.assert_allclose(after["pafs"], before["pafs"], atol=1e-6)
-    # a trained output conv corrects the maps, and the correction reads the first maps
-    grown["params"]["estimator"]["cascade_out"]["kernel"] = normal(7, est["cascade_out"]["kernel"].shape)
-    corrected = grown_tab.apply(grown, x)[0]["heatmaps"]
-    assert np.abs(corrected - before["heatmaps"]).max() > 1e-3
-    grown["params"]["estimator"]["heatmaps"]["bias"] = (
-        np.asarray(grown["params"]["estimator"]["heatmaps"]["bias"]) + 1.0
-    )
-    assert not np.allclose(grown_tab.apply(grown, x)[0]["heatmaps"] - corrected, 1.0, atol=1e-3)
-    base, casc = TABConfig(backbone="tiny"), TABConfig(backbone="tiny", estimator_cascade=2)
-    assert (
-        _grown(base, casc)
-        and not _grown(casc, base)
-        and not _grown(casc, TABConfig(backbone="tiny", estimator_cascade=3))
-    )
-    with pytest.raises(ValueError, match="estimator_cascade must be"):
-        TABConfig(estimator_cascade=-1)
-    with pytest.raises(ValueError, match="does not combine"):
-        TABConfig(estimator_cascade=1, keypoint_offsets=True)

@@ -8,11 +8,8 @@ from fishjax.ops.heatmaps import (
     REFINEMENTS,
     cell_to_px,
     find_peaks,
-    fit_offsets,
     keypoint_heatmaps,
     keypoint_heatmaps_jnp,
-    keypoint_offsets,
-    keypoint_offsets_jnp,
     near_other_robots,
     paf_targets,
     paf_targets_jnp,
@@ -199,61 +196,6 @@ def test_top_k_peaks_matches_find_peaks():
         g = got[0, k, valid]
         np.testing.assert_allclose(g[np.argsort(g[:, 0])], want[np.argsort(want[:, 0])], atol=1e-4)
     assert np.isneginf(got[0, 2, -1, 2])  # only 1 peak in the tail channel: padding slots -inf
-
-
-def test_offset_targets_point_from_each_cell_to_its_nearest_keypoint():
-    # two heads 1.5 cells apart (touching), a body, a hidden tail; a second image with no robot
-    kps = np.array(
-        [[[13.2, 10.9, 2], [30.0, 12.0, 2], [0, 0, 0]], [[19.1, 12.3, 2], [50.0, 40.0, 2], [0, 0, 0]]], np.float32
-    )
-    mask = np.array([True, True])
-    off, w = keypoint_offsets(kps, mask, (12, 16), S, radius=1.5)
-    assert off.shape == (12, 16, 6) and w.shape == (12, 16, 3)
-    assert not w[..., 2].any() and not off[..., 4:].any()  # the hidden tails: nothing regressed
-    cells = np.stack(np.meshgrid(np.arange(16), np.arange(12)), -1).astype(np.float32)  # (H, W, 2) [j, i]
-    heads = px_to_cell(kps[:, 0, :2], S)  # (2, 2) [x, y] cells
-    d = np.linalg.norm(cells[:, :, None] - heads[None, None], axis=-1)  # (H, W, 2)
-    np.testing.assert_array_equal(w[..., 0] > 0, d.min(-1) <= 1.5)
-    i, j = np.nonzero(w[..., 0])
-    pointed = cells[i, j] + off[i, j, 0:2]  # cell + offset lands on a head: the nearer one
-    np.testing.assert_allclose(pointed, heads[np.argmin(d[i, j], -1)], atol=1e-5)
-    assert len({tuple(p) for p in np.round(pointed, 3)}) == 2  # both heads own cells
-    got = jax.jit(keypoint_offsets_jnp, static_argnums=(2,))(kps[None], mask[None], (12, 16))
-    np.testing.assert_allclose(got[0][0], off, atol=1e-6)
-    np.testing.assert_array_equal(got[1][0], w)
-    off0, w0 = keypoint_offsets(np.zeros((0, 3, 3), np.float32), np.zeros(0, bool), (12, 16), S)
-    assert off0.shape == (12, 16, 6) and not off0.any() and not w0.any()
-
-
-def test_peaks_read_at_their_offsets_are_exact_where_the_fit_is_not():
-    # Two heads 11 px apart whose Gaussians add (a blurred network map, not the target's max):
-    # the log-parabola fit is pulled toward the other head; the target offsets read at the peak
-    # cells put both heads back exactly.
-    kps = np.array([[[20.3, 17.2, 2], [0, 0, 0], [0, 0, 0]], [[31.0, 19.9, 2], [0, 0, 0], [0, 0, 0]]], np.float32)
-    mask = np.array([True, True])
-    blurred = sum(keypoint_heatmaps(kps[r : r + 1], mask[:1], (12, 16), S, sigma=4.0) for r in range(2))
-    off, _ = keypoint_offsets(kps, mask, (12, 16), S)
-    truth = kps[:, 0, :2]
-    err = lambda p: np.abs(p[np.argsort(p[:, 0]), :2] - truth).max()  # noqa: E731
-    fitted = find_peaks(blurred[..., 0], threshold=0.1)
-    read = find_peaks(blurred[..., 0], threshold=0.1, offsets=off[..., 0:2])
-    assert len(fitted) == len(read) == 2
-    assert err(read) < 1e-4 < 0.3 < err(fitted)
-    # the jitted top-k reads the same offsets
-    got = np.asarray(jax.jit(top_k_peaks, static_argnums=(1,))(blurred[None], 2, offsets=off[None]))[0, 0]
-    np.testing.assert_allclose(got[np.argsort(got[:, 0])], read[np.argsort(read[:, 0])], atol=1e-4)
-    # As a correction to the fit: zero corrections give the fit, the fit's own error the labels.
-    fit = fit_offsets(blurred)
-    assert fit.shape == off.shape
-    np.testing.assert_allclose(
-        find_peaks(blurred[..., 0], 0.1, offsets=np.zeros_like(off[..., :2]), residual=True), fitted, atol=1e-6
-    )
-    corrected = find_peaks(blurred[..., 0], 0.1, offsets=(off - fit)[..., 0:2], residual=True)
-    assert err(corrected) < 1e-4
-    topk = jax.jit(top_k_peaks, static_argnums=(1,), static_argnames=("residual",))
-    got = np.asarray(topk(blurred[None], 2, offsets=(off - fit)[None], residual=True))[0, 0]
-    np.testing.assert_allclose(got[np.argsort(got[:, 0])], corrected[np.argsort(corrected[:, 0])], atol=1e-4)
-    np.testing.assert_allclose(np.asarray(fit_offsets(jax.numpy.asarray(blurred))), fit, atol=1e-6)  # jax = numpy
 
 
 def test_sample_bilinear_on_a_ramp():

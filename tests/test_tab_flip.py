@@ -2,7 +2,7 @@
 
 import numpy as np
 
-X_SIGN = {"heatmaps": np.ones(3), "pafs": np.array([-1.0, 1, -1, 1]), "offsets": np.array([-1.0, 1, -1, 1, -1, 1])}
+X_SIGN = {"heatmaps": np.ones(3), "pafs": np.array([-1.0, 1, -1, 1])}
 
 
 def _mirror(m, name):
@@ -13,11 +13,11 @@ def _mirror(m, name):
 def test_a_network_that_sees_the_mirror_right_averages_back_to_the_frames_own_maps():
     """A stand-in network returns the exact target maps of what it is shown, plus an error +d on the
     frame and -d (mirrored) on its mirror: only a true average of the two, mirrored back without a
-    sub-cell shift and with the vector and offset x components sign-flipped, gives the frame's
+    sub-cell shift and with the vector x components sign-flipped, gives the frame's
     targets.  The boxes are the frame's own."""
     import jax.numpy as jnp
 
-    from fishjax.ops.heatmaps import keypoint_heatmaps, keypoint_offsets, paf_targets
+    from fishjax.ops.heatmaps import keypoint_heatmaps, paf_targets
     from fishjax.tab.flip import flip_averaged
 
     h, w = 288, 416
@@ -35,7 +35,6 @@ def test_a_network_that_sees_the_mirror_right_averages_back_to_the_frames_own_ma
         return {
             "heatmaps": keypoint_heatmaps(k, mask, hw, 4, 4.0),
             "pafs": paf_targets(k, mask, hw, 4, 4.0),
-            "offsets": keypoint_offsets(k, mask, hw, 4)[0],
         }
 
     rng = np.random.default_rng(0)
@@ -54,9 +53,7 @@ def test_a_network_that_sees_the_mirror_right_averages_back_to_the_frames_own_ma
     want = maps(kps)
     for k in want:
         assert np.abs(np.asarray(out[k][0]) - want[k]).max() < 1e-5, k
-    assert (
-        np.abs(want["pafs"][..., 0]).max() > 0.5 and np.abs(want["offsets"][..., 0]).max() > 0.5
-    )  # x parts to get wrong
+    assert np.abs(want["pafs"][..., 0]).max() > 0.5  # x parts to get wrong
     assert out["yolo"][0].shape == (1, 1) and float(out["yolo"][0][0, 0]) == 0.0
 
 

@@ -204,27 +204,6 @@ def _check_weights_files(data, work, tmp_path, capsys):
     assert grown_cfg.estimator_skips == (16, 8) and all(not np.any(v["kernel"]) for v in skips.values())
     assert json.loads((tmp_path / "ft3" / "model_config.json").read_text())["estimator_skips"] == [16, 8]
     jax.tree.map(np.testing.assert_array_equal, grown, final)
-    # ... and a wider head kernel, the old one at its centre.
-    assert _train(data, tmp_path / "ft4", 0, [f"init_from='{src}'", "model.head_kernel=3"]) == 0
-    wide_cfg, wide = load_weights(tmp_path / "ft4" / "tab_weights.msgpack")
-    heads = {k: wide["params"]["estimator"].pop(k)["kernel"] for k in ("heatmaps", "pafs")}
-    assert wide_cfg.head_kernel == 3 and all(h.shape[:2] == (3, 3) for h in heads.values())
-    for k, h in heads.items():
-        np.testing.assert_array_equal(h[1:2, 1:2], final["params"]["estimator"][k]["kernel"])
-        assert np.sum(h != 0) == np.sum(final["params"]["estimator"][k]["kernel"] != 0)
-    jax.tree.map(
-        np.testing.assert_array_equal,
-        wide["params"]["estimator"],
-        {k: v for k, v in final["params"]["estimator"].items() if k not in heads},
-    )
-
-    # ... and an offset head, which starts at zero.
-    assert _train(data, tmp_path / "ft5", 0, [f"init_from='{src}'", "model.keypoint_offsets=True"]) == 0
-    off_cfg, off = load_weights(tmp_path / "ft5" / "tab_weights.msgpack")
-    head = off["params"]["estimator"].pop("offsets")
-    assert off_cfg.keypoint_offsets and not np.any(head["kernel"]) and not np.any(head["bias"])
-    jax.tree.map(np.testing.assert_array_equal, off, final)
-
     # Distillation: the teacher's flip-averaged maps are a second target, its loss logged.
     assert _train(data, tmp_path / "ft9", 1, [f"init_from='{src}'", f"distill_from='{src}'", "loss.w_distill=1.0"]) == 0
     rec = [json.loads(line) for line in (tmp_path / "ft9" / "log.jsonl").read_text().splitlines()][-1]
@@ -461,44 +440,3 @@ def test_contact_weight_adds_error_only_at_parts_against_another_robot():
         else:  # the extra term is 8 x target x error at that one head: sum of t^3 for its Gaussian
             t = keypoint_heatmaps(kps[1:2, :1], mask[:1], hw, stride, base.heatmap_sigma_px)
             np.testing.assert_allclose(l1 - l0, 8.0 * float(np.sum(t**3)), rtol=1e-4)
-
-
-def test_offset_loss_is_the_l1_error_at_the_cells_near_each_keypoint():
-    from fishjax.ops.heatmaps import keypoint_offsets
-    from fishjax.tab.loss import LossConfig, estimator_loss
-
-    kps = np.array([[[10, 20, 2], [40, 20, 2], [70, 20, 0]], [[20, 60, 2], [50, 60, 2], [80, 60, 2]]], np.float32)
-    mask = np.array([True, True])
-    stride, hw, cfg = 4, (24, 32), LossConfig()
-    hm, paf = np.zeros((1, *hw, 3), np.float32), np.zeros((1, *hw, 4), np.float32)
-    target, weight = keypoint_offsets(kps, mask, hw, stride, cfg.offset_radius)
-    no_offsets = estimator_loss(hm, paf, kps[None], mask[None], stride, cfg)
-    exact = estimator_loss(hm, paf, kps[None], mask[None], stride, cfg, target[None])
-    assert "offset" not in no_offsets[1] and float(exact[1]["offset"]) == 0.0
-    np.testing.assert_allclose(float(exact[0]), float(no_offsets[0]), rtol=1e-6)
-    zero = estimator_loss(hm, paf, kps[None], mask[None], stride, cfg, np.zeros_like(target)[None])
-    want = np.sum(np.abs(target))  # |0 - target|, where every regressed cell's target is non-zero
-    np.testing.assert_allclose(float(zero[1]["offset"]), want, rtol=1e-5)
-    far = np.where(np.repeat(weight, 2, -1) > 0, target, 9.0)  # errors away from the keypoints cost nothing
-    assert float(estimator_loss(hm, paf, kps[None], mask[None], stride, cfg, far[None])[1]["offset"]) == 0.0
-    assert 4 * 5 <= weight.sum() <= 9 * 5  # 4 (point on a cell corner) to 9 (on a centre) cells per visible keypoint
-    # As a correction to the fit, the target is the label minus the fit of the predicted heatmaps.
-    from fishjax.ops.heatmaps import fit_offsets, keypoint_heatmaps
-
-    hm = keypoint_heatmaps(kps, mask, hw, stride, 4.0)[None]  # not the loss's sigma: any maps will do
-    fit = np.asarray(fit_offsets(hm))
-    assert np.abs(fit).max() > 0.05
-    exact = estimator_loss(hm, paf, kps[None], mask[None], stride, cfg, target[None] - fit, residual=True)
-    assert float(exact[1]["offset"]) < 1e-4
-    plain = estimator_loss(hm, paf, kps[None], mask[None], stride, cfg, target[None] - fit)
-    assert float(plain[1]["offset"]) > 1.0
-    # ... read only at the heatmap's peaks, as the parser reads it: errors elsewhere cost nothing
-    from fishjax.ops.heatmaps import peak_mask
-
-    peaks = np.repeat(np.moveaxis(peak_mask(np.moveaxis(hm[0], -1, 0)), 0, -1), 2, -1)  # (H, W, 6)
-    assert 0 < (peaks & (np.repeat(weight, 2, -1) > 0)).sum() < (np.repeat(weight, 2, -1) > 0).sum()
-    off_peak = np.where(peaks, target - fit[0], 5.0)
-    assert (
-        float(estimator_loss(hm, paf, kps[None], mask[None], stride, cfg, off_peak[None], residual=True)[1]["offset"])
-        < 1e-4
-    )

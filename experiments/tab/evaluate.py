@@ -62,18 +62,14 @@ def touching_images(coco) -> set:
     return out
 
 
-def score(
-    weights, data, offsets: bool = True, flip: bool = False, robot_length: float | None = None, refine=False
-) -> dict:
+def score(weights, data, flip: bool = False, robot_length: float | None = None, refine=False) -> dict:
     from fishjax.data import load_split
     from fishjax.eval import evaluate_pose
-    from fishjax.tab.predict import ParseConfig, Predictor
+    from fishjax.tab.predict import Predictor
 
     coco = load_split(data, "testImages")
     frame_wh = (coco.samples[0].width, coco.samples[0].height)
-    predictor = Predictor.from_file(
-        weights, ParseConfig(offsets=offsets), flip=flip, robot_length=robot_length, frame_wh=frame_wh, refine=refine
-    )
+    predictor = Predictor.from_file(weights, flip=flip, robot_length=robot_length, frame_wh=frame_wh, refine=refine)
     results = predictor.predict_coco(coco)
     touching = touching_images(coco)
     apart = {s.image_id for s in coco.samples} - touching
@@ -133,11 +129,6 @@ def main() -> int:
     p.add_argument("--data", default=str(ROOT / "data" / "synth_eval"))
     p.add_argument("--name", default=None, help="results name (default: the weights file's stem)")
     p.add_argument("--no-real", action="store_true")
-    p.add_argument(
-        "--no-offsets",
-        action="store_true",
-        help="a model with an offset head: place peaks by the heatmap fit instead (its ablation)",
-    )
     p.add_argument("--flip", action="store_true", help="flip averaging (fishjax predict --flip)")
     p.add_argument(
         "--robot-length",
@@ -168,7 +159,6 @@ def main() -> int:
     result = score(
         args.weights,
         args.data,
-        offsets=not args.no_offsets,
         flip=args.flip,
         robot_length=args.robot_length,
         refine=args.refine,

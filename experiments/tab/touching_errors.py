@@ -104,16 +104,9 @@ def peak_misses(predictor, samples, forwards) -> dict:
         maps = {"network": outputs, "target": target_outputs(predictor, outputs, s, lb)}
         g = np.asarray(s.keypoints, float)
         for src, o in maps.items():
-            m, off = o["heatmaps"][0], o["offsets"][0] if "offsets" in o else None
+            m = o["heatmaps"][0]
             for k in range(3):
-                peaks = hm_ops.find_peaks(
-                    m[..., k],
-                    pc.peak_threshold,
-                    1,
-                    mc.heatmap_stride,
-                    offsets=None if off is None else off[..., 2 * k : 2 * k + 2],
-                    residual=mc.offset_residual,
-                )
+                peaks = hm_ops.find_peaks(m[..., k], pc.peak_threshold, 1, mc.heatmap_stride)
                 xy = lb.to_native(peaks[:, :2]) if len(peaks) else np.zeros((0, 2))
                 for r in g[g[:, k, 2] > 0]:
                     far[src, k].append(not len(xy) or np.linalg.norm(xy - r[k, :2], axis=1).min() > OFF_PX)
@@ -121,8 +114,7 @@ def peak_misses(predictor, samples, forwards) -> dict:
 
 
 def target_outputs(predictor, outputs, sample, lb) -> dict:
-    """outputs with the heatmaps, PAFs and offsets (if the model has them) replaced by the targets
-    training regresses to (boxes kept)."""
+    """outputs with the heatmaps and PAFs replaced by the targets training regresses to (boxes kept)."""
     from fishjax.ops import heatmaps as hm_ops
     from fishjax.tab.loss import LossConfig
 
@@ -130,16 +122,11 @@ def target_outputs(predictor, outputs, sample, lb) -> dict:
     g = np.asarray(sample.keypoints, float).copy()
     g[..., :2] = lb.to_net(g[..., :2])
     mask, hw = np.ones((1, len(g)), bool), outputs["heatmaps"].shape[1:3]
-    targets = dict(
+    return dict(
         outputs,
         heatmaps=hm_ops.keypoint_heatmaps(g[None], mask, hw, stride, lc.heatmap_sigma_px),
         pafs=hm_ops.paf_targets(g[None], mask, hw, stride, lc.paf_width_px),
     )
-    if "offsets" in outputs:
-        targets["offsets"] = hm_ops.keypoint_offsets(g[None], mask, hw, stride, lc.offset_radius)[0]
-        if predictor.model_cfg.offset_residual:  # the corrections that make the fit of the target maps exact
-            targets["offsets"] = targets["offsets"] - hm_ops.fit_offsets(targets["heatmaps"])
-    return targets
 
 
 def part_errors(samples, robots_per_image) -> np.ndarray:
@@ -213,13 +200,7 @@ def main() -> None:
         f"touching frames, error of the parts within {CONTACT_PX:.0f} px of another robot / the rest (native px, "
         "median and share > 2 px; parsed from the network's heatmaps, then from the targets):"
     )
-    sources = [("network", robots), ("target", from_targets)]
-    if "offsets" in forwards[0][0]:  # an offset head: its peaks against the heatmap fit's, same outputs
-        from dataclasses import replace
-
-        fit = Predictor(predictor.model_cfg, predictor.variables, replace(predictor.parse_cfg, offsets=False))
-        sources.insert(1, ("fit", [fit.parse(outputs, 0, lb) for outputs, lb in forwards]))
-    for src, rs in sources:
+    for src, rs in (("network", robots), ("target", from_targets)):
         e = part_errors(samples, rs)
         for k, part in enumerate(("head", "body", "tail")):
             near, rest = e[(e[:, 1] == k) & (e[:, 0] == 1), 2], e[(e[:, 1] == k) & (e[:, 0] == 0), 2]

@@ -12,11 +12,6 @@ H and W must be multiples of 32.  `outputs` (all float32, raw: no sigmoid / exp 
 - "heatmaps": (B, H/hs, W/hs, 3) head, body, tail (hs = config.heatmap_stride), regressed to
   Gaussian peaks with squared error, so no activation.
 - "pafs": (B, H/hs, W/hs, 4): limbs head->body, body->tail, each (dx, dy).
-- "offsets" (only with `keypoint_offsets`): (B, H/hs, W/hs, 6): per keypoint (dx, dy) in cells
-  from the cell centre to the keypoint (`ops.heatmaps.keypoint_offsets`), regressed with L1; with
-  `offset_residual`, from the log-parabola fit of the heatmap (`ops.heatmaps.fit_offsets`) to it.
-  With `estimator_refine` the heatmaps and PAFs are the previous stage's, upsampled 2x
-  (:func:`upsample2_linear`), plus a correction made at 1/heatmap_stride.
 
 Ablations: `detector=False` (TAB-w/o-D) drops "yolo" and the detector params, `estimator=False`
 (TAB-w/o-E) drops "heatmaps" / "pafs" and the estimator params.  Params (and batch stats) sit under
@@ -81,35 +76,6 @@ class TABConfig:
     # map, whose cells are ~54 native px at 448x288 (two touching heads share one).  () is the
     # paper's head.
     estimator_skips: tuple[int, ...] = ()
-    # Beyond the paper: the kernel size of the heatmap and PAF convs (odd; 1 in the paper).  3 lets the last layer
-    # see the neighbouring 1/4 cells, where two touching robots' parts lie; a model grown from
-    # kernel-1 weights starts with the old kernel at the centre and zeros around it.
-    head_kernel: int = 1
-    # Beyond the paper: a third head regressing each keypoint's sub-cell offset from the cell
-    # (DeepLabCut's location refinement), read at the heatmap peak by the parser instead of a fit
-    # to the peak's shape.  Zero at init, so a model grown from weights without it starts from
-    # offsets of 0 (cell centres).
-    keypoint_offsets: bool = False
-    # ... as a correction to the heatmap fit rather than in its place: trained against the label
-    # minus the fit of the network's own heatmap (stop-gradient), so at init the parse is the fit
-    # exactly, and the head need only learn where the fit is biased (next to another robot).
-    offset_residual: bool = False
-    offset_kernel: int = (
-        1  # the offset conv's kernel size (odd); 3 lets it read the neighbouring cells, as the fit does
-    )
-    # Beyond the paper: the last upsampling stage is a residual, sub-pixel refinement.  The heads
-    # run on the stage before it (at 2 x heatmap_stride) and their maps are upsampled 2x
-    # (bilinear); a correction for each of a cell's 2 x 2 sub-cells is made from that stage's
-    # features and, when estimator_skips has heatmap_stride, the backbone's map there folded into
-    # the cell (space-to-depth): 1x1 conv + BN + activation, then a zero-init 1x1 conv, unfolded
-    # (depth-to-space).  A transposed conv at 1/2 cost the `cpu` network +10 ms here, this ~1 ms.
-    # Weights trained at twice the stride grow into it computing their old maps, upsampled.
-    estimator_refine: bool = False
-    # Beyond the paper: OpenPose's cascade, one more estimator stage at the heads' stride: that
-    # many 3x3 conv + BN + activation layers on the last stage's features and the first maps, then
-    # a zero-init 1x1 conv whose output is added to the maps.  Its 3x3 layers see 2 * n + 1 cells
-    # around each part, both robots of two side by side, and their first guesses.  0: off.
-    estimator_cascade: int = 0
     drop_path_rate: float = 0.0  # stochastic depth in the backbone; needs `key` in apply when > 0
 
     def __post_init__(self):
@@ -125,14 +91,6 @@ class TABConfig:
         if not all(isinstance(s, int) for s in skips):
             raise ValueError(f"estimator_skips must be strides (ints), got {self.estimator_skips!r}")
         object.__setattr__(self, "estimator_skips", tuple(sorted(set(skips), reverse=True)))  # one spelling
-        if not (isinstance(self.head_kernel, int) and self.head_kernel >= 1 and self.head_kernel % 2):
-            raise ValueError(f"head_kernel must be an odd int >= 1, got {self.head_kernel!r}")
-        if self.keypoint_offsets and not self.estimator:
-            raise ValueError("keypoint_offsets need the estimator")
-        if self.offset_residual and not self.keypoint_offsets:
-            raise ValueError("offset_residual needs keypoint_offsets")
-        if not (isinstance(self.offset_kernel, int) and self.offset_kernel >= 1 and self.offset_kernel % 2):
-            raise ValueError(f"offset_kernel must be an odd int >= 1, got {self.offset_kernel!r}")
         if self.estimator_skips and not self.estimator:
             raise ValueError("estimator_skips need the estimator")
         if not set(self.estimator_skips) <= {s for s in (16, 8, 4, 2) if s >= self.heatmap_stride}:
@@ -140,18 +98,6 @@ class TABConfig:
                 f"estimator_skips must be strides of the estimator's stages (16, 8, 4, 2 down to "
                 f"heatmap_stride {self.heatmap_stride}), got {self.estimator_skips}"
             )
-        if self.estimator_refine and not (self.estimator and self.heatmap_stride <= 8):
-            raise ValueError("estimator_refine needs the estimator and heatmap_stride <= 8 (two stages or more)")
-        if self.estimator_cascade and not (
-            self.estimator and isinstance(self.estimator_cascade, int) and self.estimator_cascade > 0
-        ):
-            raise ValueError(
-                f"estimator_cascade must be an int >= 0 and needs the estimator, got {self.estimator_cascade!r}"
-            )
-        if self.estimator_cascade and (self.estimator_refine or self.keypoint_offsets):
-            raise ValueError("estimator_cascade does not combine with estimator_refine or keypoint_offsets")
-        if self.estimator_refine and self.keypoint_offsets:
-            raise ValueError("estimator_refine and keypoint_offsets do not combine")
         if not (self.detector or self.estimator):
             raise ValueError("TAB needs the detector, the estimator or both")
 
@@ -198,38 +144,6 @@ def upsample2(x):
     """Nearest-neighbour 2x: (B, h, w, C) -> (B, 2h, 2w, C)."""
     b, h, w, c = x.shape
     return jnp.broadcast_to(x[:, :, None, :, None], (b, h, 2, w, 2, c)).reshape(b, 2 * h, 2 * w, c)
-
-
-def space_to_depth2(x):
-    """(B, 2h, 2w, C) -> (B, h, w, 4C): each 2x2 block's cells on the channels, row-major."""
-    b, h, w, c = x.shape
-    return x.reshape(b, h // 2, 2, w // 2, 2, c).transpose(0, 1, 3, 2, 4, 5).reshape(b, h // 2, w // 2, 4 * c)
-
-
-def depth_to_space2(x):
-    """(B, h, w, 4C) -> (B, 2h, 2w, C); the inverse of :func:`space_to_depth2`."""
-    b, h, w, c = x.shape
-    return x.reshape(b, h, w, 2, 2, c // 4).transpose(0, 1, 3, 2, 4, 5).reshape(b, 2 * h, 2 * w, c // 4)
-
-
-def upsample2_linear(x):
-    """Bilinear 2x with half-pixel centres, edges clamped: (B, h, w, C) -> (B, 2h, 2w, C).
-
-    Output cell 2i (2i + 1) is 3/4 of input cell i and 1/4 of cell i - 1 (i + 1), which is where
-    the finer cell's centre lies (`ops.heatmaps.cell_to_px`); = jax.image.resize(x, ..., "linear"),
-    written as shifted adds, as XLA:CPU runs those fastest.
-    """
-    for axis in (1, 2):
-        n = x.shape[axis]
-        prev = jnp.concatenate(
-            [jax.lax.slice_in_dim(x, 0, 1, axis=axis), jax.lax.slice_in_dim(x, 0, n - 1, axis=axis)], axis
-        )
-        nxt = jnp.concatenate(
-            [jax.lax.slice_in_dim(x, 1, n, axis=axis), jax.lax.slice_in_dim(x, n - 1, n, axis=axis)], axis
-        )
-        pair = jnp.stack([0.75 * x + 0.25 * prev, 0.75 * x + 0.25 * nxt], axis + 1)
-        x = pair.reshape(x.shape[:axis] + (2 * n,) + x.shape[axis + 1 :])
-    return x
 
 
 class BoxPredictor(nn.Module):
@@ -282,12 +196,8 @@ class Detector(nn.Module):
 class Estimator(nn.Module):
     """OpenPose-style head on the 1/32 map: (B, H/32, W/32, C) -> heatmaps, pafs at 1/heatmap_stride.
 
-    Each stage is a 4x4 stride-2 transposed conv + BatchNorm + activation; then two head_kernel^2
-    convs (1x1 in the paper) give (B, h, w, num_keypoints) heatmaps and (B, h, w, 2 * num_limbs)
-    part affinity fields, and with `offsets` a third head conv (zero at init) gives (B, h, w,
-    2 * num_keypoints) sub-cell offsets.  With `refine` the last stage is the sub-pixel refinement
-    of `TABConfig.estimator_refine`: the heads run on the stage before it.  With `cascade` > 0 a
-    second, residual stage refines the maps (`TABConfig.estimator_cascade`).
+    Each stage is a 4x4 stride-2 transposed conv + BatchNorm + activation; then two 1x1 convs give
+    (B, h, w, num_keypoints) heatmaps and (B, h, w, 2 * num_limbs) part affinity fields.
     `lateral` {stride: backbone map (B, H/stride, W/stride, C_s)}: the stage at that stride adds a
     1x1 projection of it before its BatchNorm.  The projection starts at zero, so weights trained
     without it load unchanged; it is an nn.Dense on the channels, since as a 1x1 nn.Conv the 1/16
@@ -299,11 +209,6 @@ class Estimator(nn.Module):
     num_limbs: int = 2
     act: str = "swish"
     dtype: jnp.dtype = jnp.float32
-    head_kernel: int = 1
-    offsets: bool = False
-    offset_kernel: int = 1
-    refine: bool = False
-    cascade: int = 0
 
     def _stage(self, x, f, stride, lateral, train):
         """One 4x4 stride-2 transposed conv (+ the skip at the new stride) + BN + activation."""
@@ -319,59 +224,12 @@ class Estimator(nn.Module):
     @nn.compact
     def __call__(self, x, lateral: dict, train: bool):
         stride = 32
-        for f in self.features[: len(self.features) - self.refine]:
+        for f in self.features:
             stride //= 2
             x = self._stage(x, f, stride, lateral, train)
-        k = (self.head_kernel,) * 2
-        heatmaps = nn.Conv(self.num_keypoints, k, kernel_init=lecun, dtype=self.dtype, name="heatmaps")(x)
-        pafs = nn.Conv(2 * self.num_limbs, k, kernel_init=lecun, dtype=self.dtype, name="pafs")(x)
-        if self.cascade:
-            y = jnp.concatenate([x, heatmaps, pafs], -1)
-            for i in range(self.cascade):
-                y = nn.Conv(
-                    self.features[-1],
-                    (3, 3),
-                    use_bias=False,
-                    kernel_init=conv_init,
-                    dtype=self.dtype,
-                    name=f"cascade{i}",
-                )(y)
-                y = ACTIVATIONS[self.act](batch_norm(train, self.dtype, f"cascade_bn{i}")(y))
-            c = nn.Dense(
-                self.num_keypoints + 2 * self.num_limbs,
-                kernel_init=nn.initializers.zeros,
-                dtype=self.dtype,
-                name="cascade_out",
-            )(y)
-            heatmaps, pafs = heatmaps + c[..., : self.num_keypoints], pafs + c[..., self.num_keypoints :]
-        if self.refine:
-            f, stride = self.features[-1], stride // 2
-            y = nn.Dense(f, use_bias=False, kernel_init=lecun, dtype=self.dtype, name="refine_in")(x)
-            if stride in lateral:
-                y = y + nn.Dense(f, use_bias=False, kernel_init=lecun, dtype=self.dtype, name=f"skip{stride}")(
-                    space_to_depth2(lateral[stride])
-                )
-            y = ACTIVATIONS[self.act](batch_norm(train, self.dtype, "refine_bn")(y))
-            c = depth_to_space2(
-                nn.Dense(
-                    4 * (self.num_keypoints + 2 * self.num_limbs),
-                    kernel_init=nn.initializers.zeros,
-                    dtype=self.dtype,
-                    name="refine",
-                )(y)
-            )
-            heatmaps = upsample2_linear(heatmaps) + c[..., : self.num_keypoints]
-            pafs = upsample2_linear(pafs) + c[..., self.num_keypoints :]
-        if not self.offsets:
-            return heatmaps, pafs, None
-        offsets = nn.Conv(
-            2 * self.num_keypoints,
-            (self.offset_kernel,) * 2,
-            kernel_init=nn.initializers.zeros,
-            dtype=self.dtype,
-            name="offsets",
-        )(x)
-        return heatmaps, pafs, offsets
+        heatmaps = nn.Conv(self.num_keypoints, (1, 1), kernel_init=lecun, dtype=self.dtype, name="heatmaps")(x)
+        pafs = nn.Conv(2 * self.num_limbs, (1, 1), kernel_init=lecun, dtype=self.dtype, name="pafs")(x)
+        return heatmaps, pafs
 
 
 # Inputs in [0, 1] are centred and scaled to unit-ish range.  One constant for all channels: there
@@ -399,22 +257,9 @@ class TAB(nn.Module):
                 cfg.detector_features, cfg.detector_blocks, cfg.detector_expand, spec.act, cfg.dtype, name="detector"
             )(tuple(feats[s] for s in STRIDES), train)
         if cfg.estimator:
-            hm, paf, off = Estimator(
-                cfg.estimator_widths,
-                cfg.num_keypoints,
-                cfg.num_limbs,
-                spec.act,
-                cfg.dtype,
-                cfg.head_kernel,
-                cfg.keypoint_offsets,
-                cfg.offset_kernel,
-                cfg.estimator_refine,
-                cfg.estimator_cascade,
-                name="estimator",
+            out["heatmaps"], out["pafs"] = Estimator(
+                cfg.estimator_widths, cfg.num_keypoints, cfg.num_limbs, spec.act, cfg.dtype, name="estimator"
             )(feats[32], {s: feats[s] for s in cfg.estimator_skips}, train)
-            out["heatmaps"], out["pafs"] = hm, paf
-            if off is not None:
-                out["offsets"] = off
         return jax.tree.map(lambda a: a.astype(jnp.float32), out)
 
 

@@ -372,8 +372,6 @@ def fill_missing_parts(
     min_peak: float = 0.02,
     min_field: float = 0.2,
     min_support: float = 0.2,
-    offsets=None,
-    offsets_residual: bool = False,
 ) -> list[dict]:
     """Place the missing head or tail of grouped robots instead of leaving it unknown.
 
@@ -390,9 +388,7 @@ def fill_missing_parts(
 
     Args:
       robots: from :func:`group_robots` (keypoints in input px, NaN for a missing part).
-      heatmaps: (H, W, 3), pafs: (H, W, 4) at output stride ``stride``; offsets: optional
-        (H, W, 6) sub-cell offsets for the peaks and whether they correct the fit
-        (:func:`fishjax.ops.heatmaps.find_peaks`'s ``offsets``, ``residual``).
+      heatmaps: (H, W, 3), pafs: (H, W, 4) at output stride ``stride``.
     Returns:
       The robots, each with a new "keypoints" (3, 3) where a part was filled (its score: the
       peak's height if one was found, else 0) and "filled" (list of filled keypoint types).
@@ -432,14 +428,7 @@ def fill_missing_parts(
                 if along.mean() < min_support:
                     continue
             if k not in cands:
-                cands[k] = find_peaks(
-                    hm[..., k],
-                    min_peak,
-                    1,
-                    stride,
-                    offsets=None if offsets is None else offsets[..., 2 * k : 2 * k + 2],
-                    residual=offsets_residual,
-                )
+                cands[k] = find_peaks(hm[..., k], min_peak, 1, stride)
             c = cands[k]
             d = np.linalg.norm(c[:, :2] - est, axis=1) if len(c) else np.zeros(0)
             free = (

@@ -35,11 +35,7 @@ __all__ = [
     "paf_targets",
     "paf_targets_jnp",
     "near_other_robots",
-    "keypoint_offsets",
-    "keypoint_offsets_jnp",
     "find_peaks",
-    "fit_offsets",
-    "peak_mask",
     "top_k_peaks",
     "sample_bilinear",
 ]
@@ -47,8 +43,6 @@ __all__ = [
 LIMBS = ((0, 1), (1, 2))  # (from, to) keypoint indices: head->body, body->tail
 REFINEMENTS = ("log_parabola", "parabola", "centroid", "none")
 Refinement = Literal["log_parabola", "parabola", "centroid", "none"]
-OFFSET_CLIP = 2.0  # cells: a learned offset beyond this is not trusted (targets reach 1.5)
-RESIDUAL_CLIP = 1.0  # cells: nor a learned correction to the fit beyond this
 _LOG_FLOOR = 1e-6  # heatmap values are floored here before the log (network maps can be <= 0)
 
 
@@ -139,56 +133,6 @@ def near_other_robots(kps, mask, radius: float) -> jax.Array:
     return near & pt_ok
 
 
-def _keypoint_offsets(xp, kps, mask, out_hw, stride, radius):
-    h, w = out_hw
-    kps = xp.asarray(kps, xp.float32)
-    valid = xp.asarray(mask, bool)[..., None] & (kps[..., 2] > 0)  # (..., R, K)
-    cx = px_to_cell(xp.where(valid, kps[..., 0], 0.0), stride)[..., None, None]  # (..., R, K, 1, 1)
-    cy = px_to_cell(xp.where(valid, kps[..., 1], 0.0), stride)[..., None, None]
-    dx = cx - xp.arange(w, dtype=xp.float32)[None, :]  # (..., R, K, 1, W) cells from cell to point
-    dy = cy - xp.arange(h, dtype=xp.float32)[:, None]  # (..., R, K, H, 1)
-    d2 = xp.where(valid[..., None, None], dx**2 + dy**2, xp.inf)  # (..., R, K, H, W)
-    if kps.shape[-3] == 0:  # no robots: nothing to regress
-        zeros = xp.zeros(kps.shape[:-3] + (h, w, kps.shape[-2]), xp.float32)
-        return xp.concatenate([zeros, zeros], -1), zeros
-    near = xp.argmin(d2, axis=-4)[..., None, :, :, :]  # (..., 1, K, H, W) the nearest robot
-
-    def take(a):
-        return xp.take_along_axis(xp.broadcast_to(a, d2.shape), near, axis=-4)[..., 0, :, :, :]
-
-    off_x, off_y, dist2 = take(dx), take(dy), take(d2)  # (..., K, H, W)
-    weight = (dist2 <= radius**2).astype(xp.float32)
-    off = xp.stack([off_x, off_y], -1) * weight[..., None]  # (..., K, H, W, 2)
-    off = xp.moveaxis(off, -4, -2)  # (..., H, W, K, 2)
-    return off.reshape(off.shape[:-2] + (2 * kps.shape[-2],)), xp.moveaxis(weight, -3, -1)
-
-
-def keypoint_offsets(kps, mask, out_hw: tuple[int, int], stride: float = 4, radius: float = 1.5):
-    """Sub-cell offset targets (beyond the paper; DeepLabCut's location refinement, CenterNet's
-    offsets): from each cell centre to the nearest visible keypoint of each type, in cells.
-
-    The heatmap's peak cell gives a keypoint to within a cell; the offset read there says where in
-    (or beyond) the cell it is, learned from the image rather than fitted to the heatmap's shape,
-    which is what blurs where two robots' parts touch (experiments/tab/README.md, "What was tried": stage 14o).
-
-    Args:
-      kps: (..., R, K, 3) [x, y, v] input px; points with v = 0 are skipped.
-      mask: (..., R) bool.
-      out_hw: (H, W) of the map; stride: input px per cell.
-      radius: cells; only cells within it of their nearest point are regressed (1.5: the 3x3
-        block around the point's cell and a little more), since a peak lands within a cell or so.
-    Returns:
-      (offsets, weight): float32 (..., H, W, 2K) [dx, dy] per keypoint type, point minus cell
-      centre, in cells (0 where not regressed), and float32 (..., H, W, K) 1 where regressed.
-    """
-    return _keypoint_offsets(np, kps, mask, out_hw, stride, radius)
-
-
-def keypoint_offsets_jnp(kps, mask, out_hw: tuple[int, int], stride: float = 4, radius: float = 1.5):
-    """:func:`keypoint_offsets` in jax.numpy (jittable; ``out_hw`` static)."""
-    return _keypoint_offsets(jnp, kps, mask, out_hw, stride, radius)
-
-
 def _paf_targets(xp, kps, mask, out_hw, stride, limb_width, limbs):
     h, w = out_hw
     kps = xp.asarray(kps, xp.float32)
@@ -275,12 +219,6 @@ def paf_targets_jnp(
 # --------------------------------------------------------------------------------------------
 # Peaks
 # --------------------------------------------------------------------------------------------
-def peak_mask(h, radius: int = 1):
-    """(..., H, W) bool: the cells :func:`find_peaks` and :func:`top_k_peaks` take for peaks
-    (before their threshold), numpy or jax."""
-    return _peak_mask(np if isinstance(h, np.ndarray) else jnp, h, radius)
-
-
 def _peak_mask(xp, h, radius: int):
     """(..., H, W) bool: strict local maxima in a (2r+1)^2 window.
 
@@ -372,43 +310,12 @@ def _refine(xp, h, i, j, method: str):
     return dy, dx, peak + gy + gx
 
 
-def fit_offsets(heatmaps, refine: Refinement = "log_parabola"):
-    """The sub-cell offset the peak fit would give at every cell, as the offset head lays it out.
-
-    Args:
-      heatmaps: (..., H, W, K) maps (jax or numpy).
-    Returns:
-      float32 (..., H, W, 2K) [dx, dy] per channel, in cells: what :func:`find_peaks` adds to a
-      peak at that cell (meaningful at maxima; elsewhere whatever the fit gives, within +-0.5).
-    """
-    xp = np if isinstance(heatmaps, np.ndarray) else jnp
-    h = xp.moveaxis(xp.asarray(heatmaps, xp.float32), -1, -3)  # (..., K, H, W)
-    hh, ww = h.shape[-2:]
-    i = xp.broadcast_to(xp.repeat(xp.arange(hh), ww), h.shape[:-2] + (hh * ww,))
-    j = xp.broadcast_to(xp.tile(xp.arange(ww), hh), h.shape[:-2] + (hh * ww,))
-    dy, dx, _ = _refine(xp, h, i, j, refine)  # (..., K, H * W)
-    off = xp.stack([dx, dy], -1).reshape(h.shape + (2,))  # (..., K, H, W, 2)
-    off = xp.moveaxis(off, -4, -2)  # (..., H, W, K, 2)
-    return off.reshape(off.shape[:-2] + (2 * h.shape[-3],))
-
-
-def _read_offsets(xp, off, dx, dy, residual: bool):
-    """A peak's sub-cell position from the offset head's (dx, dy) read there, off (..., 2), and the
-    fit's dx, dy (...): the offsets themselves or (residual) the fit plus its clipped correction."""
-    if residual:
-        off = xp.clip(off, -RESIDUAL_CLIP, RESIDUAL_CLIP) + xp.stack([dx, dy], -1)
-    off = xp.clip(off, -OFFSET_CLIP, OFFSET_CLIP)
-    return off[..., 0], off[..., 1]
-
-
 def find_peaks(
     heatmap,
     threshold: float = 0.1,
     nms_radius: int = 1,
     stride: float = 4,
     refine: Refinement = "log_parabola",
-    offsets=None,
-    residual: bool = False,
 ) -> np.ndarray:
     """Peaks of one heatmap channel with sub-pixel refinement (numpy, host side).
 
@@ -420,11 +327,6 @@ def find_peaks(
       refine: "log_parabola" (default: a parabola through the log of the 3 samples on each axis,
         exact for a Gaussian), "parabola" (same on the raw values), "centroid" (3x3 weighted
         centroid), or "none". tests/test_ops_heatmaps.py compares them.
-      offsets: optional (H, W, 2) [dx, dy] cells from each cell to its keypoint (a TAB with
-        `keypoint_offsets`): the position is the peak cell plus the offset read there, clipped to
-        +-OFFSET_CLIP cells; the score is still the refined height.
-      residual: the offsets correct the fit (`TABConfig.offset_residual`): the position is the
-        fitted one plus the offset, clipped to +-RESIDUAL_CLIP cells.
     Returns:
       float64 (N, 3) [x, y, score] in input px, sorted by score (descending); score is the
       height of the fitted peak (1 for a clean target Gaussian wherever it sits between cells;
@@ -436,8 +338,6 @@ def find_peaks(
     peak = _peak_mask(np, h, nms_radius) & (h > threshold)
     i, j = np.nonzero(peak)
     dy, dx, height = _refine(np, h, i, j, refine)
-    if offsets is not None:
-        dx, dy = _read_offsets(np, np.asarray(offsets, np.float32)[i, j], dx, dy, residual)
     score = height.astype(np.float64)
     out = np.stack(
         [cell_to_px(j + dx.astype(np.float64), stride), cell_to_px(i + dy.astype(np.float64), stride), score], axis=-1
@@ -451,8 +351,6 @@ def top_k_peaks(
     stride: float = 4,
     nms_radius: int = 1,
     refine: Refinement = "log_parabola",
-    offsets=None,
-    residual: bool = False,
 ) -> jax.Array:
     """The k peaks with the highest cell values in every channel, fixed shape, for jitted inference.
 
@@ -460,8 +358,6 @@ def top_k_peaks(
       heatmaps: (..., H, W, K) maps (e.g. (B, H, W, 3)); k: peaks per channel (<= H * W).
       stride, nms_radius, refine: as in :func:`find_peaks` (``k``, ``nms_radius``, ``refine``
         static).
-      offsets, residual: optional (..., H, W, 2K) [dx, dy] per channel, as in :func:`find_peaks`
-        (``residual`` static).
     Returns:
       float32 (..., K, k, 3) [x, y, score] in input px, by score (the refined height, as in
       :func:`find_peaks`) descending. Slots beyond the channel's last peak have score -inf, so
@@ -474,11 +370,6 @@ def top_k_peaks(
     score, idx = jax.lax.top_k(masked, k)  # (..., K, k)
     i, j = idx // ww, idx % ww
     dy, dx, height = _refine(jnp, h, i, j, refine)
-    if offsets is not None:
-        o = jnp.asarray(offsets, jnp.float32)
-        o = jnp.moveaxis(o.reshape(o.shape[:-1] + (-1, 2)), -2, -4)  # (..., K, H, W, 2)
-        o = o.reshape(o.shape[:-3] + (hh * ww, 2))
-        dx, dy = _read_offsets(jnp, jnp.take_along_axis(o, idx[..., None], axis=-2), dx, dy, residual)  # (..., K, k)
     score = jnp.where(jnp.isfinite(score), height, -jnp.inf)
     out = jnp.stack([cell_to_px(j + dx, stride), cell_to_px(i + dy, stride), score], axis=-1)
     order = jnp.argsort(-score, axis=-1, stable=True)  # refined heights may swap neighbours

@@ -1,17 +1,14 @@
 """Horizontal-flip test-time averaging of TAB's estimator maps.
 
-The network sees the frame and its mirror image in one batch; the mirror's heatmaps, part affinity
-fields and offsets are mirrored back (a PAF's or an offset's x component changes sign) and averaged
-with the frame's own.  The boxes are the frame's alone: parsing uses them only to say which peaks may
-be grouped into one robot, not where the parts are.  The head/body/tail parts have no left and right,
-so no channels swap.
+The network sees the frame and its mirror image in one batch; the mirror's heatmaps and part
+affinity fields are mirrored back (a PAF's x component changes sign) and averaged with the frame's
+own.  The boxes are the frame's alone: parsing uses them only to say which peaks may be grouped into
+one robot, not where the parts are.  The head/body/tail parts have no left and right, so no channels
+swap.
 
 A map's cell j is centred on input pixel j*s + (s-1)/2 (`fishjax.ops.heatmaps.cell_to_px`); the
 mirror of pixel x is W-1-x, which is the centre of cell W/s-1-j: mirroring a map's columns is
 exact, with no sub-cell shift, when W is a multiple of the stride s (TAB inputs are multiples of 32).
-
-With an offset head the mirror's offsets are averaged the same way and read at the averaged map's
-peaks; with `offset_residual` that is an approximation (each view's corrections are to its own fit).
 
 Measured (experiments/tab/README.md, "Flip averaging at test time"): +0.010 touching AP on the
 seed-7 stills for the bundled model (gap 0.066 -> 0.056), at 1.56x the time per frame.
@@ -22,8 +19,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-ESTIMATOR_MAPS = ("heatmaps", "pafs", "offsets")
-_X_SIGNED = ("pafs", "offsets")  # (dx, dy) pairs: channels 0, 2, 4, ... are x components
+ESTIMATOR_MAPS = ("heatmaps", "pafs")
+_X_SIGNED = ("pafs",)  # (dx, dy) pairs: channels 0, 2, 4, ... are x components
 
 
 def mirror_map(m: jax.Array, name: str) -> jax.Array:

@@ -31,10 +31,6 @@ class LossConfig:
     w_heatmap_contact: float = 0.0
     contact_px: float = 8.0  # input px; ~14 native px at 416x288
     w_paf: float = 1.0
-    # Sub-cell offsets (models with `keypoint_offsets`): L1 in cells, summed over the cells within
-    # offset_radius cells of their nearest keypoint (ops.heatmaps.keypoint_offsets).
-    w_offset: float = 1.0
-    offset_radius: float = 1.5
     ignore_iou: float = 0.5  # YOLOv3: no objectness loss for negatives overlapping a GT this much
     # With TrainConfig.distill_from: the heatmaps' and PAFs' squared error to the teacher's
     # flip-averaged maps (weighted as the labels' error is), times w_distill, is added.  0: off.
@@ -69,12 +65,9 @@ def yolo_loss(raw_scales, targets, gt_xyxy, gt_mask, anchors, strides, cfg: Loss
     return cfg.w_xy * parts["xy"] + cfg.w_wh * parts["wh"] + cfg.w_obj * parts["obj"], parts
 
 
-def estimator_loss(heatmaps, pafs, keypoints, mask, stride, cfg: LossConfig, offsets=None, residual: bool = False):
+def estimator_loss(heatmaps, pafs, keypoints, mask, stride, cfg: LossConfig):
     """Squared error of heatmaps (B, H, W, 3) and PAFs (B, H, W, 4) against targets made from
-    keypoints (B, R, 3, 3) [x, y, v] input px and mask (B, R), and the L1 error of the offsets
-    (B, H, W, 6) when given (with `residual`, against the target minus the heatmaps' own fit,
-    `hm_ops.fit_offsets`, under stop-gradient, and only at the cells where the heatmap has a peak,
-    as the parser reads it).  Sum over the map, mean over the batch.
+    keypoints (B, R, 3, 3) [x, y, v] input px and mask (B, R).  Sum over the map, mean over the batch.
     """
     b, h, w = heatmaps.shape[:3]
     t_hm = hm_ops.keypoint_heatmaps_jnp(keypoints, mask, (h, w), stride, cfg.heatmap_sigma_px)
@@ -89,16 +82,6 @@ def estimator_loss(heatmaps, pafs, keypoints, mask, stride, cfg: LossConfig, off
     l_hm = jnp.sum(weight * (heatmaps - t_hm) ** 2) / b
     l_paf = jnp.sum((pafs - t_paf) ** 2) / b
     loss, parts = cfg.w_heatmap * l_hm + cfg.w_paf * l_paf, {"heatmap": l_hm, "paf": l_paf}
-    if offsets is not None:
-        t_off, w_off = hm_ops.keypoint_offsets_jnp(keypoints, mask, (h, w), stride, cfg.offset_radius)
-        w_off = jnp.repeat(w_off, 2, axis=-1)  # (B, H, W, 2K): one weight for dx and dy
-        if residual:
-            hm = jax.lax.stop_gradient(heatmaps)
-            t_off = t_off - hm_ops.fit_offsets(hm)
-            peak = jnp.moveaxis(hm_ops.peak_mask(jnp.moveaxis(hm, -1, -3), 1), -3, -1)  # (B, H, W, K)
-            w_off = w_off * jnp.repeat(peak, 2, axis=-1)
-        parts["offset"] = jnp.sum(w_off * jnp.abs(offsets - t_off)) / b
-        loss = loss + cfg.w_offset * parts["offset"]
     return loss, parts
 
 
@@ -132,8 +115,6 @@ def tab_loss(outputs: dict, batch: dict, model_cfg, cfg: LossConfig):
             batch["mask"],
             model_cfg.heatmap_stride,
             cfg,
-            outputs.get("offsets"),
-            model_cfg.offset_residual,
         )
         loss, parts = loss + l_est, {**parts, **p}
         if "teacher" in batch:

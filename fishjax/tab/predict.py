@@ -25,9 +25,6 @@ class ParseConfig:
     # hold the rigid head's length to the body (grouping.clip_head_length); synthetic validation
     # stills (seed 100): AP 0.885 -> 0.893, touching frames 0.783 -> 0.801, apart 0.981 -> 0.982
     clip_head: bool = True
-    # a model with an offset head (TABConfig.keypoint_offsets): place peaks by its offsets (True)
-    # or by the log-parabola fit of the heatmap, as without one (False: the head's ablation)
-    offsets: bool = True
 
 
 class Predictor:
@@ -109,32 +106,13 @@ class Predictor:
         if "heatmaps" not in outputs:
             raise ValueError("this TAB has no estimator (TAB-w/o-E): it finds boxes, not keypoints")
         hm, paf = outputs["heatmaps"][b], outputs["pafs"][b]
-        off = outputs["offsets"][b] if pc.offsets and "offsets" in outputs else None
-        peaks = [
-            hm_ops.find_peaks(
-                hm[..., k],
-                pc.peak_threshold,
-                1,
-                mc.heatmap_stride,
-                offsets=None if off is None else off[..., 2 * k : 2 * k + 2],
-                residual=mc.offset_residual,
-            )
-            for k in range(3)
-        ]
+        peaks = [hm_ops.find_peaks(hm[..., k], pc.peak_threshold, 1, mc.heatmap_stride) for k in range(3)]
         length = mc.robot_length_px
         robots = group_robots(
             peaks, paf, boxes, mc.heatmap_stride, keep_unboxed="yolo" not in outputs, **limb_length_bounds(length)
         )
         if pc.fill_missing:
-            robots = fill_missing_parts(
-                robots,
-                hm,
-                paf,
-                mc.heatmap_stride,
-                robot_length=length,
-                offsets=off,
-                offsets_residual=mc.offset_residual,
-            )
+            robots = fill_missing_parts(robots, hm, paf, mc.heatmap_stride, robot_length=length)
         if pc.clip_head:
             robots = clip_head_length(robots, robot_length=length)
         out = []

@@ -376,15 +376,13 @@ def _resolve_model_config(cfg: TrainConfig, coco, workdir: Path) -> TABConfig:
         model_cfg = file_cfg
         run_cfg = file_cfg if cfg.model is None else cfg.model
         fitted = dict(anchors=None, robot_length_px=None)
-        if _grown(
-            file_cfg, run_cfg
-        ):  # new skips, offsets, refinement and cascade start at zero, a wider head kernel with the old at its centre
+        if _grown(file_cfg, run_cfg):  # new skips start at zero
             model_cfg = dataclasses.replace(file_cfg, **{f: getattr(run_cfg, f) for f in _GROWN_FIELDS})
         mine, theirs = (dict(model_config_to_json(m), **fitted) for m in (run_cfg, model_cfg))
         if mine != theirs:
             raise ValueError(
                 f"init_from {cfg.init_from}: its model config differs from this run's beyond the "
-                f"anchors, robot length, added estimator skips, head kernel, offsets, refinement and cascade stages:\n  file: {file_cfg}\n  run:  {run_cfg}"
+                f"anchors, robot length and added estimator skips:\n  file: {file_cfg}\n  run:  {run_cfg}"
             )
         if cfg.match_robot_length:
             model_cfg = _match_robot_length(coco, model_cfg)
@@ -422,74 +420,32 @@ def _match_robot_length(coco, model_cfg: TABConfig) -> TABConfig:
 
 
 # The model config fields a run may change from its init_from weights' (when `_grown` says it grows them).
-_GROWN_FIELDS = (
-    "estimator_skips",
-    "head_kernel",
-    "keypoint_offsets",
-    "offset_residual",
-    "offset_kernel",
-    "heatmap_stride",
-    "estimator_features",
-    "estimator_refine",
-    "estimator_cascade",
-)
+_GROWN_FIELDS = ("estimator_skips",)
 
 
 def _grown(file_cfg: TABConfig, run_cfg: TABConfig) -> bool:
-    """Whether a run of run_cfg grows weights of file_cfg: all their skips and more, a wider head
-    kernel, an offset head, a cascade stage or a refinement stage at half the stride added, and nothing dropped (a
-    run that drops a skip or the offsets, or narrows the kernel, is another model)."""
-    skips, file_skips = set(run_cfg.estimator_skips), set(file_cfg.estimator_skips)
-    wider = run_cfg.head_kernel - file_cfg.head_kernel
-    added = int(run_cfg.keypoint_offsets) - int(file_cfg.keypoint_offsets)
-    refined = run_cfg.estimator_refine and not file_cfg.estimator_refine
-    cascaded = run_cfg.estimator_cascade - file_cfg.estimator_cascade
-    if cascaded and file_cfg.estimator_cascade:  # a deeper cascade is another model
-        return False
-    if refined:  # the same stages, and one more at half the stride
-        n = file_cfg.upsampling_stages
-        refined = (
-            run_cfg.heatmap_stride * 2 == file_cfg.heatmap_stride
-            and tuple(run_cfg.estimator_features[:n]) == file_cfg.estimator_widths
-            and len(run_cfg.estimator_features) == n + 1
-        )
-        if not refined:
-            return False
-    elif (run_cfg.heatmap_stride, run_cfg.estimator_refine) != (file_cfg.heatmap_stride, file_cfg.estimator_refine):
-        return False
-    keeps = skips >= file_skips and wider >= 0 and added >= 0 and cascaded >= 0
-    return keeps and (skips > file_skips or wider > 0 or added > 0 or refined or cascaded > 0)
+    """Whether a run of run_cfg grows weights of file_cfg: all their estimator skips and more (a run
+    that drops a skip is another model)."""
+    return set(run_cfg.estimator_skips) > set(file_cfg.estimator_skips)
 
 
 def _grow(loaded: dict, fresh: dict) -> dict:
     """fresh variables with every leaf of `loaded` put in, so the grown network computes what the
-    loaded one did: the leaves only `fresh` has must be the estimator's skip convs or offset head
-    (zero at init), its refinement or cascade stage; a head kernel (k, k, C, O) smaller than fresh's goes to
-    the centre of a zero kernel."""
+    loaded one did: the leaves only `fresh` has must be the estimator's skip convs (zero at init), and
+    the others of the same shapes."""
     from flax import traverse_util
 
     flat_loaded = traverse_util.flatten_dict(loaded)
     flat = dict(traverse_util.flatten_dict(fresh))
     new = [k for k in flat if k not in flat_loaded]
-    growable = ("skip", "offsets", "refine", "cascade")
-    if any(k[0] not in ("params", "batch_stats") or k[1] != "estimator" or not k[2].startswith(growable) for k in new):
-        raise ValueError(
-            f"cannot grow these weights: the run has parameters beyond the estimator skips, offsets, "
-            f"refinement and cascade: {new}"
-        )
+    if any(k[0] not in ("params", "batch_stats") or k[1] != "estimator" or not k[2].startswith("skip") for k in new):
+        raise ValueError(f"cannot grow these weights: the run has parameters beyond the estimator skips: {new}")
     for key, leaf in flat_loaded.items():
         target = flat.get(key)
-        if target is None or np.shape(target) == np.shape(leaf):
-            continue
-        if key[:2] != ("params", "estimator") or key[2:] not in (("heatmaps", "kernel"), ("pafs", "kernel")):
+        if target is not None and np.shape(target) != np.shape(leaf):
             raise ValueError(
                 f"cannot grow these weights: {'/'.join(key)} is {np.shape(leaf)}, the run's {np.shape(target)}"
             )
-        (k, _, c, o), (kk, _, cc, oo) = np.shape(leaf), np.shape(target)
-        if (c, o) != (cc, oo) or kk < k or (kk - k) % 2:
-            raise ValueError(f"cannot grow {'/'.join(key)} from {np.shape(leaf)} to {np.shape(target)}")
-        pad = (kk - k) // 2
-        flat_loaded[key] = np.pad(np.asarray(leaf), ((pad, pad), (pad, pad), (0, 0), (0, 0)))
     flat.update(flat_loaded)
     return traverse_util.unflatten_dict(flat)
 

@@ -5,6 +5,9 @@ Written by `export_weights` (or `export_checkpoint` from a run's newest checkpoi
 (or any two pytrees of arrays) differ.  Payload::
 
     {"config": json.dumps(model_config_to_json(TABConfig)), "params": {...}, "batch_stats": {...}}
+
+Files written before the options of `REMOVED_OPTIONS` were deleted name them in their config; they
+load when each has the value that meant "off", and are refused, by name, when one was on.
 """
 
 from __future__ import annotations
@@ -21,6 +24,22 @@ if TYPE_CHECKING:
 
 BUNDLED = Path(__file__).resolve().parents[1] / "weights" / "tab.msgpack"
 
+# TABConfig options of unbundled training stages, deleted from the code, with the value that left
+# each off (experiments/tab/README.md, "What was tried"); commit REMOVED_AT still has them.
+REMOVED_OPTIONS = {
+    "head_kernel": 1,
+    "keypoint_offsets": False,
+    "offset_residual": False,
+    "offset_kernel": 1,
+    "estimator_refine": False,
+    "estimator_cascade": 0,
+}
+REMOVED_AT = "36bfeb8"
+
+
+class RemovedOptionError(ValueError):
+    """A model config that uses an option of `REMOVED_OPTIONS`."""
+
 
 def model_config_to_json(mc: TABConfig) -> dict:
     """TABConfig -> a JSON-able dict (dtype by name)."""
@@ -30,12 +49,20 @@ def model_config_to_json(mc: TABConfig) -> dict:
 
 
 def model_config_from_json(d: dict) -> TABConfig:
-    """Inverse of `model_config_to_json` (lists back to tuples)."""
+    """Inverse of `model_config_to_json` (lists back to tuples).  The `REMOVED_OPTIONS` are dropped
+    when off; RemovedOptionError names the first one that is on."""
     import jax.numpy as jnp
 
     from fishjax.models.tab import TABConfig
 
     d = dict(d)
+    for name, off in REMOVED_OPTIONS.items():
+        value = d.pop(name, off)
+        if value != off:
+            raise RemovedOptionError(
+                f"the model config sets {name}={json.dumps(value)}: that option of unbundled training stages "
+                f"is no longer in fishjax (commit {REMOVED_AT} still has it)"
+            )
     d["dtype"] = jnp.dtype(d.get("dtype", "float32"))
     for k in ("input_hw", "detector_features", "estimator_features", "estimator_skips"):
         if k in d:
@@ -104,6 +131,8 @@ def load_weights(path=None):
     try:
         payload = serialization.msgpack_restore(path.read_bytes())
         model_cfg = model_config_from_json(json.loads(payload["config"]))
+    except RemovedOptionError as e:
+        raise RemovedOptionError(f"{path}: {e}") from None
     except (KeyError, TypeError, ValueError) as e:
         raise ValueError(f"{path}: not a fishjax TAB weights file ({type(e).__name__}: {e})") from e
     return model_cfg, {"params": payload["params"], "batch_stats": payload["batch_stats"]}

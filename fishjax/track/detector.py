@@ -242,13 +242,7 @@ class TABDetector:
         anchors = np.asarray(mc.anchors, np.float32)
 
         def reduce(out):
-            off = out.get("offsets") if self.predictor.parse_cfg.offsets else None
-            red = {
-                "peaks": top_k_peaks(
-                    out["heatmaps"], k_peaks, mc.heatmap_stride, offsets=off, residual=mc.offset_residual
-                ),
-                "pafs": out["pafs"],
-            }
+            red = {"peaks": top_k_peaks(out["heatmaps"], k_peaks, mc.heatmap_stride), "pafs": out["pafs"]}
             if self.device_limbs:
                 red["limb_mean"], red["limb_frac"] = limb_stats(red["peaks"], out["pafs"], mc.heatmap_stride)
             if "yolo" in out:
