@@ -131,7 +131,7 @@ def test_check_reports_a_corrupt_image_and_goes_on(dataset, tmp_path, capsys):
     (root / "training" / "trainImages" / "000002.jpg").write_bytes(b"not a jpeg")
     assert main(["check", str(root)]) == 0
     out = capsys.readouterr().out
-    assert "trainImages: loaded 5 images, 1 skipped" in out
+    assert "trainImages: loaded 5 images; 1 image skipped (1 unreadable JPEG)" in out
     assert "000002.jpg" in out and "unreadable" in out
     assert main(["check", str(tmp_path / "nothing")]) == 2
     assert "not found" in capsys.readouterr().err

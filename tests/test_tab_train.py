@@ -150,14 +150,15 @@ def test_train_resume_and_predict(data, tmp_path, capsys):
     _check_weights_files(data, work, tmp_path, capsys)
 
 
-def test_a_set_without_a_testing_split_trains_without_evaluation(data, tmp_path):
-    """The labels' testing split is missing: said at the start, and training runs to the end (the
-    evaluation would otherwise fail at its first step)."""
+def test_a_set_without_a_testing_split_trains_without_evaluation(data, tmp_path, capsys):
+    """The labels' testing split is missing: said at the start (a warning line on stderr), and
+    training runs to the end (the evaluation would otherwise fail at its first step)."""
     import shutil
 
     shutil.copytree(data / "training", tmp_path / "only" / "training")
-    with pytest.warns(UserWarning, match="no testImages split to evaluate on"):
-        assert _train(tmp_path / "only", tmp_path / "run", 2, ["eval_every=1"]) == 0
+    assert _train(tmp_path / "only", tmp_path / "run", 2, ["eval_every=1"]) == 0
+    err = capsys.readouterr().err
+    assert "warning: " in err and "no testImages split to evaluate on" in err
     log = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
     assert [r["step"] for r in log if r["kind"] == "train"] == [1, 2] and not any(r["kind"] == "eval" for r in log)
 

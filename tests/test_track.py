@@ -401,6 +401,141 @@ def test_two_robots_seen_as_one_detection_keep_their_identities(robots, merge):
     assert gaps == 0  # the hidden robot is reported (at its prediction) through the merge
 
 
+class _Video:
+    """A hand-made video from poses (T, R, 3, 2) px (robot r's head, body, tail in frame t) and
+    what the detector sees of them, seen (T, R, 3) bool (default all): a `LabelDetector` source."""
+
+    def __init__(self, poses, seen=None, w=752, h=480):
+        poses = np.asarray(poses, np.float32)
+        t, r = poses.shape[:2]
+        seen = np.ones((t, r, 3), bool) if seen is None else np.asarray(seen, bool)
+        self.poses = poses
+        self.samples = [
+            Sample(
+                image_id=i,
+                file_name=f"{i:04d}.jpg",
+                path=Path(f"{i:04d}.jpg"),
+                width=w,
+                height=h,
+                keypoints=np.concatenate([poses[i], 2.0 * seen[i][..., None]], axis=-1),
+                boxes=np.zeros((r, 4), np.float32),
+                areas=np.ones(r, np.float32),
+                track_ids=np.arange(r),
+            )
+            for i in range(t)
+        ]
+
+
+def _pose(body, angle):
+    """(3, 2) a straight robot with its body point at body, heading angle rad (head = body + 53 px)."""
+    return _robot(*body, (np.cos(angle), np.sin(angle)))
+
+
+def _reversed_rows(video, tracker, start=0):
+    """Track the video -> [(frame, robot)] of rows from frame `start` on whose head is nearer the
+    true tail than the true head (the row nearest each true body within 20 px), and the frames a
+    robot had no such row."""
+    img = np.zeros((480, 752, 3), np.uint8)
+    bad, gaps = [], []
+    for t, s in enumerate(video.samples):
+        res = tracker.step(img, t, s.file_name)
+        for g, true in enumerate(video.poses[t]):
+            d = np.linalg.norm(res.kps[:, 1, :2] - true[1], axis=-1) if len(res.kps) else np.zeros(0)
+            if not len(d) or d.min() > 20:
+                gaps.append((t, g))
+                continue
+            head = res.kps[d.argmin(), 0, :2]
+            if t >= start and np.linalg.norm(head - true[2]) < np.linalg.norm(head - true[0]):
+                bad.append((t, g))
+    return bad, gaps
+
+
+def test_heading_vote_one_bad_frame_never_turns_a_track():
+    """A new track turns on its second contrary vote, not its first; a well-seen one (sum at the
+    cap) on its cap + turn-th; a track seen again after a miss starts from 0; after turning, the
+    votes that turned it count for its new heading."""
+    from fishjax.track.tracker import TrackerState, heading_vote
+
+    cfg = TrackerConfig(heading_cap=4, heading_turn=2)
+    s = TrackerState.init(1, cfg)
+
+    def votes(seq, restart_first=False):
+        return [heading_vote(s, 0, v, restart_first and i == 0, cfg) for i, v in enumerate(seq)]
+
+    assert votes([-1, -1], restart_first=True) == [False, True] and s.heading[0] == 2
+    assert votes([1] * 10) == [False] * 10 and s.heading[0] == 4  # saturates
+    assert votes([-1] * 6) == [False] * 5 + [True]
+    assert votes([1] * 5 + [-1, 1, -1, 0, -1, 1]) == [False] * 11  # scattered bad frames
+    assert votes([-1], restart_first=True) == [False] and s.heading[0] == -1
+
+
+def test_heading_follows_a_sharp_turn():
+    """A U-turn in 12 frames (15 deg a frame, the body on a 25 px arc) under noise and TAB-like
+    single-frame flips (10 %): the reported heading turns with the robot and no flip is taken for
+    a turn, or a turn for a flip."""
+    poses = []
+    for t in range(70):
+        if t < 25:
+            a, b = 0.0, (200 + 3 * t, 240)
+        elif t < 37:
+            a = np.pi * (t - 24) / 12
+            b = (272 + 25 * np.sin(a), 240 - 25 + 25 * np.cos(a))
+        else:
+            a, b = np.pi, (272 - 3 * (t - 36), 190)
+        poses.append([_pose(b, -a), _pose((500, 400 - t), -np.pi / 2)])
+    video = _Video(poses)
+    det = LabelDetector(video, noise_px=1.0, flip_prob=0.1, seed=4)
+    tracker = Tracker(det, FusedIOL(KalmanPredictor()), TrackerConfig(robots=2))
+    bad, gaps = _reversed_rows(video, tracker)
+    assert det.flips_injected >= 8  # the single-frame flips were there to be corrected
+    assert not bad and not gaps
+
+
+@pytest.mark.parametrize("contact", ["head_to_tail", "pushed_tail_first"])
+def test_heading_holds_when_two_robots_touch(contact):
+    """Two robots in contact for 40 frames, each seen with one end at a time near the contact.
+    head_to_tail: robot 0's snout on robot 1's fin, both swimming right, and at each frame either
+    robot 0's head or robot 1's tail is unseen.  pushed_tail_first: robot 0 swims into robot 1's
+    head and pushes it backwards at 2 px a frame with robot 1's head unseen (what TAB did on the
+    seed-301 minute of video): robot 1 moves tail first, which used to turn its track round."""
+    rng = np.random.default_rng(0)
+    poses, seen = [], []
+    for t in range(60):
+        s = np.ones((2, 3), bool)
+        if contact == "head_to_tail":
+            x = 200 + 2.0 * t
+            poses.append([_pose((x, 240), 0.0), _pose((x + 53 + 44 + 3, 240), 0.0)])
+            if 10 <= t < 50:
+                s[(0, 0) if rng.random() < 0.5 else (1, 2)] = False
+        else:
+            x0 = 200 + 2.0 * min(t, 10) + 2.0 * max(t - 10, 0)
+            x1 = 200 + 53 + 53 + 4 + 2.0 * max(t - 10, 0)  # pushed from frame 10 on
+            poses.append([_pose((x0, 240), 0.0), _pose((min(x1, x0 + 110), 240), np.pi)])
+            if t >= 10:
+                s[1, 0] = False
+        seen.append(s)
+    video = _Video(poses, seen)
+    det = LabelDetector(video, noise_px=0.5, seed=5)
+    tracker = Tracker(det, FusedIOL(KalmanPredictor()), TrackerConfig(robots=2))
+    bad, gaps = _reversed_rows(video, tracker)
+    assert not bad and not gaps
+    assert tracker.summary()["track_flips"] == 0
+
+
+def test_heading_of_a_robot_that_comes_back_reversed():
+    """Robot 0 swims out of the frame to the right and comes back 30 frames later facing left
+    (`_Coco`), under noise and single-frame flips: its track is reacquired with the heading it now
+    has, not the one it left with, within two frames of being seen whole again."""
+    coco = _Coco()
+    video = _Video(np.stack([s.keypoints[..., :2] for s in coco.samples]))
+    det = LabelDetector(video, noise_px=1.0, flip_prob=0.1, seed=6)
+    tracker = Tracker(det, FusedIOL(KalmanPredictor()), TrackerConfig(robots=2))
+    bad, _ = _reversed_rows(video, tracker)
+    back = min(t for t in range(30, 60) if video.poses[t, 0, 0, 0] < 751)  # its head in view again
+    assert not [b for b in bad if b[1] == 1]
+    assert not [b for b in bad if b[0] >= back + 2], bad
+
+
 # ---------------------------------------------------------------------------------------------
 # sources
 # ---------------------------------------------------------------------------------------------

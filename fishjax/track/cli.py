@@ -201,7 +201,7 @@ def add_track_parser(subparsers) -> argparse.ArgumentParser:
 def add_eval_track_parser(eval_subparsers) -> argparse.ArgumentParser:
     q = eval_subparsers.add_parser(
         "track",
-        help="MOTA, IDF1, ID switches (body point, 20 px), RMSE of matched tracks, ROI share",
+        help="MOTA, IDF1, ID switches (body point, 20 px), RMSE of matched tracks, reversed headings, ROI share",
         description="CLEAR-MOT and identity metrics of point tracks with py-motmetrics: the body point matched "
         "within 20 px; per-keypoint RMSE of matched tracks; the share of frames served by the ROI path "
         "(read from the <stem>.summary.json that fishjax track writes).",

@@ -58,24 +58,29 @@ def heading_swaps(pairs, matched, first_frame: dict, settle_frames: int = 25) ->
     """Rows whose head and tail are swapped (module docstring).
 
     pairs: [(gt kps (3, 3), hyp kps (3, 2))]; matched: [(frame, hyp track id)] of each pair;
-    first_frame: hyp track id -> the first frame it was reported in.
+    first_frame: hyp track id -> the first frame it was reported in.  Also returns swapped_runs:
+    [[track id, first frame, last frame]] of each run of consecutive swapped frames of one track.
     """
     swapped = {}  # (hyp id, frame) -> swapped?
     for (g, h), key in zip(pairs, matched):
         if g[0, 2] > 0 and g[2, 2] > 0:
             swapped[key[1], key[0]] = bool(np.linalg.norm(h[0] - g[2, :2]) < np.linalg.norm(h[0] - g[0, :2]))
-    longest, run, prev = 0, 0, None
+    runs = []
     for (tid, fid), sw in sorted(swapped.items()):
-        run = run + 1 if sw and prev == (tid, fid - 1) else int(sw)
-        prev = (tid, fid) if sw else None
-        longest = max(longest, run)
+        if not sw:
+            continue
+        if runs and runs[-1][0] == tid and runs[-1][2] == fid - 1:
+            runs[-1][2] = fid
+        else:
+            runs.append([tid, fid, fid])
     n_sw = sum(swapped.values())
     late = sum(sw for (tid, fid), sw in swapped.items() if fid >= first_frame.get(tid, 0) + settle_frames)
     return {
         "swapped_rows": int(n_sw),
         "swapped_share": n_sw / max(len(swapped), 1),
-        "longest_swapped_run": int(longest),
+        "longest_swapped_run": max((b - a + 1 for _, a, b in runs), default=0),
         "swapped_rows_after_1s": int(late),
+        "swapped_runs": runs,
     }
 
 
@@ -185,6 +190,8 @@ def format_report(r: dict) -> str:
             f"recall {r['recall']:.4f}; {r['num_unique_objects']} GT robots, {r['hyp_ids']} track ids",
             f"RMSE of matched tracks: head {r['rmse_head']:.2f} px, body {r['rmse_body']:.2f} px, tail {r['rmse_tail']:.2f} px; "
             f"MOTP {r['motp_px']:.2f} px",
+            f"reversed headings: {r['swapped_rows']} rows ({100 * r['swapped_share']:.2f} %), longest run "
+            f"{r['longest_swapped_run']} frames, {r['swapped_rows_after_1s']} rows after a track's first second",
             f"frames served by the ROI path: {roi} of {r['frames']} frames",
         ]
     )

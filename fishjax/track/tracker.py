@@ -25,7 +25,12 @@ Per frame t (`Tracker.step`):
 4. Heading continuity: a detection whose head->tail direction points against the track's
    (predicted, or last seen for a missing track) is a head/tail flip: it is matched with head and
    tail swapped, and counted (`stats["flips_corrected"]`); if the swapped robot does not fit the
-   prediction either, it is rejected.  No flip is accepted silently.
+   prediction either, it is rejected.  No flip is accepted silently.  Whether the track itself is
+   the wrong way round is a vote (`heading_vote`): each matched detection that shows an end votes
+   for the track's heading (+1) or against it (-1, a flip it corrected), and so does the track's
+   motion while it moves tail first (robots swim head first; -1); the sum saturates at
+   `heading_cap`, and the track turns round when it reaches `-heading_turn`.  One bad frame never
+   turns a track; a track that every later detection contradicts turns within a few frames.
 5. One IOL step for all track slots (matched ones observe their keypoints, the others are fed
    back their prediction) gives the Gaussians for frame t + 1.
 
@@ -73,9 +78,13 @@ class TrackerConfig:
     new_score: float = 0.3  # robot score to start (or re-enter) an identity
     dedupe_px: float = 12.0  # bodies closer than this are one robot
     coast_frames: int = 5  # a track missing up to this many frames is reported at its prediction (score 0)
-    # robots swim head first: a track whose body moved >= back_px backwards along its own
-    # head->tail axis over back_frames frames (and mostly along it), back_checks frames running,
-    # was started flipped (a flip on its first frame has no heading to be checked against)
+    # heading vote (module docstring, 4): +-1 per matched detection that shows an end, -1 per frame
+    # the track moves tail first; the track turns round at -heading_turn, the sum saturates at heading_cap
+    heading_cap: int = 4  # a well-seen track needs heading_cap + heading_turn contrary frames to turn
+    heading_turn: int = 2  # a new track (sum 0) needs 2 (one bad frame never turns a track)
+    # tail first: the body moved >= back_px backwards along the track's head->tail axis over
+    # back_frames frames (and mostly along it), back_checks frames running; a robot pushed in a
+    # collision does that too, which is why motion is one vote, not a decision
     back_frames: int = 10
     back_px: float = 12.0  # simulated robots: at most 9.4 px backwards in 10 frames (collisions)
     back_checks: int = 3
@@ -281,6 +290,7 @@ class TrackerState:
     hist_t: np.ndarray  # (C, F + 1) int their frame numbers
     hist_n: np.ndarray  # (C,) int records so far
     backwards: np.ndarray  # (C,) int consecutive checks the track moved backwards
+    heading: np.ndarray  # (C,) int the heading vote's sum (`heading_vote`)
     part_gap: np.ndarray  # (C, 3) int matched frames since each part was seen
     part_ref: np.ndarray  # (C, 3, 4) [dx, dy from body, other limb's angle, has angle]
     stats: dict  # counters (`Tracker.summary`)
@@ -299,6 +309,7 @@ class TrackerState:
             "flips_corrected": 0,
             "flips_rejected": 0,
             "track_flips": 0,
+            "heading_votes_against": 0,
             "parts_dropped": 0,
             "parts_hidden": 0,
             "new_tracks": 0,
@@ -319,6 +330,7 @@ class TrackerState:
             hist_t=np.zeros((c, f), int),
             hist_n=np.zeros(c, int),
             backwards=np.zeros(c, int),
+            heading=np.zeros(c, int),
             part_gap=np.zeros((c, 3), int),
             part_ref=np.zeros((c, 3, 4)),
             stats=stats,
@@ -421,12 +433,17 @@ def track_step(
         v = kp[:, 2] > 0
         fill, fed = _complete_parts(s, slot, kp, v, is_new, cfg)
         full = np.where(v[:, None], kp[:, :2], fill)  # the track's whole pose this frame
-        if _moving_backwards(s, slot, full, bool(v[1]), is_new, cfg):
-            # the track itself is flipped: turn it round, restart its IOL history
+        shows_end = bool(v[0] or v[2])
+        vote = (-1 if swap else 1) * int(shows_end) - int(_moving_backwards(s, slot, full, bool(v[1]), is_new, cfg))
+        s.stats["heading_votes_against"] += int(vote < 0)
+        if heading_vote(s, slot, vote, is_new or s.missed[slot] > 0, cfg):
+            # the track itself is the wrong way round: turn it, restart its IOL history
             kp, v, fill, fed = kp[SWAP], v[SWAP], fill[SWAP], fed[SWAP]
             s.part_gap[slot] = s.part_gap[slot][SWAP]
             s.part_ref[slot] = s.part_ref[slot][SWAP]
             s.part_ref[slot, :, 3] = 0.0  # the reference angles belonged to the other limbs
+            s.hist_n[slot] = 0
+            s.backwards[slot] = 0
             is_new = True
             s.stats["track_flips"] += 1
         obs[slot, v] = kp[v, :2]
@@ -618,7 +635,8 @@ def _complete_parts(s: TrackerState, slot: int, kp: np.ndarray, v: np.ndarray, i
 def _moving_backwards(
     s: TrackerState, slot: int, xy: np.ndarray, body_seen: bool, is_new: bool, cfg: TrackerConfig
 ) -> bool:
-    """Record the body point of a matched track; True when the track moves tail first.
+    """Record the body point of a matched track; True while it moves tail first (back_checks
+    checks running).
 
     xy (3, 2): the track's pose this frame (seen parts, the others as completed): its
     head->tail axis is what the track believes, whatever the detections said.  The body now
@@ -646,10 +664,19 @@ def _moving_backwards(
     fwd = float(disp @ axis) / float(np.linalg.norm(axis))
     back = fwd < -cfg.back_px and fwd < -0.8 * float(np.linalg.norm(disp))
     s.backwards[slot] = s.backwards[slot] + 1 if back else 0
-    if s.backwards[slot] >= cfg.back_checks:
-        s.hist_n[slot] = 0
-        s.backwards[slot] = 0
+    return bool(s.backwards[slot] >= cfg.back_checks)
+
+
+def heading_vote(s: TrackerState, slot: int, vote: int, restart: bool, cfg: TrackerConfig) -> bool:
+    """Add this frame's vote (+1 for the track's heading, -1 against, 0 none) to the matched track's
+    sum (module docstring, 4); restart: a new track, or one seen again after a miss (a robot can turn
+    unseen), starts from 0.  True when the track must turn round; its sum then starts from
+    +heading_turn (the frames that turned it vote for its new heading)."""
+    total = (0 if restart else int(s.heading[slot])) + vote
+    if total <= -cfg.heading_turn:
+        s.heading[slot] = cfg.heading_turn
         return True
+    s.heading[slot] = min(total, cfg.heading_cap)
     return False
 
 
