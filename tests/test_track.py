@@ -752,7 +752,7 @@ def test_module_entry_point_runs():
 
 
 def test_bench_track_keys(video, tiny_tab):
-    from fishjax.track.bench import bench_track
+    from fishjax.track.bench import bench_track, format_bench
 
     r = bench_track(checkpoint=tiny_tab, data=video.parents[1], frames=8, robots=4, iol="kalman", warmup=2)
     for k in (
@@ -765,9 +765,12 @@ def test_bench_track_keys(video, tiny_tab):
         "parse_ms",
         "assoc_ms",
         "compile_s",
+        "swapped_share",
+        "longest_swapped_run",
     ):
         assert k in r
     assert r["timed_frames"] == 6 and r["pipeline_ms"] > 0
+    assert "reversed headings:" in format_bench(r)
 
 
 # ---------------------------------------------------------------------------------------------

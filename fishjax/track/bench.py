@@ -10,7 +10,10 @@ per-frame median ms of decode (+ letterbox), TAB whole frame (over frames that t
 TAB ROI batch (over ROI frames), parsing, IOL (the loop's wait for it: its compute overlaps the next
 frame's decoding; `iol_step_ms` is one step alone, awaited), association, the median per-frame total
 (pipeline_ms, all frames, whichever path) and its rate, the median wall time per frame of the whole
-loop (loop_ms: reading, CSV writing included), plus the tracking scores on that video.
+loop (loop_ms: reading, CSV writing included), plus the tracking scores on that video (reversed
+headings included: `fishjax.track.evaluate.heading_swaps`).  A minute of 8 robots:
+
+    fishjax bench track --frames 1500 --robots 8
 """
 
 from __future__ import annotations
@@ -137,6 +140,10 @@ def bench_track(
         "rmse_head": round(scores["rmse_head"], 3),
         "rmse_body": round(scores["rmse_body"], 3),
         "rmse_tail": round(scores["rmse_tail"], 3),
+        "swapped_rows": scores["swapped_rows"],
+        "swapped_share": round(scores["swapped_share"], 5),
+        "longest_swapped_run": scores["longest_swapped_run"],
+        "swapped_rows_after_1s": scores["swapped_rows_after_1s"],
         "cpu_count": os.cpu_count(),
         "load_avg_1min": round(os.getloadavg()[0], 2),
     }
@@ -155,5 +162,7 @@ def format_bench(r: dict) -> str:
             f"compile {r['compile_s']}",
             f"MOTA {r['mota']}  IDF1 {r['idf1']}  ID switches {r['id_switches']}  RMSE head/body/tail "
             f"{r['rmse_head']}/{r['rmse_body']}/{r['rmse_tail']} px; load average {r['load_avg_1min']}",
+            f"reversed headings: {r['swapped_rows']} rows ({100 * r['swapped_share']:.2f} %), longest run "
+            f"{r['longest_swapped_run']} frames, {r['swapped_rows_after_1s']} after a track's first second",
         ]
     )
