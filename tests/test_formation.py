@@ -78,6 +78,7 @@ def _cli_eval_rows(capsys, *argv):
     return json.loads(capsys.readouterr().out)
 
 
+@pytest.mark.slow  # runs the CLI: compiles the environment
 def test_cli_eval_baseline_reaches_the_noise_free_targets_after_a_switch(capsys):
     """End to end: `formation eval --safety --json` on 2 random starts; after a switch the shielded
     baseline holds the noise-free targets (2 cm, 2 deg) in the settled part."""
@@ -149,6 +150,7 @@ def test_phase_metrics_rejects_a_settled_part_shorter_than_one_step():
         parser.parse_args(["formation", "eval", "--vision", "--settle-s", "0"])
 
 
+@pytest.mark.slow  # compiles a PPO update
 def test_ppo_tiny_run_and_weights_roundtrip(tmp_path):
     from fishjax.formation import ppo
 
@@ -239,6 +241,7 @@ def _reference_step(key, state, action, params):
     return ws, contact, obs_pose
 
 
+@pytest.mark.slow  # compiles two physics steps
 def test_fast_step_equals_the_reference_on_random_states():
     p = E.make_params("full")
     n_worlds = 64
@@ -265,6 +268,7 @@ def test_fast_step_equals_the_reference_on_random_states():
     np.testing.assert_allclose(new.obs_pose, obs_pose, atol=1e-5)
 
 
+@pytest.mark.slow  # compiles the batched and the auto-reset step
 def test_step_batch_matches_step_auto_given_the_same_noise_and_resets_finished_worlds():
     p = E.make_params("full")
     n_worlds = 6
@@ -339,6 +343,7 @@ def test_cheap_angle_reduction_is_exact_on_its_range():
         np.testing.assert_array_equal(o, t)
 
 
+@pytest.mark.slow  # compiles two contact projections
 def test_gated_contact_projection_equals_the_full_one_on_a_mixed_batch():
     """physics.step_batch projects only the worlds where a robot may reach a wall or another robot
     (the wall pushes alone where only a wall is in reach): the same states and contacts as projecting
@@ -379,6 +384,7 @@ def test_gated_contact_projection_equals_the_full_one_on_a_mixed_batch():
         np.testing.assert_array_equal(c_g, c_f)
 
 
+@pytest.mark.slow  # compiles the batched baseline
 def test_batched_baseline_with_gated_avoidance_equals_the_per_world_law():
     """baseline.act_batch computes the collision avoidance only where two robots are within its reach:
     the same actions as vmap(baseline.act) on worlds from crowded to far apart, shared and per-world params."""

@@ -53,6 +53,7 @@ def test_filter_keeps_commands_apart_and_turns_robots_off_a_head_on_course():
     assert np.all(np.asarray(clear_out[:2, 0]) > np.asarray(clear_cmd[:2, 0]) + 0.1)
 
 
+@pytest.mark.slow  # long rollouts
 def test_when_every_candidate_touches_the_filter_still_acts_and_each_robot_passes_behind_the_other():
     """Robot 0 swims east, robot 1 north across its path 0.15 m ahead: every candidate of both is predicted
     to touch (clearance 0), so the smallest distance cannot rank them; the shortfall still does."""

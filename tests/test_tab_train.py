@@ -257,6 +257,7 @@ def test_resumed_data_order_is_the_same(data):
             np.testing.assert_array_equal(resumed[name], batches[k][name])
 
 
+@pytest.mark.slow  # two CPU devices in a subprocess
 def test_two_devices_give_the_same_loss_as_one(data, tmp_path):
     script = f"""
 import json, sys, jax
