@@ -466,7 +466,7 @@ def test_heading_vote_one_bad_frame_never_turns_a_track():
     assert votes([1] * 10) == [False] * 10 and s.heading[0] == 4  # saturates
     assert votes([-1] * 6) == [False] * 5 + [True]
     assert votes([1] * 5 + [-1, 1, -1, 0, -1, 1]) == [False] * 11  # scattered bad frames
-    assert votes([-1], restart_first=True) == [False] and s.heading[0] == -1
+    assert votes([-1], restart_first=True) == [False] and s.heading[0] == -1  # restarted: one vote is not enough
 
 
 def test_heading_follows_a_sharp_turn():

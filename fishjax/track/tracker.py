@@ -436,7 +436,7 @@ def track_step(
         shows_end = bool(v[0] or v[2])
         vote = (-1 if swap else 1) * int(shows_end) - int(_moving_backwards(s, slot, full, bool(v[1]), is_new, cfg))
         s.stats["heading_votes_against"] += int(vote < 0)
-        if heading_vote(s, slot, vote, is_new or s.missed[slot] > 0, cfg):
+        if heading_vote(s, slot, vote, is_new or s.missed[slot] > cfg.bridge_frames, cfg):
             # the track itself is the wrong way round: turn it, restart its IOL history
             kp, v, fill, fed = kp[SWAP], v[SWAP], fill[SWAP], fed[SWAP]
             s.part_gap[slot] = s.part_gap[slot][SWAP]
@@ -669,8 +669,8 @@ def _moving_backwards(
 
 def heading_vote(s: TrackerState, slot: int, vote: int, restart: bool, cfg: TrackerConfig) -> bool:
     """Add this frame's vote (+1 for the track's heading, -1 against, 0 none) to the matched track's
-    sum (module docstring, 4); restart: a new track, or one seen again after a miss (a robot can turn
-    unseen), starts from 0.  True when the track must turn round; its sum then starts from
+    sum (module docstring, 4); restart: a new track, or one seen again after more than
+    `bridge_frames` unseen (time for a robot to turn), starts from 0.  True when the track must turn round; its sum then starts from
     +heading_turn (the frames that turned it vote for its new heading)."""
     total = (0 if restart else int(s.heading[slot])) + vote
     if total <= -cfg.heading_turn:
