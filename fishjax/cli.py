@@ -176,6 +176,7 @@ def _predict(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from fishjax.formation.cli import add_parser as add_formation_parser
+    from fishjax.realtime.cli import add_parsers as add_realtime_parsers
     from fishjax.track.cli import add_bench_track_parser, add_eval_track_parser, add_track_parser
 
     parser = argparse.ArgumentParser(prog="fishjax", description=__doc__.splitlines()[0])
@@ -393,6 +394,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_track_parser(sub)
     add_formation_parser(sub)
+    add_realtime_parsers(sub)  # live, calibrate, sim serve
     return parser
 
 

@@ -1,4 +1,4 @@
-"""`fishjax formation train | eval | demo | bench`: circle-formation control (issue 5).
+"""`fishjax formation train | eval | demo | bench | run`: circle-formation control (issue 5).
 
 Wired into the main CLI (fishjax/cli.py calls `add_parser(sub)`): `fishjax formation ...`, or
 `python -m fishjax.formation.cli formation ...`.
@@ -293,6 +293,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     q.add_argument("--no-ppo", action="store_true", help="only the environment")
     q.add_argument("--json", action="store_true", help="print one JSON object")
     q.set_defaults(func=_bench)
+
+    from fishjax.realtime.cli import add_formation_run_parser
+
+    add_formation_run_parser(sub)  # `formation run`: the closed loop over sockets
     return p
 
 
