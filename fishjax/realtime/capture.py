@@ -14,7 +14,8 @@ A frame the consumer did not take before the next one arrived is dropped: counte
 consumer always works on the newest frame.  A network stream or camera that stops delivering for
 `stall_s` is counted as a stall and reopened (with a growing pause between attempts) until it delivers
 again or `stop()`; a file that ends, ends the capture.  Frames that do not decode, or whose size
-differs from the first frame's, are counted as corrupt and skipped.
+differs from the first frame's, are counted as corrupt and skipped; a frame the source stamps with the
+index of the last one (X-Frame: a server that resends its newest frame on reconnect) is skipped.
 """
 
 from __future__ import annotations
@@ -166,7 +167,10 @@ class CvReader:
 
 
 def open_reader(spec, stall_s: float = 1.0, realtime: bool = True):
-    """The reader of a camera index, URL or video file (module docstring)."""
+    """The reader of a camera index, URL or video file (module docstring); an object with read() and
+    close() (read() -> (image or None, stamp or None), raising StreamStalled / StreamEnded) is its own."""
+    if hasattr(spec, "read") and hasattr(spec, "close"):
+        return spec
     if isinstance(spec, int) or (isinstance(spec, str) and spec.isdigit() and not Path(spec).exists()):
         return CvReader(int(spec), stall_s)
     spec = str(spec)
@@ -241,6 +245,7 @@ class Capture:
 
     def _run(self):
         last = time.time()
+        last_frame = None  # the source's index of the last frame (X-Frame), when it gives one
         stalled = False
         try:
             if self.reader is None and not self._reopen(time.monotonic() + self.open_timeout_s, count=False):
@@ -260,6 +265,10 @@ class Capture:
                     if not self._reopen():
                         break
                     continue
+                if stamp and img is not None and "frame" in stamp:
+                    if stamp["frame"] == last_frame:  # sent again (a server's newest frame on reconnect)
+                        continue
+                    last_frame = stamp["frame"]
                 now = time.time()
                 self.stats["longest_gap_s"] = max(self.stats["longest_gap_s"], round(now - last, 3))
                 last = now

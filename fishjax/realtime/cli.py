@@ -58,7 +58,8 @@ def format_live_summary(s: dict) -> str:
         f"({100 * s['dropped_frac']:.1f} %), {s['corrupt']} corrupt, {s['stalls']} stalls "
         f"({s['reconnects']} reconnects, longest gap {s['longest_gap_s']:.2f} s); "
         f"latency median {s['latency_ms_median']} ms, p90 {s['latency_ms_p90']} ms; "
-        f"{s['poses_per_s']} poses/s; {s['sent']} datagrams sent, {s['send_errors']} send errors; "
+        f"{s['poses_per_s']} poses/s; {s['sent']} datagrams sent, {s['send_errors']} send errors "
+        f"(a receiver gone {s['receiver_gone']} times); "
         f"{s['identities']} identities"
     )
 
@@ -154,7 +155,8 @@ def _format_pool(s: dict) -> str:
     return (
         f"served {s['frames']} frames in {s['wall_s']:.1f} s ({s['fps']:.2f} fps; render median {s['render_ms_median']} ms, "
         f"{s['late_frames']} late); commands: {s['commands']} received, {s['periods_with_command_frac'] * 100:.1f} % of "
-        f"periods after the first had one, frame -> command median {s['frame_to_command_ms_median']} ms; "
+        f"the periods from the first to the last had one (longest gap {s['longest_command_gap_periods']} periods), "
+        f"frame -> command median {s['frame_to_command_ms_median']} ms; "
         f"stalls {s['stalls_injected']}, corrupt frames {s['corrupt_injected']} injected"
     )
 
@@ -217,8 +219,9 @@ def add_parsers(subparsers) -> None:
         help="track a camera / stream / video live: one UDP JSON datagram per tracked frame",
         description="Capture runs on its own thread and keeps only the newest frame (frames the tracker had no "
         "time for are counted as dropped, never queued); the tracker works on the newest frame; each tracked "
-        "frame is published as one UDP datagram of JSON (README, 'Live'). A stalled stream is reopened; a "
-        "receiver that is gone costs nothing. Ctrl-C, or the end of the stream, writes the tracks and the summary.",
+        "frame is published as one UDP datagram of JSON (README, 'Live, closed-loop use'). A stalled stream is "
+        "reopened; a receiver that is gone costs nothing. Ctrl-C, or the end of the stream, writes the tracks and "
+        "the summary.",
     )
     p.add_argument(
         "source", help="camera index (0, 1, ...), an MJPEG/HTTP or RTSP URL, or a video file (played as if live)"

@@ -6,7 +6,7 @@
 
 `LiveTracker(source, ...)` is the same loop as an object (`run()`, `summary()`, `close()`); `fishjax live`
 drives it with the publisher, the status line and the files.  Per tracked frame, `Poses.message()` is
-the datagram (README, "Live"):
+the datagram (README, "Live, closed-loop use"):
 
     {"t_capture": unix s, "frame": n, "latency_ms": capture to publish, "dropped": total,
      "robots": [{"id", "head": [x, y], "body": [x, y], "tail": [x, y], "heading_rad", "score",
@@ -159,7 +159,8 @@ class LiveTracker:
     udp://HOST:PORT targets; out: tracks.csv path (a <stem>.summary.json beside it); record: a folder
     (frames.mp4 + poses.jsonl); realtime: play a video file at its frame rate; max_frames /
     max_seconds: stop after so many tracked frames / seconds; stall_s: a live source silent this long
-    is reopened; gap_full: a gap of more frames than this sends the next frame through the whole-frame path.
+    is reopened; gap_full: a gap of more frames than this (dropped, or of more than gap_full * 40 ms: a
+    stall) sends the next frame through the whole-frame path.
     """
 
     def __init__(
@@ -213,7 +214,9 @@ class LiveTracker:
         self.interrupted = False
         self.t_start = None
         self._last_seq = -1
+        self._last_t = None  # t_capture of the last frame tracked
         self._closed = False
+        self._stopping = False
         self._summary = None
 
     def _compile(self) -> dict:
@@ -248,7 +251,7 @@ class LiveTracker:
         if self.t_start is None:
             self.t_start = time.time()
             self.capture.start()
-        while not self._closed:
+        while not (self._closed or self._stopping):
             if self.max_frames is not None and self.tracked >= self.max_frames:
                 return
             if self.max_seconds is not None and time.time() - self.t_start >= self.max_seconds:
@@ -265,10 +268,11 @@ class LiveTracker:
     def step(self, grab: Grab) -> Poses:
         """Track one grabbed frame, publish and record it."""
         gap = grab.seq - self._last_seq
-        if self._last_seq >= 0 and gap > self.gap_full and self.tracker.frames:
+        late = self._last_t is not None and grab.t_capture - self._last_t > self.gap_full * 0.04
+        if self._last_seq >= 0 and (gap > self.gap_full or late) and self.tracker.frames:
             self.tracker.track.need_full = True  # robots moved more than the one-frame prediction says
             self.full_after_gap += 1
-        self._last_seq = grab.seq
+        self._last_seq, self._last_t = grab.seq, grab.t_capture
         t0 = time.perf_counter()
         res = self.tracker.step(grab.image, grab.seq, f"{grab.seq}")
         self.track_ms.append(1e3 * (time.perf_counter() - t0))
@@ -302,6 +306,10 @@ class LiveTracker:
 
             self.recorder.add(grab.image, data if data is not None else encode(poses.message()))
         return poses
+
+    def stop(self):
+        """Ask `run()` to return after the frame in hand (safe from another thread; then close())."""
+        self._stopping = True
 
     def fps(self, window_s: float = 2.0) -> float:
         """Poses per second over the last window_s."""
@@ -350,6 +358,7 @@ class LiveTracker:
             poses_per_s=round((len(t) - 1) / max(t[-1] - t[0], 1e-9), 2) if len(t) > 1 else 0.0,
             sent=self.publisher.stats["sent"],
             send_errors=self.publisher.stats["send_errors"],
+            receiver_gone=self.publisher.stats["receiver_gone"],
             datagram_bytes_max=self.publisher.stats["largest"],
             rows=self.rows,
             identities=stats["identities"],

@@ -127,6 +127,7 @@ class Commands:
         self.received = 0
         self.bad = 0
         self.arrivals = collections.deque(maxlen=100000)  # (arrival unix s, frame or None)
+        self.fresh: list[float] = []  # arrival unix s of the commands the pool has not yet applied
         self.stall_until = 0.0
         self.corrupt_frames = 0
         self.stalls_injected = 0
@@ -173,6 +174,7 @@ class Commands:
                 self.formation = msg["formation"]
             self.received += 1
             self.arrivals.append((t, msg.get("frame")))
+            self.fresh.append(t)
 
     def newest(self):
         with self.lock:
@@ -328,15 +330,13 @@ def serve(
 
     period = 1.0 / fps
     stop = stop or threading.Event()
-    truth_file = open(truth, "w") if truth else None  # noqa: SIM115  (closed below)
+    # line by line, so it can be read while serving
+    truth_file = open(truth, "w", buffering=1) if truth else None  # noqa: SIM115  (closed below)
     times = {k: [] for k in ("step", "render", "encode", "total")}
     rec = []
-    sent_at = {}  # frame -> unix s it was handed to the clients
+    sent_at = []  # per frame: unix s it was handed to the clients (NaN: held back by a stall)
     late = 0
-    periods = 0
-    periods_with_cmd = 0
-    first_cmd_period = None
-    last_received = 0
+    cmd_periods = []  # the periods a new command arrived in
     t0 = time.perf_counter()
     k = 0
     interrupted = False
@@ -352,13 +352,10 @@ def serve(
                 late += 1
             # the commands that came during the last period apply for this one
             freq, offset, formation = cmd.newest()
-            if cmd.received > last_received:
-                periods_with_cmd += 1
-                if first_cmd_period is None:
-                    first_cmd_period = k
-            if first_cmd_period is not None:
-                periods += 1
-            last_received = cmd.received
+            with cmd.lock:
+                fresh, cmd.fresh = cmd.fresh, []
+            if fresh:
+                cmd_periods.append(k)
             ta = time.perf_counter()
             act = jnp.asarray(np.stack([freq, offset], -1), jnp.float32)
             act_hist = jnp.concatenate([act[None], act_hist[:-1]], 0)
@@ -383,15 +380,19 @@ def serve(
             td = time.perf_counter()
             if not stalled:
                 hub.put(k, jpeg)
-                sent_at[k] = time.time()
-                if len(sent_at) > 2000:
-                    sent_at.pop(min(sent_at))
+            sent_at.append(float("nan") if stalled else time.time())
             times["step"].append(tb - ta)
             times["render"].append(tc - tb)
             times["encode"].append(td - tc)
             times["total"].append(td - ta)
             pose_np = np.asarray(pose)
-            r = dict(frame=k, t=round(time.time(), 6), formation=formation, contact=np.asarray(contact).tolist())
+            r = dict(
+                frame=k,
+                t=round(time.time(), 6),
+                formation=formation,
+                arrivals=[round(t, 4) for t in fresh],  # unix s of the commands applied from this period on
+                contact=np.asarray(contact).tolist(),
+            )
             fi = FORMATIONS.index(formation) if formation in FORMATIONS else None
             if errors is not None and fi is not None:
                 e_r, e_g = errors(pose, fi)
@@ -411,7 +412,12 @@ def serve(
         cmd.close()
         if truth_file is not None:
             truth_file.close()
-    lat = [1e3 * (t - sent_at[f]) for t, f in cmd.arrivals if isinstance(f, int) and f in sent_at]
+    lat = [1e3 * (t - sent_at[f]) for t, f in cmd.arrivals if isinstance(f, int) and 0 <= f < len(sent_at)]
+    lat = [v for v in lat if v == v]
+    # between the first and the last command (a controller that stopped is not a missing command)
+    span = cmd_periods[-1] - cmd_periods[0] + 1 if cmd_periods else 0
+    gaps = np.diff(cmd_periods) if len(cmd_periods) > 1 else np.zeros(0, int)
+    intervals_ms = 1e3 * np.diff([t for t, _ in cmd.arrivals])  # between consecutive commands
     med = lambda v: round(float(np.median(v)), 3) if len(v) else None  # noqa: E731
     p90 = lambda v: round(float(np.percentile(v, 90)), 3) if len(v) else None  # noqa: E731
     skip = min(25, len(times["total"]) // 2)  # the first second warms caches
@@ -430,8 +436,11 @@ def serve(
         period_work_ms_p90=p90(1e3 * np.asarray(times["total"][skip:])),
         commands=cmd.received,
         bad_commands=cmd.bad,
-        periods_after_first_command=periods,
-        periods_with_command_frac=round(periods_with_cmd / max(periods, 1), 4),
+        command_span_periods=span,
+        periods_with_command_frac=round(len(cmd_periods) / max(span, 1), 4),
+        longest_command_gap_periods=int(gaps.max()) if len(gaps) else None,
+        command_interval_ms_median=med(intervals_ms),
+        command_interval_ms_p99=round(float(np.percentile(intervals_ms, 99)), 3) if len(intervals_ms) else None,
         frame_to_command_ms_median=med(lat),
         frame_to_command_ms_p90=p90(lat),
         stalls_injected=cmd.stalls_injected,

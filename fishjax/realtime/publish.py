@@ -36,28 +36,46 @@ def _finite(x):
 
 
 class UdpPublisher:
-    """Sends each message to every target; `stats`: sent, send_errors, bytes, largest datagram."""
+    """Sends each message to every target; `stats`: sent, send_errors, receiver_gone (events), bytes,
+    largest datagram.
 
-    def __init__(self, targets=()):
+    One connected socket per target, so the OS tells of a receiver that is gone (an ICMP "port
+    unreachable" comes back as ECONNREFUSED on a later send): a target is counted gone at its first
+    refusal and back after `back_after` sends in a row without one.  A remote receiver behind a firewall
+    that drops the ICMP is not seen to go; either way nothing waits."""
+
+    def __init__(self, targets=(), back_after: int = 25):
         self.targets = [parse_udp(t) if isinstance(t, str) else tuple(t) for t in targets]
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setblocking(False)  # a full buffer drops the datagram instead of stalling the loop
-        self.stats = dict(sent=0, send_errors=0, bytes=0, largest=0)
+        self.socks = []
+        for addr in self.targets:
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            sock.connect(addr)  # resolves the host once: a bad name fails here, not in the loop
+            sock.setblocking(False)  # a full buffer drops the datagram instead of stalling the loop
+            self.socks.append(sock)
+        self.back_after = back_after
+        self._ok_run = [back_after] * len(self.targets)  # sends since the target's last refusal
+        self.stats = dict(sent=0, send_errors=0, receiver_gone=0, bytes=0, largest=0)
 
     def send(self, msg) -> bytes:
         data = msg if isinstance(msg, bytes) else encode(msg)
-        for addr in self.targets:
+        for i, sock in enumerate(self.socks):
             try:
-                self.sock.sendto(data, addr)
+                sock.send(data)
                 self.stats["sent"] += 1
                 self.stats["bytes"] += len(data)
                 self.stats["largest"] = max(self.stats["largest"], len(data))
-            except OSError:  # refused (nobody listens), unreachable, buffer full: the loop goes on
+                self._ok_run[i] += 1
+            except OSError as e:  # refused (nobody listens), unreachable, buffer full: the loop goes on
                 self.stats["send_errors"] += 1
+                if isinstance(e, ConnectionRefusedError):
+                    if self._ok_run[i] >= self.back_after:
+                        self.stats["receiver_gone"] += 1
+                    self._ok_run[i] = 0
         return data
 
     def close(self):
-        self.sock.close()
+        for sock in self.socks:
+            sock.close()
 
 
 class UdpReceiver:
