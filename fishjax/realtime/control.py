@@ -7,13 +7,15 @@
    right to left); each track's turn rate (a line fitted to its unwrapped heading over the second half,
    after the yaw lag) is matched to the offsets' (Hungarian), which ties track ids to radio ids.  With
    identify_s 0 the tracker's ids are taken as the radio ids.
-2. Control.  Every tracked frame is one control period of the formation task's controller (the baseline
-   or the PPO policy, optionally through the safety layer) on a `FormationState` fed with the tracked
-   poses, as the in-process vision loop (`formation.vision`) does: body point -> position, body->head ->
-   heading (held when the head is not seen), a robot not seen is held.  Frames skipped (dropped, a stall)
-   are periods too: the controller steps through them on held poses (by the frames' indices: the stream's
-   X-Frame stamps when it has them), and when no frame comes for two periods it steps on held poses at the
-   period's pace, so the schedule keeps to the wall clock and a command goes out every period.
+2. Control.  A clock of its own (the tracker runs on another thread) cuts the wall clock into control
+   periods from the first tracked frame on.  In each period one command goes out: at the period's first
+   new tracked frame, else at the period's end on held poses (the tracker behind, a stall).  Periods the
+   loop itself was too late for (a starved CPU) are stepped on held poses before the next, without a
+   command, so the schedule keeps to the wall clock.  Each period is one step of the formation task's
+   controller (the baseline or the PPO policy, optionally through the safety layer) on a
+   `FormationState` fed with the tracked poses, as the in-process vision loop (`formation.vision`) does:
+   body point -> position, body->head -> heading (held when the head is not seen); a robot not seen
+   is held.
 3. Commands: {"t": unix s, "period": k, "frame": stream frame, "formation": name,
    "robots": [{"id", "freq_hz", "offset_rad"}]} (the controller's action scaled as the task scales it:
    `formation.actions`), to --commands.  At the end every robot is told to rest (freq_hz 0).
@@ -25,6 +27,7 @@ The schedule is the formation evaluation's (equilateral -> isosceles right -> 30
 from __future__ import annotations
 
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -81,9 +84,10 @@ def match_turn_rates(series: dict, offsets: np.ndarray, params_world) -> tuple[d
     return {int(tids[r]): int(c) for r, c in zip(rows, cols)}, rates
 
 
-def _state0(params, pose):
-    """A FormationState at t 0 with every observation at the poses (R, 3) measured; its world is a
-    placeholder (the controller reads only what it observes)."""
+def make_start(params):
+    """jitted start(pose (R, 3)) -> a FormationState at t 0 with every observation at the poses measured
+    (pool metres, rad); its world is a placeholder (the controller reads only what it observes).  Jitted
+    so the first control period, in the loop, does not wait for eager array code."""
     import jax
     import jax.numpy as jnp
 
@@ -92,26 +96,31 @@ def _state0(params, pose):
     from fishjax.formation.geometry import best_assignment, circle_geometry
     from fishjax.formation.types import HIST, VHIST
 
-    _, st = E.reset(jax.random.key(0), params)
-    pose = jnp.asarray(pose, jnp.float32)
     w = params.world
     speed = min(w.k_speed * IDENTIFY_FREQ_HZ * AMP_RAD, w.max_speed_mps)
-    st = st.replace(
-        obs_pose=pose,
-        obs_hist=jnp.tile(pose[None], (VHIST, 1, 1)),
-        pose_hist=jnp.tile(pose[None], (HIST, 1, 1)),
-        vel_est=jnp.zeros_like(st.vel_est),
-        model_speed=jnp.full_like(st.model_speed, speed),
-        drift_est=jnp.zeros_like(st.drift_est),
-    )
-    geo = circle_geometry(pose, params)
-    return st.replace(assign=best_assignment(geo, st.formation[0], st.assign, params.replace(assign_margin=0.0)))
+
+    @jax.jit
+    def start(pose):
+        _, st = E.reset(jax.random.key(0), params)
+        pose = jnp.asarray(pose, jnp.float32)
+        st = st.replace(
+            obs_pose=pose,
+            obs_hist=jnp.tile(pose[None], (VHIST, 1, 1)),
+            pose_hist=jnp.tile(pose[None], (HIST, 1, 1)),
+            vel_est=jnp.zeros_like(st.vel_est),
+            model_speed=jnp.full_like(st.model_speed, speed),
+            drift_est=jnp.zeros_like(st.drift_est),
+        )
+        geo = circle_geometry(pose, params)
+        return st.replace(assign=best_assignment(geo, st.formation[0], st.assign, params.replace(assign_margin=0.0)))
+
+    return start
 
 
 def make_tick(act, ctrl, params):
-    """jitted tick(state, a_prev (R, 2), seen_pose (R, 3), seen (R,), key) -> (state, obs, a (R, 2)):
-    one control period: the last command recorded, the period's measurement (held where not seen, the
-    heading held where NaN), the controller's next command."""
+    """jitted tick(state, a_prev (R, 2), seen_pose (R, 3), seen (R,), key) -> (state, a (R, 2)): one
+    control period: the last command recorded, the period's measurement (held where not seen, the
+    heading held where NaN) and the controller's next command.  And first(state, key) -> a (R, 2)."""
     import jax
     import jax.numpy as jnp
 
@@ -124,7 +133,7 @@ def make_tick(act, ctrl, params):
         seen_pose = jnp.where(seen[:, None], seen_pose.at[:, 2].set(h), state.obs_pose)
         new = E.apply_measurement(state, new, seen_pose, ~seen, a_prev, params)
         obs = E.observe(new, params)
-        return new, obs, jnp.clip(act(key, obs, new, params, ctrl), -1.0, 1.0)
+        return new, jnp.clip(act(key, obs, new, params, ctrl), -1.0, 1.0)
 
     @jax.jit
     def first(state, key):
@@ -211,9 +220,19 @@ def run_formation(
     tick, first = make_tick(act, ctrl, params)
     sender = UdpPublisher([commands])
     t_c0 = time.perf_counter()
-    st_dummy = _state0(params, np.zeros((robots, 3)))
-    a0 = first(st_dummy, jax.random.key(0))
-    jax.block_until_ready(tick(st_dummy, a0, jnp.zeros((robots, 3)), jnp.ones(robots, bool), jax.random.key(1)))
+    start = make_start(params)
+    phase_of = jax.jit(phase_index)  # eager, its first call in the loop would compile op by op
+    # warm up on arguments made as the loop makes them (a split key, arrays from numpy): any other
+    # kind of argument has the first period in the loop compile again (~40 ms each here)
+    k_warm = jax.random.split(jax.random.key(0))[1]
+    st_dummy = start(np.zeros((robots, 3), np.float32))
+    a0 = first(st_dummy, k_warm)
+    int(phase_of(st_dummy))
+    for _ in range(2):
+        st_dummy, a0 = tick(
+            st_dummy, a0, jnp.asarray(np.zeros((robots, 3), np.float32)), jnp.asarray(np.ones(robots, bool)), k_warm
+        )
+    jax.block_until_ready(a0)
     control_compile_s = time.perf_counter() - t_c0
 
     lt = LiveTracker(source, robots=robots, calib=calib, tracker=tracker, checkpoint=checkpoint, publish=publish)
@@ -222,6 +241,9 @@ def run_formation(
         f"formation run: tracker compiled in {lt.compile_s.get('total_s', 0):.1f} s, controller in "
         f"{control_compile_s:.1f} s; {name}{' + safety' if safety else ''}; commands -> {commands}"
     )
+    newest = _Newest()
+    tracking = threading.Thread(target=newest.feed, args=(lt,), name="fishjax-track", daemon=True)
+    tracking.start()
     offsets = identify_offsets(robots)
     series: dict = {}
     id_map: dict = {} if identify_s > 0 else {i: i for i in range(robots)}
@@ -229,35 +251,56 @@ def run_formation(
     rates: dict = {}
     state = a = None
     k = 0  # control periods run
-    ctrl_frame = None  # the stream frame the controller state stands at
-    last_tick = None
     per_period = []
-    held_ticks = watchdog_ticks = 0
-    tick_ms = []
+    held = missed = 0
+    tick_ms, cmd_latency_ms = [], []
     t_ident = None
     key = jax.random.key(0)
     interrupted = False
     status_t = 0.0
+    origin = None  # monotonic s where period window 0 starts
+    w_last = -1  # the last window a command went out in
+    seen_seq = -1  # the newest tracked frame used
 
-    def send(a_cmd, frame):
+    def send(a_cmd, frame, poses):
         f, o = to_command(a_cmd)
-        formation = E.FORMATIONS[int(phase_index(state))] if state is not None else None
+        formation = E.FORMATIONS[int(phase_of(state))] if state is not None else None
         sender.send(command_message(f, o, k, frame, formation))
+        if poses is not None:
+            cmd_latency_ms.append(1e3 * (time.time() - poses.t_capture))
 
     try:
-        for poses in lt.run(idle_s=dt):
-            now = time.time()
+        while k < n_periods:
             if stop is not None and stop.is_set():
                 break
-            if state is None:  # identification, then the first control state
+            if origin is None:  # the clock starts at the first tracked frame
+                poses = newest.wait(seen_seq, 0.5)
                 if poses is None:
+                    if newest.ended:
+                        break
                     continue
-                if t_ident is None:
-                    t_ident = now
-                if not identified and now - t_ident < identify_s:
-                    for r in poses.robots:
-                        if r["heading_rad"] is not None and r["score"] > 0:
-                            series.setdefault(r["id"], []).append((poses.t_capture, r["heading_rad"]))
+                origin = time.monotonic() - 0.5 * dt  # frames arrive mid-window
+                w = 0
+            else:
+                w = max(w_last + 1, int((time.monotonic() - origin) // dt))
+                end = origin + (w + 1) * dt
+                # the window's command goes out on its first new frame, else at its end on held poses
+                poses = newest.wait(seen_seq, max(end - time.monotonic(), 0.0))
+                if poses is None and newest.ended:
+                    break
+                if poses is None and time.monotonic() < end:
+                    continue
+            skipped, w_last = w - w_last - 1, w  # windows the loop itself was too late for
+            if poses is not None:
+                seen_seq = poses.frame
+            if state is None:  # identification, then the first control state
+                if poses is not None and t_ident is None:
+                    t_ident = poses.t_capture
+                if not identified and (poses is None or poses.t_capture - t_ident < identify_s):
+                    if poses is not None:
+                        for r in poses.robots:
+                            if r["heading_rad"] is not None and r["score"] > 0:
+                                series.setdefault(r["id"], []).append((poses.t_capture, r["heading_rad"]))
                     sender.send(command_message(np.full(robots, IDENTIFY_FREQ_HZ), offsets, -1, None, None))
                     continue
                 if not identified:
@@ -269,63 +312,57 @@ def run_formation(
                     identified = True
                     rounded = {t: round(v, 2) for t, v in rates.items()}
                     log(f"identified: track id -> robot id {id_map}; turn rates {rounded} rad/s")
-                pose, seen = _measure(poses, id_map, robots)
-                if not seen.all():
-                    continue  # wait until every robot is seen once
+                pose, seen = (None, None) if poses is None else _measure(poses, id_map, robots)
+                if seen is None or not seen.all():  # every robot must be seen once; they swim on meanwhile
+                    sender.send(command_message(np.full(robots, IDENTIFY_FREQ_HZ), offsets, -1, None, None))
+                    continue
                 pose[:, 2] = np.where(np.isnan(pose[:, 2]), 0.0, pose[:, 2])
-                state = _state0(params, pose)
+                state = start(pose.astype(np.float32))
                 key, k_act = jax.random.split(key)
                 a = first(state, k_act)
-                ctrl_frame = _frame_of(poses)
-                send(a, ctrl_frame)
-                last_tick = time.monotonic()
+                send(a, _frame_of(poses), poses)
                 continue
-            if poses is None:  # no frame for a period: step on held poses at the period's pace
-                if time.monotonic() - last_tick < 2 * dt:
-                    continue
-                steps, frame, pose, seen = 1, None, np.zeros((robots, 3), np.float32), np.zeros(robots, bool)
-                watchdog_ticks += 1
+            t0 = time.perf_counter()
+            no_pose, not_seen = np.zeros((robots, 3), np.float32), np.zeros(robots, bool)
+            for _ in range(min(skipped, n_periods - k - 1)):  # the schedule keeps to the wall clock
+                key, k_act = jax.random.split(key)
+                state, a = tick(state, a, jnp.asarray(no_pose), jnp.asarray(not_seen), k_act)
+                k += 1
+                missed += 1
+            if poses is None:  # no new frame in this window (the tracker behind, a stall): held poses
+                frame, pose, seen = None, no_pose, not_seen
+                held += 1
             else:
                 frame = _frame_of(poses)
-                steps = max(1, min(frame - ctrl_frame, 50))
                 pose, seen = _measure(poses, id_map, robots)
-            t0 = time.perf_counter()
-            for s in range(steps):
-                meas = s == steps - 1
-                key, k_act = jax.random.split(key)
-                state, _, a_new = tick(
-                    state, a, jnp.asarray(pose if meas else np.zeros_like(pose)), jnp.asarray(seen & meas), k_act
-                )
-                a = a_new
-                k += 1
-            held_ticks += steps - 1
-            ctrl_frame = frame if frame is not None else ctrl_frame + 1
-            send(a, frame)
+            key, k_act = jax.random.split(key)
+            state, a = tick(state, a, jnp.asarray(pose), jnp.asarray(seen), k_act)
+            k += 1
+            send(a, frame, poses)
             a_np = np.asarray(a)
             tick_ms.append(1e3 * (time.perf_counter() - t0))
-            last_tick = time.monotonic()
             per_period.append(
                 dict(
                     period=k,
                     frame=frame,
-                    t=round(now, 4),
+                    t=round(time.time(), 4),
                     seen=int(seen.sum()),
                     latency_ms=None if poses is None else round(poses.latency_ms, 2),
-                    phase=int(phase_index(state)),
+                    phase=int(phase_of(state)),
                     action=np.round(a_np, 4).tolist(),
                     obs_pose=np.round(np.asarray(state.obs_pose), 4).tolist(),
                 )
             )
             if not quiet and time.monotonic() - status_t > 5.0:
                 status_t = time.monotonic()
-                log(f"period {k}/{n_periods}: {E.FORMATIONS[int(phase_index(state))]}; " + lt.status())
-            if k >= n_periods:
-                break
+                log(f"period {k}/{n_periods}: {E.FORMATIONS[int(phase_of(state))]}; " + lt.status())
     except KeyboardInterrupt:
         interrupted = True
     finally:
         # every robot rests: a loop that stops must not leave them swimming on its last command
         sender.send(command_message(np.zeros(robots), np.zeros(robots), k, None, None))
+        lt.stop()
+        tracking.join(timeout=10.0)
         live_summary = lt.close()
     summary = dict(
         controller=name,
@@ -334,8 +371,13 @@ def run_formation(
         schedule_periods=n_periods,
         commands_sent=sender.stats["sent"],
         command_send_errors=sender.stats["send_errors"],
-        held_periods=held_ticks,
-        watchdog_periods=watchdog_ticks,
+        command_receiver_gone=sender.stats["receiver_gone"],
+        held_periods=held,
+        missed_periods=missed,
+        measured_periods=k - held - missed,
+        capture_to_command_ms_median=round(float(np.median(cmd_latency_ms)), 2) if cmd_latency_ms else None,
+        capture_to_command_ms_p90=round(float(np.percentile(cmd_latency_ms, 90)), 2) if cmd_latency_ms else None,
+        tracking_error=newest.error,
         tick_ms_median=round(float(np.median(tick_ms)), 3) if tick_ms else None,
         id_map={str(t): r for t, r in id_map.items()},
         turn_rates={str(t): round(v, 3) for t, v in rates.items()},
@@ -350,6 +392,37 @@ def run_formation(
     return summary
 
 
+class _Newest:
+    """The newest Poses of a LiveTracker run on another thread (the control clock must not wait for
+    the tracker)."""
+
+    def __init__(self):
+        self.cond = threading.Condition()
+        self.poses = None
+        self.ended = False
+        self.error = None
+
+    def feed(self, lt):
+        try:
+            for p in lt.run():
+                with self.cond:
+                    self.poses = p
+                    self.cond.notify_all()
+        except Exception as e:  # noqa: BLE001  (reported in the summary, the loop ends)
+            self.error = f"{type(e).__name__}: {e}"
+        finally:
+            with self.cond:
+                self.ended = True
+                self.cond.notify_all()
+
+    def wait(self, after: int, timeout_s: float):
+        """The newest poses with frame > after, waiting up to timeout_s; None if none came."""
+        with self.cond:
+            self.cond.wait_for(lambda: (self.poses is not None and self.poses.frame > after) or self.ended, timeout_s)
+            p = self.poses
+            return p if p is not None and p.frame > after else None
+
+
 def _frame_of(poses) -> int:
     """The stream's frame index (X-Frame stamp), else the capture count."""
     if poses.stamp and "frame" in poses.stamp:
@@ -360,9 +433,10 @@ def _frame_of(poses) -> int:
 def format_summary(s: dict) -> str:
     lv = s["live"]
     return (
-        f"{s['periods']} of {s['schedule_periods']} control periods ({s['held_periods']} on held poses after skipped "
-        f"frames, {s['watchdog_periods']} with no frame); {s['commands_sent']} commands sent "
-        f"({s['command_send_errors']} send errors); ids {s['id_map']}; tick {s['tick_ms_median']} ms median\n"
+        f"{s['periods']} of {s['schedule_periods']} control periods ({s['held_periods']} without a new frame, on "
+        f"held poses; {s['missed_periods']} the loop was too late for); {s['commands_sent']} commands sent "
+        f"({s['command_send_errors']} send errors); capture -> command median {s['capture_to_command_ms_median']} ms; "
+        f"ids {s['id_map']}; tick {s['tick_ms_median']} ms median\n"
         f"live: {lv['frames_tracked']} of {lv['frames_captured']} frames tracked, {lv['dropped']} dropped, "
         f"{lv['corrupt']} corrupt, {lv['stalls']} stalls; latency median {lv['latency_ms_median']} ms, "
         f"p90 {lv['latency_ms_p90']} ms"
