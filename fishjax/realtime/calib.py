@@ -39,7 +39,9 @@ class Calibration:
         m = np.array([[0, 0], [w, 0], [w, h], [0, h]], np.float64)
         a = np.asarray(_polygon_area(c))
         if abs(a) < 100.0:
-            raise ValueError(f"corners {c.tolist()}: they span {abs(a):.0f} px^2, not a pool")
+            raise ValueError(
+                f"corners {c.tolist()}: they span {abs(a):.0f} px^2: not a pool, or not in the order {CORNER_ORDER}"
+            )
         import cv2
 
         hm = cv2.getPerspectiveTransform(m.astype(np.float32), c.astype(np.float32)).astype(np.float64)
@@ -148,7 +150,13 @@ def find_corners(image: np.ndarray, wall_band_m: float = 0.085, pool_wh_m=(3.0, 
     import cv2
 
     hsv = cv2.cvtColor(cv2.GaussianBlur(image, (5, 5), 0), cv2.COLOR_BGR2HSV)
-    water = cv2.inRange(hsv, (95, 90, 40), (130, 255, 255))
+    # the water is the saturated part of what is blue: the wall band, blue-grey, is less saturated (S ~85
+    # rendered, ~50 real, against 140-200), so the saturation threshold is Otsu's over the blue pixels
+    blue = cv2.inRange(hsv, (95, 0, 40), (130, 255, 255))
+    if cv2.countNonZero(blue) < 0.2 * image.shape[0] * image.shape[1]:
+        raise ValueError("no water (a large blue region) in the frame")
+    s_thr, _ = cv2.threshold(hsv[..., 1][blue > 0].reshape(-1, 1), 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    water = cv2.inRange(hsv, (95, max(90, int(s_thr)), 40), (130, 255, 255))
     water = cv2.morphologyEx(water, cv2.MORPH_CLOSE, np.ones((25, 25), np.uint8))  # robots, glints, divider
     contours, _ = cv2.findContours(water, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     if not contours:
