@@ -207,6 +207,7 @@ def run_formation(
     from fishjax.formation.geometry import phase_index
     from fishjax.realtime.loop import LiveTracker
     from fishjax.realtime.publish import UdpPublisher
+    from fishjax.runtime import stop_requested
 
     name = controller
     if robots != 3:
@@ -272,6 +273,9 @@ def run_formation(
     try:
         while k < n_periods:
             if stop is not None and stop.is_set():
+                break
+            if stop_requested():  # a Ctrl-C Python dropped (it landed in a gc callback)
+                interrupted = True
                 break
             if origin is None:  # the clock starts at the first tracked frame
                 poses = newest.wait(seen_seq, 0.5)

@@ -248,10 +248,15 @@ class LiveTracker:
     def run(self, idle_s: float | None = None):
         """Yield a `Poses` per tracked frame until the stream ends, max_frames / max_seconds, or close();
         with idle_s, also None whenever no frame came for idle_s (a caller with a clock of its own)."""
+        from fishjax.runtime import stop_requested
+
         if self.t_start is None:
             self.t_start = time.time()
             self.capture.start()
         while not (self._closed or self._stopping):
+            if stop_requested():  # a Ctrl-C Python dropped (it landed in a gc callback) still ends the run
+                self.interrupted = True
+                return
             if self.max_frames is not None and self.tracked >= self.max_frames:
                 return
             if self.max_seconds is not None and time.time() - self.t_start >= self.max_seconds:

@@ -304,6 +304,7 @@ def serve(
     from fishjax.formation.types import FORMATIONS, HIST
     from fishjax.render import scene as sc
     from fishjax.render.camera import Camera
+    from fishjax.runtime import stop_requested
 
     if robots < 1:
         raise ValueError(f"--robots must be >= 1, got {robots}")
@@ -343,6 +344,9 @@ def serve(
     try:
         while not stop.is_set():
             if duration_s is not None and k * period >= duration_s:
+                break
+            if stop_requested():  # a Ctrl-C Python dropped (it landed in a gc callback)
+                interrupted = True
                 break
             deadline = t0 + k * period
             now = time.perf_counter()
