@@ -20,7 +20,7 @@ def warnings_to_stderr() -> None:
 def default_refine(args):
     """--refine / --no-refine as given; unsaid, no refiner.  The bundled refiner was trained on the
     prototype-looking synthetic robots the bundled TAB no longer is: on the real samples it moves the
-    parts TAB places well back towards where those robots had them (AP 0.588 -> 0.323,
+    parts TAB places well back towards where those robots had them (stage 14: AP 0.588 -> 0.323,
     experiments/real/README.md), so it runs only when asked."""
     return args.refine if args.refine is not None else False
 

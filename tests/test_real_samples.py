@@ -15,8 +15,8 @@ REAL = Path(__file__).resolve().parents[1].parent / "shared" / "real" / "samples
 
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(not REAL.exists(), reason=f"no {REAL} beside the repository")]
 
-# Floors under the bundled weights' scores on the samples: AP 0.588, AP50 0.942, PCK@5 0.908, body / tail
-# -2.0 / -0.3 px along the axis (experiments/real/results/diagnosis_tab_realistic_norefine.json).
+# Floors under the bundled weights' scores on the samples: AP 0.602, AP50 0.942, PCK@5 0.908, body / tail
+# -1.5 / 0.0 px along the axis (experiments/real/results/diagnosis_tab_realistic_more.json).
 FLOORS = {"AP": 0.50, "AP50": 0.90, "PCK5": 0.85}
 MAX_ALONG_PX = 3.0  # median along-axis offset of body and tail
 

@@ -18,7 +18,9 @@ The steps (STAGES below holds every stage's settings; `--dry-run` prints the com
    2000-step schedule again from the previous stage, each in a data order of its own.
 5. Stage 14: stage 13 on 4000 stills of the renderer that draws robots as the real ones measure
    (W/data/synth_real200, seed 200, with 150 validation stills; experiments/real/tab_realistic.py).
-6. W/tab.msgpack = stage 14's weights; the recipe says whether its bytes equal the bundled file's.
+6. Stage 15: stage 14 for 2400 more steps at lr 3e-4 on 8000 new stills of that renderer
+   (W/data/synth_real201, seed 201; experiments/real/tab_realistic_more.py).
+7. W/tab.msgpack = stage 15's weights; the recipe says whether its bytes equal the bundled file's.
 (Stages 6-8 were measured and not bundled, hence the numbering; experiments/tab/README.md.)
 
 Every stage is a `fishjax.tab.train.train_and_evaluate` run in W/runs/stageNN, which checkpoints
@@ -30,9 +32,9 @@ most of it compiling each stage's step).
 
 Time here (2-core CPU; from the training logs in experiments/tab/results/logs/cpu_*.jsonl, which
 ran under these configs' former names): stage 1 2 h 00 min, 2 1 h 36, 3 1 h 14, 4 1 h 15, 5 46 min,
-9 27 min, 10-13 28-29 min each, 14 89 min: ~10 h 40 min of training, most of it beside other jobs.
-Result (experiments/real/README.md): on the four real samples AP 0.588, AP50 0.942, PCK@5 0.908; on
-300 unseen stills of seed 7 of the current renderer AP 0.796.  Stage 13, on the stills of its own
+9 27 min, 10-13 28-29 min each, 14 89 min, 15 ~60 min: ~11 h 40 min of training, most of it beside
+other jobs.  Result (experiments/real/README.md): on the four real samples AP 0.602, AP50 0.942,
+PCK@5 0.908; on 300 unseen stills of seed 7 of the current renderer AP 0.807.  Stage 13, on the stills of its own
 renderer (experiments/tab/README.md; results/eval_cpu_skips4_more4.json): AP 0.962, AP50 0.990.
 
 Two things differ from the runs as they were made, neither in what was trained: stage 1 was run in
@@ -47,8 +49,8 @@ Regenerated with the current code, seed 100's 3000 stills give stage 1's nine an
 The datasets are what `fishjax synth` makes with the code that runs the recipe.  Stages 1-13 were
 trained on the renderer and camera of commit 5d2a7d7; commit 442c37d changed both (robots drawn as
 the real ones measure, camera scale 0.85-1.06x instead of 0.97-1.03x), and stage 14 was trained on
-that.  `--code DIR` runs the steps of stages 1-13 with the fishjax of another checkout (stage 14 and
-its set always run with this one's, `REALISTIC`), so this rebuilds the bundled recipe as it was made:
+that and stage 15 on.  `--code DIR` runs the steps of stages 1-13 with the fishjax of another
+checkout (stages 14-15 and their sets always run with this one's, `REALISTIC`), so this rebuilds the bundled recipe as it was made:
 
     mkdir ../fishjax-5d2a7d7 && git archive 5d2a7d7 fishjax | tar -x -C ../fishjax-5d2a7d7
     python experiments/tab/bundled.py --workdir W --code ../fishjax-5d2a7d7
@@ -79,6 +81,7 @@ SYNTH = {
     "synth_tab106": (106, 3000, 0),
     "synth_tab107": (107, 3000, 0),
     "synth_real200": (200, 4000, 150),
+    "synth_real201": (201, 8000, 150),
 }
 # name -> the datasets whose touching stills are added to all of synth_tab's
 TOUCHING = {
@@ -161,10 +164,22 @@ STAGES = {
     "stage13": dict(_LATE, init="stage12", seed=13),
     # The robots drawn as the real ones measure (commit 442c37d); experiments/real/tab_realistic.py.
     "stage14": dict(_LATE, data="synth_real200", init="stage13", seed=27),
+    # 2400 more steps on 8000 new stills at a lower lr; experiments/real/tab_realistic_more.py.
+    "stage15": dict(
+        _LATE,
+        data="synth_real201",
+        init="stage14",
+        steps=2400,
+        lr=3e-4,
+        warmup_steps=50,
+        decay_steps=(1700, 2100),
+        eval_every=800,
+        seed=28,
+    ),
 }
-FINAL = "stage14"
+FINAL = "stage15"
 # Made with this checkout's renderer even under `--code` (stages 1-13 were trained on 5d2a7d7's).
-REALISTIC = {"synth_real200", "stage14"}
+REALISTIC = {"synth_real200", "synth_real201", "stage14", "stage15"}
 TINY = dict(images=24, test_images=8, steps=2)  # --tiny: a check of the recipe, not a model
 
 
@@ -186,7 +201,11 @@ def stage_config(name: str, workdir: Path, tiny: bool = False):
     loss = LossConfig(w_heatmap_peak=s.pop("w_heatmap_peak", 0.0))
     data, init = s.pop("data"), s.pop("init")
     cfg = TrainConfig(
-        model=model, loss=loss, data=str(workdir / "data" / data), init_from=weights_of(workdir, init), **COMMON, **s
+        model=model,
+        loss=loss,
+        data=str(workdir / "data" / data),
+        init_from=weights_of(workdir, init),
+        **{**COMMON, **s},
     )
     if tiny:
         cfg = cfg.replace(
