@@ -6,6 +6,7 @@ Each subcommand parses its arguments and calls one function that tests call dire
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 
@@ -420,6 +421,9 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:  # Ctrl-C outside the loops that handle it (start-up, the last lines): no traceback
         print(f"fishjax {args.command}: stopped (Ctrl-C)", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `fishjax eval track ... | head`: the reader has what it wanted, no traceback
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # nothing left to flush at exit
+        return 141
 
 
 if __name__ == "__main__":

@@ -123,6 +123,16 @@ def test_console_script_help():
     assert "--train-images" in out.stdout and "--robots" in out.stdout
 
 
+def test_a_reader_that_closes_the_pipe_costs_no_traceback(dataset):
+    """`fishjax check D | head -1`: stdout closed before the report is written."""
+    p = subprocess.Popen(
+        [sys.executable, "-m", "fishjax", "check", str(dataset)], stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
+    p.stdout.close()
+    err = p.stderr.read().decode()
+    assert p.wait() == 141 and "Traceback" not in err, err
+
+
 def test_check_reports_a_corrupt_image_and_goes_on(dataset, tmp_path, capsys):
     import shutil
 
