@@ -98,15 +98,28 @@ class Detector(Protocol):
         ...
 
 
-def dedupe(det: Detections, radius_px: float, max_keep: int = 64) -> Detections:
-    """One detection per robot: of detections whose body points lie within `radius_px`, keep the
-    untruncated one with the highest score (robots seen by several crops); at most `max_keep`
-    (the best), so a badly trained network's hundreds of candidates cost nothing downstream."""
+def dedupe(det: Detections, radius_px: float, max_keep: int = 64, ends_px: float | None = None) -> Detections:
+    """One detection per robot: of detections whose body points lie within `radius_px` and whose
+    ends agree (each end seen in both within `ends_px`, default 2 radius_px, head to head and tail
+    to tail or head to tail and tail to head), keep the untruncated one with the highest score
+    (a robot seen by several crops); at most `max_keep` (the best), so a badly trained network's
+    hundreds of candidates cost nothing downstream.  Two robots crossing, one over the other, have
+    their bodies at one point and their ends apart: both are kept."""
     if len(det) < 2:
         return det
+    ends_px = 2 * radius_px if ends_px is None else ends_px
     order = np.lexsort((-det.score, det.truncated))  # untruncated first, then by score
-    body = det.kps[order, 1, :2]
+    kps = det.kps[order]
+    body = kps[:, 1, :2]
     near = np.linalg.norm(body[:, None] - body[None], axis=-1) <= radius_px  # (D, D), in order
+    ends, seen = kps[:, [0, 2], :2], kps[:, [0, 2], 2] > 0  # (D, 2, 2), (D, 2)
+
+    def agree(b):  # (D, D): every end seen in both detections within ends_px, b's ends in order b
+        d = np.linalg.norm(ends[:, None] - ends[None][:, :, b], axis=-1)  # (D, D, 2)
+        both = seen[:, None] & seen[None][:, :, b]
+        return np.all(~both | (d <= ends_px), axis=-1)
+
+    near &= agree([0, 1]) | agree([1, 0])
     alive = np.ones(len(order), bool)
     keep: list[int] = []
     for i in range(len(order)):
