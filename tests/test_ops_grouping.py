@@ -405,7 +405,30 @@ def test_length_gates_follow_the_robot_length():
     found = parse(big, boxes, **limb_length_bounds(1.6 * ROBOT_LENGTH_PX))
     assert len(found) == 2 and errors(found, big).max() < 0.3
     assert errors(clip_head_length(found, robot_length=1.6 * ROBOT_LENGTH_PX), big).max() < 0.3
-    assert errors(clip_head_length(found), big).max() > 10
+    assert errors(clip_head_length(found, robot_length=ROBOT_LENGTH_PX), big).max() > 10
+
+
+def test_clip_head_length_holds_heads_to_the_frames_own_head_length():
+    """Four robots seen 0.85x smaller, one head pulled 3 px towards its body: held at the frame's
+    median head length, only that head moves, back onto its true place's range; a length fixed
+    for the weights' robots would push every head out.  Two robots are too few to measure: left."""
+    k = 0.85
+    truth = []
+    for head, angle in (((40, 60), 10.0), ((260, 200), 190.0), ((100, 300), 80.0), ((400, 100), -30.0)):
+        r = robot(head, angle, 20.0)
+        r[:, :2] = r[0, :2] + k * (r[:, :2] - r[0, :2])
+        truth.append(r)
+    pulled = [t.copy() for t in truth]
+    u = (pulled[1][1, :2] - pulled[1][0, :2]) / (k * L_HB)
+    pulled[1][0, :2] += 3.0 * u
+    robots = [{"keypoints": r.copy(), "score": 0.5} for r in pulled]
+    out = clip_head_length(robots)
+    for i in (0, 2, 3):
+        assert np.array_equal(out[i]["keypoints"], truth[i])
+    back = np.linalg.norm(out[1]["keypoints"][0, :2] - out[1]["keypoints"][1, :2])
+    assert np.isclose(back, HEAD_LENGTH_RANGE[0] * k * L_HB)
+    assert errors(clip_head_length(robots, robot_length=ROBOT_LENGTH_PX), truth).max() > 0.9
+    assert all(np.array_equal(a["keypoints"], b) for a, b in zip(clip_head_length(robots[:2]), pulled[:2]))
 
 
 def test_fit_robot_length_reads_the_rigid_head():

@@ -100,6 +100,33 @@ def test_heading_swaps_counts_rows_runs_and_late_swaps():
     assert heading_swaps([(hidden_tail, _robot(0, 0)[::-1])], [(0, 1)], {1: 0})["swapped_rows"] == 0
 
 
+def test_eval_track_median_and_rmse_of_known_offsets(video, tmp_path):
+    """Tracks = the labels with every part moved 2 px right and one robot's head 40 px off in one
+    frame: the medians are 2 px, the head RMSE carries the one far head, identities are perfect."""
+    import csv
+
+    from fishjax.data.coco import load_coco, video_frames
+    from fishjax.track.evaluate import evaluate_tracks
+
+    frames = video_frames(load_coco(video))
+    out = tmp_path / "shifted.csv"
+    with out.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["frame", "file_name", "track_id", "head_x", "head_y", "body_x", "body_y", "tail_x", "tail_y"])
+        for i, s in enumerate(frames):
+            for kps, tid in zip(s.keypoints, s.track_ids, strict=True):
+                xy = kps[:, :2] + [2.0, 0.0]
+                if i == 5 and tid == s.track_ids[0]:
+                    xy[0, 0] += 38.0  # this head 40 px off
+                w.writerow([i, s.file_name, int(tid), *np.ravel(xy)])
+    r = evaluate_tracks(video, out)
+    assert (r["mota"], r["idf1"], r["id_switches"]) == (1.0, 1.0, 0)
+    assert r["median_head"] == pytest.approx(2.0) and r["median_body"] == pytest.approx(2.0)
+    assert r["median_tail"] == pytest.approx(2.0) and r["rmse_body"] == pytest.approx(2.0)
+    n_heads = sum(int((s.keypoints[:, 0, 2] > 0).sum()) for s in frames)
+    assert r["rmse_head"] == pytest.approx(np.sqrt((4.0 * (n_heads - 1) + 1600.0) / n_heads))
+
+
 def test_sanitize_hides_impossible_parts():
     from fishjax.track.tracker import sanitize
 
@@ -716,7 +743,7 @@ def test_track_and_eval_commands(video, tiny_tab, tmp_path, capsys):
     code, stdout, err = _cli(capsys, "eval", "track", "--gt", video, "--tracks", out, "--json")
     assert code == 0, err
     r = json.loads(stdout)
-    assert {"mota", "idf1", "id_switches", "rmse_head", "rmse_body", "rmse_tail", "roi_share"} <= set(r)
+    assert {"mota", "idf1", "id_switches", "rmse_head", "rmse_body", "rmse_tail", "median_body", "roi_share"} <= set(r)
     code, _, err = _cli(capsys, "track", tmp_path / "missing.avi", "--out", out, "--quiet")
     assert code == 2 and "error" in err
     # --robot-length: the length is read against the source's frames; a robot far off the weights' refused.

@@ -39,7 +39,9 @@ def row(name: str, what: str) -> str | None:
 
 
 def main() -> int:
-    print("| video | MOTA | IDF1 | ID sw | RMSE head / body / tail px | reversed rows (after 1 s) | longest run | file |")
+    print(
+        "| video | MOTA | IDF1 | ID sw | RMSE head / body / tail px | reversed rows (after 1 s) | longest run | file |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     for name, what in VIDEOS:
         line = row(name, what)

@@ -100,7 +100,7 @@ MIN_LIMB_PX = limb_length_bounds()["min_lengths"]  # (17.5, 14.3)
 # The head is rigid: on the synthetic validation stills (seed 100, 776 robots) head->body is
 # 0.98-1.04x its typical length LIMB_FRACTIONS[0] x ROBOT_LENGTH_PX (0.5 and 99.5 percentiles; robots
 # differ a little in apparent size between scenes, in one video it is 0.999x throughout). A parsed
-# head is held to a slightly wider range (:func:`clip_head_length`).
+# head is held to a slightly wider range of its frame's typical head length (:func:`clip_head_length`).
 HEAD_LENGTH_RANGE = (0.96, 1.06)
 
 
@@ -450,33 +450,47 @@ def fill_missing_parts(
 
 def clip_head_length(
     robots: list[dict],
-    robot_length: float = ROBOT_LENGTH_PX,
+    robot_length: float | None = None,
     length_range: tuple[float, float] = HEAD_LENGTH_RANGE,
+    min_robots: int = 3,
 ) -> list[dict]:
     """Hold each robot's head within the rigid head's length of its body point.
 
     Where a robot touches another, its head peak often sits short of the true snout, pulled
     towards the body (synthetic validation stills: heads within 6 px of another robot's midline
     have a 5.6 px median error, ~2 px of it along the head's own axis). Such a head is moved along
-    the body->head direction to the nearest length in ``length_range x LIMB_FRACTIONS[0] x
-    robot_length``; a head already in range is left exactly as it is, and so is a robot without
-    a body or a head. Tails are not touched: the body->tail chord shortens with the bend, and
-    holding it (0.88-1.035x) raised the tracked tails' error on a video.
+    the body->head direction to the nearest length in ``length_range x`` the typical head length;
+    a head already in range is left exactly as it is, and so is a robot without a body or a head.
+    Tails are not touched: the body->tail chord shortens with the bend, and holding it
+    (0.88-1.035x) raised the tracked tails' error on a video.
+
+    The typical head length is the median head->body distance of the robots given (one frame's),
+    when at least ``min_robots`` have both: every robot of a frame is seen at the same camera scale,
+    and that scale varies between recordings. With fewer, nothing is moved. ``robot_length`` given
+    instead fixes it at ``LIMB_FRACTIONS[0] x robot_length``. (A fixed length from the weights
+    pushed the heads of robots seen 0.85x smaller 2 px out: the current renderer's validation
+    stills, seed 201, AP 0.761 with it, 0.880 without the hold, 0.884 with the frame's length.)
 
     Args:
       robots: dicts with "keypoints" (3, 3) [x, y, score] in input px (NaN for a missing part).
     Returns:
       The robots, with new "keypoints" arrays (scores unchanged).
     """
-    typical = LIMB_FRACTIONS[0] * robot_length
+    heads = [np.asarray(r["keypoints"], np.float64)[:2, :2] for r in robots]
+    lengths = np.array([np.linalg.norm(h[0] - h[1]) for h in heads])  # NaN without head or body
+    if robot_length is not None:
+        typical = LIMB_FRACTIONS[0] * robot_length
+    else:
+        seen = lengths[np.isfinite(lengths) & (lengths > 1e-6)]
+        if len(seen) < min_robots:
+            return [{**r, "keypoints": np.array(r["keypoints"], np.float64, copy=True)} for r in robots]
+        typical = float(np.median(seen))
     lo, hi = length_range[0] * typical, length_range[1] * typical
     out = []
-    for r in robots:
+    for r, length in zip(robots, lengths, strict=True):
         kp = np.array(r["keypoints"], np.float64, copy=True)
-        v = kp[0, :2] - kp[1, :2]  # NaN when the head or the body is missing
-        length = float(np.linalg.norm(v))
         if length > 1e-6 and not lo <= length <= hi:  # False for NaN
-            kp[0, :2] = kp[1, :2] + v * (min(max(length, lo), hi) / length)
+            kp[0, :2] = kp[1, :2] + (kp[0, :2] - kp[1, :2]) * (min(max(length, lo), hi) / length)
         out.append({**r, "keypoints": kp})
     return out
 

@@ -22,8 +22,8 @@ class ParseConfig:
     peak_threshold: float = 0.15  # heatmap value of a keypoint peak
     min_robot_score: float = 0.05
     fill_missing: bool = True  # place a missing head/tail at limb length along the PAF (grouping.fill_missing_parts)
-    # hold the rigid head's length to the body (grouping.clip_head_length); synthetic validation
-    # stills (seed 100): AP 0.885 -> 0.893, touching frames 0.783 -> 0.801, apart 0.981 -> 0.982
+    # hold the rigid head's length to the body, at the frame's own typical head length
+    # (grouping.clip_head_length); the current renderer's validation stills (seed 201): AP 0.880 -> 0.884
     clip_head: bool = True
 
 
@@ -114,7 +114,7 @@ class Predictor:
         if pc.fill_missing:
             robots = fill_missing_parts(robots, hm, paf, mc.heatmap_stride, robot_length=length)
         if pc.clip_head:
-            robots = clip_head_length(robots, robot_length=length)
+            robots = clip_head_length(robots)
         out = []
         for r in robots:
             if r["score"] < pc.min_robot_score:

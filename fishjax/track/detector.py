@@ -291,7 +291,7 @@ class TABDetector:
                 peaks, red["pafs"][b], boxes, mc.heatmap_stride, keep_unboxed="boxes" not in red, **bounds
             )
         if pc.clip_head:
-            robots = clip_head_length(robots, robot_length=mc.robot_length_px)
+            robots = clip_head_length(robots)
         out = []
         for r in robots:
             if r["score"] < pc.min_robot_score:

@@ -5,7 +5,7 @@ robot counts in a frame when its body point is labelled.  Hypotheses: tracks.csv
 are matched by file name (by frame position when the csv's names are not the json's).  The
 matching is py-motmetrics' on the body point with a 20 px radius (squared distances, max_d2 =
 400).  Reported: MOTA, MOTP (px), IDF1, ID switches, misses, false positives, precision / recall,
-per-keypoint RMSE (px) over matched pairs (labelled parts only), and the share of frames served
+per-keypoint RMSE and median error (px) over matched pairs (labelled parts only), and the share of frames served
 by the ROI path (from `<stem>.summary.json`, when `fishjax track` wrote one).
 
 Heading (`heading_swaps`): a matched row is swapped when its head is nearer the true tail than the
@@ -162,6 +162,8 @@ def evaluate_tracks(gt_json, tracks_csv, radius_px: float = 20.0) -> dict:
     for k, name in enumerate(KEYPOINTS):
         err = [np.sum((g[k, :2] - p[k]) ** 2) for g, p in pairs if g[k, 2] > 0]
         out[f"rmse_{name}"] = float(np.sqrt(np.mean(err))) if err else float("nan")
+        # The median beside the RMSE: a few frames with a part far off dominate the RMSE.
+        out[f"median_{name}"] = float(np.median(np.sqrt(err))) if err else float("nan")
     first = {}
     for i, rs in sorted(hyp.items()):
         for r in rs:
@@ -190,6 +192,7 @@ def format_report(r: dict) -> str:
             f"recall {r['recall']:.4f}; {r['num_unique_objects']} GT robots, {r['hyp_ids']} track ids",
             f"RMSE of matched tracks: head {r['rmse_head']:.2f} px, body {r['rmse_body']:.2f} px, tail {r['rmse_tail']:.2f} px; "
             f"MOTP {r['motp_px']:.2f} px",
+            f"median error: head {r['median_head']:.2f} px, body {r['median_body']:.2f} px, tail {r['median_tail']:.2f} px",
             f"reversed headings: {r['swapped_rows']} rows ({100 * r['swapped_share']:.2f} %), longest run "
             f"{r['longest_swapped_run']} frames, {r['swapped_rows_after_1s']} rows after a track's first second",
             f"frames served by the ROI path: {roi} of {r['frames']} frames",
