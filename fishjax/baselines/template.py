@@ -50,15 +50,15 @@ _P0_VEL_PX2 = 100.0  # prior velocity variance of a new track, (10 px/frame)^2, 
 
 @dataclass(frozen=True)
 class TemplateConfig:
-    """The baseline's few numbers (px of the native frame, frames); defaults chosen on synthetic video
-    seed 102, not on the test videos (experiments/paper/README.md)."""
+    """The baseline's few numbers (px of the native frame, frames).  patch_px, min_score and max_coast
+    were picked on synthetic videos of seeds 102-105, not the test video (experiments/paper/template_tune.py)."""
 
-    patch_px: int = 15  # template side, odd
+    patch_px: int = 17  # template side, odd
     anchors: tuple[float, float] = (0.2, 0.8)  # template centres, fractions of the way head -> body
     search_px: int = 10  # window half-margin around a predicted centre
-    min_score: float = 0.5  # NCC below this is a miss
+    min_score: float = 0.6  # NCC below this is a miss
     rigid_tol_px: float = 4.0  # the two matches' spacing may differ this much from the first frame's
-    max_coast: int = 5  # misses in a row after which a robot is lost for good
+    max_coast: int = 12  # misses in a row after which a robot is lost for good
     q_px2: float = 0.5  # Kalman white-acceleration variance, px^2/frame^3
     r_px2: float = 1.0  # Kalman position variance of a match, px^2
 
