@@ -9,12 +9,15 @@ fractions `anchors` of the way from the head keypoint to the body keypoint (the 
 junction of the head and the flexible body).  Then, per frame and robot:
 
 1. A first-order (constant-velocity) Kalman filter per template centre predicts where it is.
-2. Each template is searched in a window of +-`search_px` around its prediction by normalised
-   cross-correlation (cv2.TM_CCOEFF_NORMED), and the peak is refined to sub-pixel by a parabola.
-3. The robot is detected when both scores reach `min_score` and the two matches lie the rigid
-   head's first-frame spacing apart (within `rigid_tol_px`).  The filters then take the matches,
-   and each template moves toward the patch at its filtered centre (`update`), so that it follows
-   the robot as it turns.  Otherwise it is a miss, and the filters coast on their prediction.
+2. Both first-frame templates are turned by the robot's predicted change of heading (templates
+   blended with the current frame instead drift off the robot within tens of frames).
+3. The first is searched in a window of +-`search_px` around its prediction by normalised
+   cross-correlation (cv2.TM_CCOEFF_NORMED), its peak refined to sub-pixel by a parabola.  The
+   second is searched likewise, but only on the circle of the rigid head's first-frame spacing
+   (+-`rigid_tol_px`) around the first's match: on a uniform body a template slides along the body
+   axis, so only its direction from the first is trusted.
+   The robot is detected when both scores reach `min_score`; the filters then take the matches.
+   Otherwise it is a miss, and the filters coast on their prediction.
 4. Head and body are the linear combination of the two centres that the anchors fix.  The tail
    is extrapolated behind the body along the head->body axis, at the first frame's body->tail
    length: the flexible body is not modelled.
@@ -57,7 +60,7 @@ class TemplateConfig:
     anchors: tuple[float, float] = (0.2, 0.8)  # template centres, fractions of the way head -> body
     search_px: int = 10  # window half-margin around a predicted centre
     min_score: float = 0.6  # NCC below this is a miss
-    rigid_tol_px: float = 4.0  # the two matches' spacing may differ this much from the first frame's
+    rigid_tol_px: float = 4.0  # the second match lies this close to the circle of the first-frame spacing
     max_coast: int = 12  # misses in a row after which a robot is lost for good
     q_px2: float = 0.5  # Kalman white-acceleration variance, px^2/frame^3
     r_px2: float = 1.0  # Kalman position variance of a match, px^2
