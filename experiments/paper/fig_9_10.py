@@ -22,13 +22,13 @@ About 20 s on this machine (2 cores, shared with a training run); TAB-IOL's comp
 Result (results/fig_9_10.json):
 
     system             MOTA   IDF1   ID sw  RMSE head/body/tail px  fps (median ms/frame)
-    TAB-IOL            1.000  1.000  0      3.09 / 1.51 / 4.49      41 (24.4)
-    template + Kalman  0.771  0.876  0      1.34 / 1.30 / 15.56     249 (4.0)
+    TAB-IOL            1.000  1.000  0      1.53 / 1.51 / 3.96      37 (26.7)
+    template + Kalman  0.771  0.876  0      1.34 / 1.30 / 15.56     242 (4.1)
 
 The template tracker loses robot 1 at the pool wall (misses from frame 49, lost at 61) and robot 0
 in a collision (misses from frame 178, bodies 15-19 px apart, lost at 190); TAB-IOL keeps all five.
 On the robots it still holds, its head and body are closer than TAB-IOL's; its tail is not tracked
-(extrapolated along the rigid head), and Fig. 10's means (1.09 px each) leave its lost robots out.
+(extrapolated along the rigid head), and Fig. 10's means (1.08 and 1.09 px) leave its lost robots out.
 """
 
 from __future__ import annotations
