@@ -275,9 +275,8 @@ def build_parser() -> argparse.ArgumentParser:
         const=True,
         default=None,
         metavar="REFINER",
-        help=REFINE_HELP + " (off unless asked: the bundled refiner was trained on robots drawn as "
-        "the prototype looks and pulls real robots' parts off; "
-        "experiments/tab/train_refiner.py trains one on your labels)",
+        help=REFINE_HELP + " (default: on with the bundled TAB, off with --checkpoint, as the bundled "
+        "refiner was trained on our synthetic robots; experiments/tab/train_refiner.py trains one on your labels)",
     )
     p.add_argument(
         "--no-refine",
@@ -372,8 +371,8 @@ def build_parser() -> argparse.ArgumentParser:
         const=True,
         default=None,
         metavar="REFINER",
-        help="time it with the keypoint refiner, as `fishjax predict --refine` runs it "
-        "(the bundled refiner, or the file given)",
+        help="time it with the keypoint refiner, as `fishjax predict` runs it "
+        "(the bundled refiner, or the file given; default: with the bundled TAB only)",
     )
     q.add_argument(
         "--no-refine",

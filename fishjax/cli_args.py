@@ -18,11 +18,13 @@ def warnings_to_stderr() -> None:
 
 
 def default_refine(args):
-    """--refine / --no-refine as given; unsaid, no refiner.  The bundled refiner was trained on the
-    prototype-looking synthetic robots the bundled TAB no longer is: on the real samples it moves the
-    parts TAB places well back towards where those robots had them (stage 14: AP 0.588 -> 0.323,
-    experiments/real/README.md), so it runs only when asked."""
-    return args.refine if args.refine is not None else False
+    """--refine / --no-refine as given; unsaid, the bundled refiner with the bundled TAB and none with
+    a checkpoint of the user's (the refiner was trained on our synthetic robots; a user's network may
+    have been trained on robots that look otherwise, and experiments/tab/train_refiner.py trains a
+    refiner on their labels)."""
+    if args.refine is not None:
+        return args.refine
+    return getattr(args, "checkpoint", None) is None
 
 
 REFINE_HELP = (

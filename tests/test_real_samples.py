@@ -15,10 +15,10 @@ REAL = Path(__file__).resolve().parents[1].parent / "shared" / "real" / "samples
 
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(not REAL.exists(), reason=f"no {REAL} beside the repository")]
 
-# Floors under the bundled weights' scores on the samples: AP 0.624, AP50 0.880, PCK@5 0.908, body / tail
-# -1.5 / 0.0 px along the axis (experiments/real/results/diagnosis_bundled_framehead.json).  AP50 is
-# the count of 22 robots with OKS over 0.5, so one robot moves it by ~0.05.
-FLOORS = {"AP": 0.55, "AP50": 0.83, "PCK5": 0.85}
+# Floors under the bundled models' scores on the samples (TAB + refiner, `fishjax predict`'s default):
+# AP 0.680, AP50 0.942, PCK@5 0.938, body / tail -2.2 / +0.4 px along the axis
+# (experiments/real/results/diagnosis_bundled_newrefiner.json).  One robot of 22 moves AP50 by ~0.05.
+FLOORS = {"AP": 0.60, "AP50": 0.88, "PCK5": 0.88}
 MAX_ALONG_PX = 3.0  # median along-axis offset of body and tail
 
 

@@ -139,13 +139,6 @@ BUNDLED_TAB = Path(__file__).resolve().parents[1] / "fishjax" / "weights" / "tab
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="the bundled refiner was trained on robots drawn as the prototype looks; the "
-    "bundled TAB now sees robots drawn as the real ones measure, and the refiner moves their parts off "
-    "(experiments/real/README.md); retrain it with experiments/tab/bundled_refiner.py on the current "
-    "renderer and this passes again",
-)
 @pytest.mark.skipif(not (BUNDLED_TAB.is_file() and BUNDLED.is_file()), reason="no bundled TAB / refiner weights")
 def test_the_bundled_refiner_brings_the_bundled_models_parts_closer_to_the_labels(tmp_path):
     """On unseen synthetic stills (seed 11) the refined parts are closer to their labels than TAB's
@@ -221,21 +214,22 @@ def test_a_file_that_is_not_a_refiner_is_refused_by_name(tmp_path):
     assert meta["robot_length_px"] > 0
 
 
-def test_predict_refines_only_when_asked():
-    """The bundled refiner was trained on robots drawn as the prototype looks, which the bundled TAB no
-    longer is: `fishjax predict` and `bench tab` use a refiner only when asked."""
+def test_predict_refines_the_bundled_tab_and_a_checkpoint_only_when_asked():
+    """`fishjax predict` and `bench tab` run the bundled refiner with the bundled TAB unless told not
+    to; a user's checkpoint gets a refiner only when asked (ours was trained on our synthetic robots)."""
     from fishjax.cli import build_parser
     from fishjax.cli_args import default_refine
 
     p = build_parser()
     cases = [
-        (["predict", "d.json", "--out", "o.json"], False),
+        (["predict", "d.json", "--out", "o.json"], True),
         (["predict", "d.json", "--out", "o.json", "--refine"], True),
         (["predict", "d.json", "--out", "o.json", "--checkpoint", "w"], False),
         (["predict", "d.json", "--out", "o.json", "--checkpoint", "w", "--refine"], True),
         (["predict", "d.json", "--out", "o.json", "--checkpoint", "w", "--refine", "mine.msgpack"], "mine.msgpack"),
         (["predict", "d.json", "--out", "o.json", "--no-refine"], False),
-        (["bench", "tab"], False),
+        (["bench", "tab"], True),
+        (["bench", "tab", "--no-refine"], False),
         (["bench", "tab", "--refine"], True),
         (["bench", "tab", "--checkpoint", "w"], False),
     ]

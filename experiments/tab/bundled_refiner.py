@@ -6,23 +6,25 @@
 
 The refiner (`fishjax.models.refiner`, `fishjax.tab.refine`) never sees TAB's outputs, only labels
 moved at random, so it needs no TAB weights. Steps:
-1. Datasets (`fishjax synth`, ~4 min): W/data/synth_tab (seed 100: 3000 stills + 200 test stills) and
+1. Datasets (`fishjax synth`, ~6 min): W/data/synth_tab (seed 100: 3000 stills + 200 test stills) and
    W/data/synth_tab103 ... synth_tab107 (3000 stills each), then `touching_set.py`: seed 100's stills
-   plus the stills of 103-107 in which two robots touch, 8915 stills, 80 % touching
+   plus the stills of 103-107 in which two robots touch, 9236 stills, 81 % touching
    (W/data/synth_tab_touch5). With the same W as experiments/tab/bundled.py the datasets made there are reused.
-2. `train_refiner.py`: every visible labelled part cut 3 times (384 669 patches of 32x32 native px,
+2. `train_refiner.py`: every visible labelled part cut 3 times (399 090 patches of 32x32 native px,
    centred on the label moved by a random error), 8000 steps of 256, Adam 2e-3, cosine decay; resumes
    from its checkpoint (every 250 steps) when rerun. W/refiner.msgpack is its weights; the recipe says
    whether its bytes equal the bundled file's.
 `--tiny`: 24-still datasets and 2 training steps on 8 of them, a check of the recipe (~2 min here).
 
-Time here: the training took 65 min (experiments/tab/results/logs/refiner.jsonl; beside a CI run and
-evaluations, stopped once at step 1000 and resumed), the datasets ~4 min.
-Result (experiments/tab/README.md; results/eval_tab_refiner.json): the bundled TAB with it on the 300
-unseen stills of seed 7, AP 0.974, touching frames 0.947, apart 0.990 (without it 0.962 / 0.923 / 0.989).
-The stills come from the code that runs the recipe; the renderer and camera changed in commit 442c37d,
-after the bundled refiner was trained. `--code DIR` runs every step with another checkout's fishjax
-(experiments/tab/bundled.py's docstring says how to make one of commit 5d2a7d7).
+Time here: the training took 59.6 min (experiments/tab/results/logs/refiner.jsonl; its first half beside
+test runs and evaluations), the datasets ~6 min.
+Result with the bundled TAB (stage 15), chosen on the validation stills of seed 201
+(results/eval_val201_framehead*.json: AP 0.884 -> 0.920): on the 300 unseen stills of seed 7, AP 0.891 ->
+0.923, touching 0.807 -> 0.856, apart 0.961 -> 0.981 (results/eval_tab_seed7_newrefiner.json); on the
+real samples AP 0.624 -> 0.680, AP50 0.880 -> 0.942 (experiments/real/results/diagnosis_bundled_newrefiner.json).
+The stills come from the code that runs the recipe. `--code DIR` runs every step with another checkout's
+fishjax (experiments/tab/bundled.py's docstring says how to make one of commit 5d2a7d7, whose stills the
+refiner of that time was trained on).
 """
 
 from __future__ import annotations
