@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# The tracking results of experiments/track/README.md, in order (about 30 minutes on this machine
-# with the CPU free; the TAB runs dominate).  Usage: bash experiments/track/run_all.sh [TAB_WEIGHTS]
+# The tracking results of experiments/track/README.md, in order (about 10 minutes here: the videos'
+# tracking took 7 min beside a training run, the two benches 3 min).  Usage: bash experiments/track/run_all.sh [TAB_WEIGHTS]
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 CKPT=${1:-}
