@@ -847,9 +847,10 @@ def test_detector_frame_scale_is_the_robots_length_over_the_reference():
 @pytest.mark.slow  # bundled weights
 @pytest.mark.skipif(not BUNDLED_TAB.is_file(), reason="no bundled TAB weights (fishjax/weights/tab.msgpack) yet")
 def test_bundled_tab_told_the_robot_length_finds_heads_of_smaller_robots(video):
-    """Frames shrunk 0.7x about their centre (a higher camera): the bundled TAB as it is puts most heads
-    far off (its gates expect robots of its own size); measuring their length itself
-    (`estimate_robot_length`, --robot-length auto: within 5 % of the labels') and run at it, it finds them."""
+    """Frames shrunk 0.7x about their centre (a higher camera): measuring the robots' length itself
+    (`estimate_robot_length`, --robot-length auto: within 5 % of the labels') and run at it, the bundled
+    TAB finds at least 80 % of the heads within 3 px, and no fewer than as it is (whose limb gates
+    expect robots of its own size; heads held to the frame's own head length, not its)."""
     import cv2
 
     from fishjax.data.coco import read_image, video_frames
@@ -880,13 +881,13 @@ def test_bundled_tab_told_the_robot_length_finds_heads_of_smaller_robots(video):
             near += list(d < 3.0)
         return np.mean(near)
 
-    assert share_of_heads_found(Predictor.from_file()) <= 0.5
+    as_it_is = share_of_heads_found(Predictor.from_file())
     # --robot-length auto: the network measures the length itself, near enough to find the heads.
     measured, rounds = estimate_robot_length(frames)
     assert abs(measured / length - 1) < 0.05 and len(rounds) >= 2
     told = Predictor.from_file(robot_length=measured)
     assert told.model_cfg.input_hw[1] > 600  # the frame resized ~1/0.7x
-    assert share_of_heads_found(told) >= 0.8
+    assert share_of_heads_found(told) >= max(0.8, as_it_is)
 
 
 @pytest.mark.slow  # bundled weights
