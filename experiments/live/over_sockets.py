@@ -3,6 +3,7 @@
     python experiments/live/over_sockets.py live --robots 5 --seconds 60
     python experiments/live/over_sockets.py formation --noise none --seeds 0 1 2 3
     python experiments/live/over_sockets.py formation --noise full --seeds 0 1 2 3 --first-s 30 --next-s 15
+    python experiments/live/over_sockets.py formation --noise none --seeds 0 1 --controller policy [--safety]
 
 `live`: `fishjax sim serve --robots N` (each robot told once to swim a circle of its own) and `fishjax live
 URL --robots N` on it for --seconds; prints the live summary (capture-to-publish latency, poses per second, drops).  ~1.5 min.
@@ -96,6 +97,7 @@ def formation(args) -> dict:
             out = Path(args.workdir) / f"run_{args.noise}_{seed}.json"
             run_args = ["formation", "run", "--source", url, "--commands", cmd, "--controller", args.controller]
             run_args += ["--first-s", args.first_s, "--next-s", args.next_s, "--out", out, "--json", "--quiet"]
+            run_args += ["--safety"] if args.safety else []
             s = json.loads(_fishjax(*run_args).communicate()[0].strip().splitlines()[-1])
             time.sleep(0.5)
         finally:
@@ -141,6 +143,7 @@ def formation(args) -> dict:
     return dict(
         noise=args.noise,
         controller=args.controller,
+        safety=args.safety,
         schedule_s=[args.first_s, args.next_s, args.next_s],
         load_avg=os.getloadavg(),
         mean=mean,
@@ -159,6 +162,7 @@ def main(argv=None) -> int:
     b.add_argument("--noise", default="none", choices=["none", "full"])
     b.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3])
     b.add_argument("--controller", default="baseline", choices=["baseline", "policy"])
+    b.add_argument("--safety", action="store_true", help="formation run --safety (the predictive safety layer)")
     b.add_argument("--first-s", type=float, default=40.0)
     b.add_argument("--next-s", type=float, default=25.0)
     for p in (a, b):
