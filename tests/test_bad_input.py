@@ -16,6 +16,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from test_tab_train import TINY  # the tiny TAB's --set overrides (tests/ is on sys.path under pytest)
 
 from fishjax.cli import main
 
@@ -122,19 +123,6 @@ def test_refused_training_data_leaves_no_workdir(data, tmp_path, capsys):
     )
     assert code == 2 and "trainImages.json: file: invalid JSON" in err
     assert not work.exists()
-
-
-TINY = [
-    "model.backbone='tiny'",
-    "model.detector_features=(16, 16, 16)",
-    "model.estimator_features=(16, 16, 16)",
-    "model.detector_blocks=1",
-    "batch_size=2",
-    "log_every=1",
-    "checkpoint_every=2",
-    "eval_every=0",
-    "warmup_steps=1",
-]
 
 
 @pytest.mark.slow  # trains 3 steps, then resumes (two compiles of the tiny model)
