@@ -24,6 +24,8 @@ import pytest
 import fishjax
 
 ROOT = Path(fishjax.__file__).resolve().parents[1]
+# One worker runs this module: its tests share one stand-in pool, and the last reads the pool's account of them.
+pytestmark = pytest.mark.xdist_group("realtime_pool")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -228,6 +230,25 @@ class SimServe:
         rows = [json.loads(x) for x in self.truth.read_text().splitlines() if x.strip()]
         return [r for r in rows if t0 <= r["t"] <= t1]
 
+    def wait_apart(self, gap_m: float = 0.1, hold_s: float = 0.4, timeout_s: float = 90.0):
+        """Wait until every two robots' midlines (snout to tail, straight) have been more than gap_m apart
+        for hold_s, so a tracker started now sees each robot on its own (the pool swims on between tests;
+        robots touching as a track starts are found one by one, a frame or more later)."""
+        s = np.linspace(0.0, 0.41, 9)  # m behind the snout
+        t_end = time.time() + timeout_s
+        while time.time() < t_end:
+            rows = self.records(time.time() - hold_s)
+            if len(rows) >= int(hold_s * 20):
+                pose = np.array([r["pose"] for r in rows])  # (T, R, 3) snout x, y m, heading rad
+                u = np.stack([np.cos(pose[..., 2]), np.sin(pose[..., 2])], -1)
+                mid = pose[..., None, :2] - s[:, None] * u[..., None, :]  # (T, R, 9, 2)
+                d = np.linalg.norm(mid[:, :, None, :, None] - mid[:, None, :, None], axis=-1).min((-2, -1))
+                d[:, np.arange(d.shape[1]), np.arange(d.shape[1])] = np.inf
+                if d.min() > gap_m + 0.1:  # + a robot's width
+                    return self
+            time.sleep(0.1)
+        raise AssertionError(f"the pool's robots did not part by {gap_m} m in {timeout_s} s")
+
     def stop(self) -> dict:
         self.proc.send_signal(signal.SIGTERM)  # as Ctrl-C (sim serve turns it into one): the summary is printed
         self.proc.wait(timeout=30)
@@ -370,7 +391,7 @@ def test_live_command_and_generator(pool, tracker, tmp_path, monkeypatch, capsys
     from fishjax.cli import main
     from fishjax.realtime.publish import UdpReceiver
 
-    pool.wait_ready()
+    pool.wait_ready().wait_apart()
     monkeypatch.setattr(fishjax.track.pipeline, "build_tracker", lambda *a, **k: tracker)  # compiled once
     rx = UdpReceiver()
     csv, rec = tmp_path / "live.csv", tmp_path / "rec"
@@ -387,6 +408,7 @@ def test_live_command_and_generator(pool, tracker, tmp_path, monkeypatch, capsys
     assert json.loads(csv.with_name("live.summary.json").read_text())["frames_tracked"] == 12
     assert len((rec / "poses.jsonl").read_text().splitlines()) == 12 and (rec / "frames.mp4").stat().st_size > 0
 
+    pool.wait_apart()
     gen = fishjax.live(pool.url, tracker=tracker, calib="default")
     got = [next(gen) for _ in range(5)]
     gen.close()  # stops the capture
