@@ -17,8 +17,8 @@ def test_tab_recipe_ends_with_the_realistic_stage_and_exports_it(tmp_path):
         check=True,
     ).stdout
     lines = [line for line in out.splitlines() if line.startswith("[")]
-    assert lines[-1].startswith("[todo] export: copy W/runs/stage15/tab_weights.msgpack")
-    for step in ("synth_real200", "synth_real201", "stage14", "stage15"):
+    assert lines[-1].startswith("[todo] export: copy W/runs/stage16/tab_weights.msgpack")
+    for step in ("synth_real200", "synth_real201", "synth_real_touch", "stage14", "stage15", "stage16"):
         assert any(line.startswith(f"[todo] {step}:") for line in lines), step
     assert not any(tmp_path.iterdir())  # a dry run makes nothing
 

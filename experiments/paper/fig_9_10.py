@@ -18,12 +18,12 @@ its body point's distance to that robot's.  A track that moved onto another robo
 growing error.  Rows written while a robot was not detected (score 0: coasting on a prediction)
 are left out, as in the paper's Fig. 10.
 
-About 20 s on this machine (2 cores, shared with a training run); TAB-IOL's compile and run dominate.
+About 20 s on this machine (2 cores); TAB-IOL's compile and run dominate.
 Result (results/fig_9_10.json):
 
     system             MOTA   IDF1   ID sw  RMSE head/body/tail px  fps (median ms/frame)
-    TAB-IOL            1.000  1.000  0      1.53 / 1.51 / 3.96      37 (26.7)
-    template + Kalman  0.771  0.876  0      1.34 / 1.30 / 15.56     242 (4.1)
+    TAB-IOL            1.000  1.000  0      1.64 / 1.31 / 2.98      53 (18.7)
+    template + Kalman  0.771  0.876  0      1.34 / 1.30 / 15.56     256 (3.9)
 
 The template tracker loses robot 1 at the pool wall (misses from frame 49, lost at 61) and robot 0
 in a collision (misses from frame 178, bodies 15-19 px apart, lost at 190); TAB-IOL keeps all five.

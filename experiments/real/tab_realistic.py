@@ -1,5 +1,5 @@
-"""Stage 14 of the bundled TAB (experiments/tab/bundled.py; `tab_realistic_more.py` is stage 15, the
-bundled file): stage 13 fine-tuned on frames of the renderer that draws robots as the real ones measure.
+"""Stage 14 of the bundled TAB (experiments/tab/bundled.py; `tab_realistic_more.py` is stage 15):
+stage 13 fine-tuned on frames of the renderer that draws robots as the real ones measure.
 
     mkdir -p runs/stage13 && git show 5d2a7d7:fishjax/weights/tab.msgpack > runs/stage13/tab.msgpack
     fishjax synth --out data/synth_real200 --seed 200 --train-images 4000 --test-images 150 --train-frames 0 --test-frames 0

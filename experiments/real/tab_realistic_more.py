@@ -1,4 +1,4 @@
-"""The bundled TAB (fishjax/weights/tab.msgpack), stage 15 of experiments/tab/bundled.py: 2400 more
+"""Stage 15 of the bundled TAB (experiments/tab/bundled.py; stage 16 is `tab_realistic_touch.py`): 2400 more
 steps on 8000 new stills of the realistic renderer (seed 201), from the weights `tab_realistic.py`
 made (stage 14; the first line below takes them from git).
 

@@ -20,7 +20,10 @@ The steps (STAGES below holds every stage's settings; `--dry-run` prints the com
    (W/data/synth_real200, seed 200, with 150 validation stills; experiments/real/tab_realistic.py).
 6. Stage 15: stage 14 for 2400 more steps at lr 3e-4 on 8000 new stills of that renderer
    (W/data/synth_real201, seed 201; experiments/real/tab_realistic_more.py).
-7. W/tab.msgpack = stage 15's weights; the recipe says whether its bytes equal the bundled file's.
+7. Stage 16: stage 15's schedule again on realistic stills with touching robots oversampled: all 6000
+   of seed 202 plus the touching stills of seeds 203-205 (W/data/synth_real_touch, 15703 stills, 77 %
+   touching), validated on seed 201's test stills (experiments/real/tab_realistic_touch.py).
+8. W/tab.msgpack = stage 16's weights; the recipe says whether its bytes equal the bundled file's.
 (Stages 6-8 were measured and not bundled, hence the numbering; experiments/tab/README.md.)
 
 Every stage is a `fishjax.tab.train.train_and_evaluate` run in W/runs/stageNN, which checkpoints
@@ -32,9 +35,10 @@ most of it compiling each stage's step).
 
 Time here (2-core CPU; from the training logs in experiments/tab/results/logs/cpu_*.jsonl, which
 ran under these configs' former names): stage 1 2 h 00 min, 2 1 h 36, 3 1 h 14, 4 1 h 15, 5 46 min,
-9 27 min, 10-13 28-29 min each, 14 89 min, 15 ~60 min: ~11 h 40 min of training, most of it beside
-other jobs.  Result (experiments/real/README.md): on the four real samples AP 0.602, AP50 0.942,
-PCK@5 0.908; on 300 unseen stills of seed 7 of the current renderer AP 0.807.  Stage 13, on the stills of its own
+9 27 min, 10-13 28-29 min each, 14 89 min, 15 ~60 min, 16 26 min (alone on the machine): ~12 h of
+training, most of it beside other jobs.  Result (experiments/real/README.md; stage 16 with the bundled
+refiner, as `fishjax predict` runs them): 300 unseen stills of seed 7 of the current renderer AP 0.925;
+the four real samples AP 0.685, AP50 0.946, PCK@5 0.938.  Stage 13, on the stills of its own
 renderer (experiments/tab/README.md; results/eval_cpu_skips4_more4.json): AP 0.962, AP50 0.990.
 
 Two things differ from the runs as they were made, neither in what was trained: stage 1 was run in
@@ -49,8 +53,8 @@ Regenerated with the current code, seed 100's 3000 stills give stage 1's nine an
 The datasets are what `fishjax synth` makes with the code that runs the recipe.  Stages 1-13 were
 trained on the renderer and camera of commit 5d2a7d7; commit 442c37d changed both (robots drawn as
 the real ones measure, camera scale 0.85-1.06x instead of 0.97-1.03x), and stage 14 was trained on
-that and stage 15 on.  `--code DIR` runs the steps of stages 1-13 with the fishjax of another
-checkout (stages 14-15 and their sets always run with this one's, `REALISTIC`), so this rebuilds the bundled recipe as it was made:
+that and stages 15-16 on.  `--code DIR` runs the steps of stages 1-13 with the fishjax of another
+checkout (stages 14-16 and their sets always run with this one's, `REALISTIC`), so this rebuilds the bundled recipe as it was made:
 
     mkdir ../fishjax-5d2a7d7 && git archive 5d2a7d7 fishjax | tar -x -C ../fishjax-5d2a7d7
     python experiments/tab/bundled.py --workdir W --code ../fishjax-5d2a7d7
@@ -82,13 +86,23 @@ SYNTH = {
     "synth_tab107": (107, 3000, 0),
     "synth_real200": (200, 4000, 150),
     "synth_real201": (201, 8000, 150),
+    "synth_real202": (202, 6000, 0),
+    "synth_real203": (203, 8000, 0),
+    "synth_real204": (204, 8000, 0),
+    "synth_real205": (205, 8000, 0),
 }
-# name -> the datasets whose touching stills are added to all of synth_tab's
+# name -> (the dataset all of whose stills it takes, the datasets whose touching stills are added,
+# the dataset whose test stills it is validated on)
 TOUCHING = {
-    "synth_tab_touch": ("synth_tab103",),
-    "synth_tab_touch2": ("synth_tab103", "synth_tab104"),
-    "synth_tab_touch3": ("synth_tab103", "synth_tab104", "synth_tab105"),
-    "synth_tab_touch5": ("synth_tab103", "synth_tab104", "synth_tab105", "synth_tab106", "synth_tab107"),
+    "synth_tab_touch": ("synth_tab", ("synth_tab103",), "synth_tab"),
+    "synth_tab_touch2": ("synth_tab", ("synth_tab103", "synth_tab104"), "synth_tab"),
+    "synth_tab_touch3": ("synth_tab", ("synth_tab103", "synth_tab104", "synth_tab105"), "synth_tab"),
+    "synth_tab_touch5": (
+        "synth_tab",
+        ("synth_tab103", "synth_tab104", "synth_tab105", "synth_tab106", "synth_tab107"),
+        "synth_tab",
+    ),
+    "synth_real_touch": ("synth_real202", ("synth_real203", "synth_real204", "synth_real205"), "synth_real201"),
 }
 
 # Every stage's settings beyond COMMON (the TrainConfig fields of stage 1, the former cpu_synth.py).
@@ -177,9 +191,18 @@ STAGES = {
         seed=28,
     ),
 }
-FINAL = "stage15"
+# Stage 15's schedule on realistic stills with touching robots oversampled (77 %);
+# experiments/real/tab_realistic_touch.py.
+STAGES["stage16"] = dict(STAGES["stage15"], data="synth_real_touch", init="stage15", seed=29)
+FINAL = "stage16"
 # Made with this checkout's renderer even under `--code` (stages 1-13 were trained on 5d2a7d7's).
-REALISTIC = {"synth_real200", "synth_real201", "stage14", "stage15"}
+REALISTIC = {
+    *(d for d in SYNTH if d.startswith("synth_real")),
+    "synth_real_touch",
+    "stage14",
+    "stage15",
+    "stage16",
+}
 TINY = dict(images=24, test_images=8, steps=2)  # --tiny: a check of the recipe, not a model
 
 
@@ -224,8 +247,9 @@ def dataset_steps(workdir: Path, names, tiny: bool = False) -> list[Step]:
     """Steps that make the synthetic and touching sets `names` (and the synthetic sets they need)."""
     need = []
     for n in names:
-        for d in (("synth_tab", *TOUCHING[n]) if n in TOUCHING else ()) + (n,):
-            if d not in need:
+        base, extra, test = TOUCHING.get(n, (None, (), None))
+        for d in (base, *extra, test, n):
+            if d is not None and d not in need:
                 need.append(d)
     need.sort(key=lambda d: (d in TOUCHING, list(SYNTH).index(d) if d in SYNTH else 0))
     steps = []
@@ -261,7 +285,7 @@ def dataset_steps(workdir: Path, names, tiny: bool = False) -> list[Step]:
                 )
             )
         else:
-            extra = [str(workdir / "data" / e) for e in TOUCHING[d]]
+            base, extra, test = TOUCHING[d]
             steps.append(
                 Step(
                     d,
@@ -270,13 +294,16 @@ def dataset_steps(workdir: Path, names, tiny: bool = False) -> list[Step]:
                         *PY,
                         str(HERE / "touching_set.py"),
                         "--base",
-                        str(workdir / "data" / "synth_tab"),
+                        str(workdir / "data" / base),
                         "--extra",
-                        *extra,
+                        *(str(workdir / "data" / e) for e in extra),
+                        "--testing",
+                        str(workdir / "data" / test),
                         "--out",
                         str(out),
                     ],
-                    what="synth_tab's stills + the touching stills of " + ", ".join(TOUCHING[d]),
+                    what=f"{base}'s stills + the touching stills of " + ", ".join(extra),
+                    here=d in REALISTIC,
                 )
             )
     return steps

@@ -18,7 +18,7 @@ moved at random, so it needs no TAB weights. Steps:
 
 Time here: the training took 59.6 min (experiments/tab/results/logs/refiner.jsonl; its first half beside
 test runs and evaluations), the datasets ~6 min.
-Result with the bundled TAB (stage 15), chosen on the validation stills of seed 201
+Result with stage 15 of the TAB, chosen on the validation stills of seed 201
 (results/eval_val201_framehead*.json: AP 0.884 -> 0.920): on the 300 unseen stills of seed 7, AP 0.891 ->
 0.923, touching 0.807 -> 0.856, apart 0.961 -> 0.981 (results/eval_tab_seed7_newrefiner.json); on the
 real samples AP 0.624 -> 0.680, AP50 0.880 -> 0.942 (experiments/real/results/diagnosis_bundled_newrefiner.json).

@@ -6,7 +6,7 @@ where two robots touch (the `touching_images` rule of evaluate.py: midlines with
 
 The output is a dataset in the Robotic-Fish-Pose-Dataset layout: training/trainImages.json with image
 and annotation ids renumbered and file names prefixed by their source (<source>_<name>.jpg, symlinks
-into the sources' image folders), and testing/ linked to BASE's.  Seeds 100 + 103 give 3000 + 1158
+into the sources' image folders), and testing/ linked to BASE's (or to that of the `--testing` dataset).  Seeds 100 + 103 give 3000 + 1158
 stills, 56 % of them with touching robots (40 % in seed 100 alone).
 """
 
@@ -59,6 +59,7 @@ def main() -> int:
     p.add_argument("--base", required=True)
     p.add_argument("--extra", required=True, nargs="+")
     p.add_argument("--out", required=True)
+    p.add_argument("--testing", default=None, help="the dataset whose testing/ it links (default: BASE)")
     args = p.parse_args()
     from fishjax.data import load_split
 
@@ -70,7 +71,7 @@ def main() -> int:
     counts = merge(sources, out)
     test = out / "testing"
     if not test.exists():
-        os.symlink((Path(args.base) / "testing").resolve(), test)
+        os.symlink((Path(args.testing or args.base) / "testing").resolve(), test)
     merged = load_split(out, "trainImages")
     counts["touching"] = len(touching_images(merged))
     print(json.dumps(counts))
