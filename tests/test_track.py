@@ -145,9 +145,35 @@ def test_crop_offsets_clamp_like_dynamic_slice_and_dedupe():
     assert off.tolist() == [[0, 0], [152, 102], [320, 192]]
     kps = np.zeros((3, 3, 3))
     kps[:, 1, :2] = [[100, 100], [105, 100], [300, 300]]
+    kps[:, 0, :2] = kps[:, 1, :2] + [50, 0]
+    kps[:, 2, :2] = kps[:, 1, :2] - [40, 0]
     kps[..., 2] = 1
     det = dedupe(Detections(kps, np.array([0.9, 0.5, 0.7]), np.array([True, False, False])), 12)
     assert len(det) == 2 and det.kps[0, 1, 0] == 105  # the whole copy wins over the cut one
+
+
+def test_dedupe_joins_copies_whose_ends_agree_and_keeps_robots_side_by_side():
+    """Where robots pile up, two crops can place one robot's body 12-15 px apart (seed 302, frame
+    1155: heads 4 px, tails 3 px, bodies 12.2 px apart); a track left without its own robot then
+    took the copy, and reported that robot's head for 40 frames.  Ends that agree make one robot,
+    either way round; two robots side by side, bodies as close but ends apart, stay two."""
+    copy = np.array(
+        [
+            [[448.2, 333.4, 0.9], [392.0, 335.1, 0.9], [356.0, 330.0, 0.9]],
+            [[449.3, 329.6, 0.8], [395.7, 323.5, 0.8], [353.6, 331.0, 0.8]],
+        ]
+    )
+    det = dedupe(Detections(copy, np.array([0.7, 0.9]), np.zeros(2, bool)), 12)
+    assert len(det) == 1 and det.score[0] == 0.9
+    turned = copy.copy()
+    turned[1] = turned[1, ::-1]  # the copy parsed the other way round
+    assert len(dedupe(Detections(turned, np.array([0.7, 0.9]), np.zeros(2, bool)), 12)) == 1
+    side = copy.copy()
+    side[1, :, 1] = side[0, :, 1] - 14.0  # a second robot alongside: every part 14 px away
+    assert len(dedupe(Detections(side, np.array([0.7, 0.9]), np.zeros(2, bool)), 12)) == 2
+    unseen = copy.copy()
+    unseen[:, 2, 2] = 0.0  # tails not seen: the ends cannot agree, the bodies decide (12.2 px: two)
+    assert len(dedupe(Detections(unseen, np.array([0.7, 0.9]), np.zeros(2, bool)), 12)) == 2
 
 
 # ---------------------------------------------------------------------------------------------

@@ -99,14 +99,22 @@ class Detector(Protocol):
 
 
 def dedupe(det: Detections, radius_px: float, max_keep: int = 64) -> Detections:
-    """One detection per robot: of detections whose body points lie within `radius_px`, keep the
-    untruncated one with the highest score (robots seen by several crops); at most `max_keep`
-    (the best), so a badly trained network's hundreds of candidates cost nothing downstream."""
+    """One detection per robot: of detections whose body points lie within `radius_px`, or whose
+    heads and tails both lie within half of it (crops that place one robot's body a little apart,
+    where robots pile up), keep the untruncated one with the highest score (robots seen by several crops); at most
+    `max_keep` (the best), so a badly trained network's hundreds of candidates cost nothing
+    downstream."""
     if len(det) < 2:
         return det
     order = np.lexsort((-det.score, det.truncated))  # untruncated first, then by score
-    body = det.kps[order, 1, :2]
-    near = np.linalg.norm(body[:, None] - body[None], axis=-1) <= radius_px  # (D, D), in order
+    kps = det.kps[order]
+
+    def close(k: int):  # (D, D): part k of one detection within half radius_px of another's
+        seen = (kps[:, k, 2] > 0)[:, None] & (kps[:, k, 2] > 0)[None]
+        return seen & (np.linalg.norm(kps[:, None, k, :2] - kps[None, :, k, :2], axis=-1) <= radius_px / 2)
+
+    near = np.linalg.norm(kps[:, None, 1, :2] - kps[None, :, 1, :2], axis=-1) <= radius_px  # (D, D), in order
+    near |= close(0) & close(2)
     alive = np.ones(len(order), bool)
     keep: list[int] = []
     for i in range(len(order)):
