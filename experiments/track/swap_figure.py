@@ -117,8 +117,10 @@ def main() -> int:
     if not runs:
         print("no swapped runs")
         return 0
-    wanted = {max(a - args.before, 0) + i * args.every: (tid, a) for tid, a, _ in runs for i in range(args.panels)}
-    recs = record(args.gt, set(wanted), args.checkpoint, args.robots)
+    wanted = {a for _, a, _ in runs} | {
+        max(a - args.before, 0) + i * args.every for _, a, _ in runs for i in range(args.panels)
+    }
+    recs = record(args.gt, wanted, args.checkpoint, args.robots)
     labels = labels_by_frame(args.gt)
     rows, data = [], []
     for tid, a, b in runs:
