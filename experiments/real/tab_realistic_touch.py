@@ -8,8 +8,7 @@ renderer (the first line below takes stage 15 from git).
     fishjax synth --out data/synth_real203 --seed 203 --train-images 8000 --test-images 0 --train-frames 0 --test-frames 0
     (the same for seeds 204 and 205)
     fishjax synth --out data/synth_val201 --seed 201 --train-images 0 --test-images 150 --train-frames 0 --test-frames 0
-    mkdir -p data/synth_real_touch && ln -s "$PWD/data/synth_val201/testing" data/synth_real_touch/testing
-    python experiments/tab/touching_set.py --base data/synth_real202 --extra data/synth_real203 data/synth_real204 data/synth_real205 --out data/synth_real_touch
+    python experiments/tab/touching_set.py --base data/synth_real202 --extra data/synth_real203 data/synth_real204 data/synth_real205 --testing data/synth_val201 --out data/synth_real_touch
     fishjax train tab --config experiments/real/tab_realistic_touch.py --workdir experiments/real/runs/tab_realistic_touch
 
 Why: on seed 201's validation stills the bundled TAB's touching frames hold nearly all the lost AP

@@ -1,7 +1,7 @@
 """A figure per swapped run: how a track came to report its head at the robot's tail.
 
     python experiments/track/swap_figure.py --gt data/track/long8_s302/testing/testVideos.json --robots 8 \
-        --eval experiments/track/results/eval_long8_s302.json --out experiments/track/results/swaps_long8_s302.jpg
+        --eval experiments/track/results/eval_long8_s302.json --out docs/swaps_long8_s302.jpg --runs 3 --before 8 --panels 10
 
 Runs the tracker again over the video (the bundled weights, or --checkpoint) up to the last frame
 needed, recording each frame's detections (TAB's parts, before the tracker's choices), its output
@@ -62,13 +62,10 @@ def record(gt: str, frames: set[int], checkpoint=None, robots=None) -> dict:
 
 
 def labels_by_frame(gt: str) -> dict[int, np.ndarray]:
-    """frame index -> (R, 3, 3) labelled keypoints."""
-    data = json.loads(Path(gt).read_text())
-    index = {im["id"]: im.get("frame_index", i) for i, im in enumerate(data["images"])}
-    out: dict[int, list] = {}
-    for a in data["annotations"]:
-        out.setdefault(index[a["image_id"]], []).append(np.reshape(a["keypoints"], (3, 3)))
-    return {k: np.array(v, float) for k, v in out.items()}
+    """frame index (playback order, as the tracker numbers frames) -> (R, 3, 3) labelled keypoints."""
+    from fishjax.data.coco import load_coco, video_frames
+
+    return {i: np.asarray(s.keypoints, float) for i, s in enumerate(video_frames(load_coco(gt)))}
 
 
 def panel(rec: dict, labels: np.ndarray, track: int, centre: np.ndarray, frame: int) -> np.ndarray:
